@@ -1,0 +1,75 @@
+"""The `hcsp` command line.
+
+Each room contributes its commands through a module with a ``register(add)`` function, where
+``add(group, name, help)`` returns an argparse parser for ``hcsp GROUP NAME`` (or ``hcsp NAME``
+when group is ``None``) and the module sets ``func`` on it with ``set_defaults``. Rooms are loaded
+by module name so that ``sim`` never imports ``league`` and ``league`` never imports ``api``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Callable
+
+from sim.errors import UserError
+
+COMMAND_MODULES = ("sim.commands", "workers.commands", "league.commands", "api.commands")
+
+GROUP_HELP = {
+    "sim": "the MuJoCo world: export, calibrate, scenarios",
+    "bench": "benchmarks that print one JSON object",
+    "train": "train policies",
+    "eval": "evaluate policies and matchups",
+    "league": "run and inspect a league",
+    "replay": "inspect and draw MCAP replays",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="hcsp", description=__doc__.splitlines()[0])
+    top = parser.add_subparsers(dest="command", metavar="COMMAND")
+    groups: dict[str, argparse._SubParsersAction] = {}
+
+    def add(group: str | None, name: str, help: str) -> argparse.ArgumentParser:
+        if group is None:
+            return top.add_parser(name, help=help, description=help)
+        if group not in groups:
+            gp = top.add_parser(group, help=GROUP_HELP.get(group, group))
+            groups[group] = gp.add_subparsers(dest="subcommand", metavar="SUBCOMMAND")
+            gp.set_defaults(func=lambda args, gp=gp: gp.print_help() or 2)
+        return groups[group].add_parser(name, help=help, description=help)
+
+    for module_name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name != module_name:
+                raise
+            continue
+        register: Callable = module.register
+        register(add)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    func = getattr(args, "func", None)
+    if func is None:
+        parser.print_help()
+        return 2
+    try:
+        status = func(args)
+    except UserError as exc:
+        print(f"hcsp: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("hcsp: interrupted", file=sys.stderr)
+        return 130
+    return int(status or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

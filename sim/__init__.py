@@ -1,0 +1,1 @@
+"""hcsp: sim room."""

@@ -1,0 +1,1 @@
+"""hcsp: workers room."""
