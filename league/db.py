@@ -1,0 +1,169 @@
+"""Opening the league database: the URL, the engine, the schema upgrade, and transactions.
+
+SQLite (a file in the run directory, the default) runs in WAL mode with a busy timeout, and its
+write transactions start with ``BEGIN IMMEDIATE`` so that two writers queue on the lock instead
+of failing when a read snapshot goes stale. PostgreSQL is for clusters. The schema is created or
+upgraded through Alembic every time the database is opened.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import TypeVar
+
+import sqlalchemy as sa
+from alembic import command
+from alembic.config import Config
+from alembic.runtime.migration import MigrationContext
+from alembic.script import ScriptDirectory
+from sqlalchemy import event
+from sqlalchemy.engine import Engine
+from sqlalchemy.exc import ArgumentError, DBAPIError, OperationalError
+from sqlalchemy.orm import Session
+
+from sim.errors import UserError
+
+ENV_URL = "HCSP_DATABASE_URL"
+DEFAULT_FILE = "league.db"
+SUPPORTED_BACKENDS = ("sqlite", "postgresql")
+SQLITE_BUSY_TIMEOUT_MS = 30_000
+MIGRATIONS = Path(__file__).with_name("migrations")
+# PostgreSQL SQLSTATEs worth retrying: serialization failure, deadlock, and lost connections.
+TRANSIENT_PG_CODES = ("40001", "40P01", "57P01", "08000", "08003", "08006")
+
+T = TypeVar("T")
+
+
+def database_url(url: str | None = None, run_dir: str | Path = "runs") -> str:
+    """The URL to open: ``url`` (``--db``), else ``$HCSP_DATABASE_URL``, else a SQLite file in
+    ``run_dir``. A malformed URL or an unsupported backend is a ``UserError`` naming it."""
+    chosen = url or os.environ.get(ENV_URL)
+    if not chosen:
+        path = Path(run_dir) / DEFAULT_FILE
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return f"sqlite:///{path}"
+    try:
+        parsed = sa.engine.make_url(chosen)
+    except ArgumentError as exc:
+        raise UserError(
+            f"malformed database URL {chosen!r}: expected e.g. sqlite:///runs/league.db "
+            "or postgresql+psycopg://user@host:5432/db"
+        ) from exc
+    if parsed.get_backend_name() not in SUPPORTED_BACKENDS:
+        raise UserError(
+            f"unsupported database backend {parsed.get_backend_name()!r} in "
+            f"{parsed.render_as_string(hide_password=True)!r}; use one of {', '.join(SUPPORTED_BACKENDS)}"
+        )
+    return chosen
+
+
+def make_engine(url: str) -> Engine:
+    """An engine for ``url`` with the SQLite pragmas and transaction handling set (no schema work)."""
+    parsed = sa.engine.make_url(url)
+    if parsed.get_backend_name() == "sqlite":
+        engine = sa.create_engine(url, connect_args={"timeout": SQLITE_BUSY_TIMEOUT_MS / 1000})
+        _configure_sqlite(engine)
+        return engine
+    return sa.create_engine(url, pool_pre_ping=True)
+
+
+def _configure_sqlite(engine: Engine) -> None:
+    @event.listens_for(engine, "connect")
+    def on_connect(dbapi_connection, _record) -> None:
+        # Let SQLAlchemy emit BEGIN itself (pysqlite's implicit BEGIN would defeat IMMEDIATE).
+        dbapi_connection.isolation_level = None
+        cursor = dbapi_connection.cursor()
+        if engine.url.database not in (None, "", ":memory:"):
+            cursor.execute("PRAGMA journal_mode=WAL")
+        cursor.execute(f"PRAGMA busy_timeout={SQLITE_BUSY_TIMEOUT_MS}")
+        cursor.execute("PRAGMA foreign_keys=ON")
+        cursor.execute("PRAGMA synchronous=NORMAL")
+        cursor.close()
+
+    @event.listens_for(engine, "begin")
+    def on_begin(connection) -> None:
+        immediate = connection.get_execution_options().get("hcsp_write", False)
+        connection.exec_driver_sql("BEGIN IMMEDIATE" if immediate else "BEGIN")
+
+
+def alembic_config(engine: Engine) -> Config:
+    """Alembic configured in code (no alembic.ini in the working directory is needed)."""
+    config = Config()
+    config.set_main_option("script_location", str(MIGRATIONS))
+    config.set_main_option("sqlalchemy.url", engine.url.render_as_string(hide_password=False))
+    config.attributes["engine"] = engine
+    return config
+
+
+def upgrade(engine: Engine, revision: str = "head") -> None:
+    """Create or upgrade the schema to ``revision``."""
+    command.upgrade(alembic_config(engine), revision)
+
+
+def schema_version(engine: Engine) -> str | None:
+    """The Alembic revision the database is at (``None`` for an empty database)."""
+    with engine.connect() as conn:
+        return MigrationContext.configure(conn).get_current_revision()
+
+
+def head_version() -> str:
+    script = ScriptDirectory(str(MIGRATIONS))
+    return script.get_current_head()
+
+
+def open_database(url: str | None = None, run_dir: str | Path = "runs") -> Engine:
+    """Resolve the URL, connect, and bring the schema to the newest migration."""
+    resolved = database_url(url, run_dir)
+    engine = make_engine(resolved)
+    try:
+        with_retry(lambda: upgrade(engine))
+    except OperationalError as exc:
+        shown = engine.url.render_as_string(hide_password=True)
+        raise UserError(f"cannot open database {shown!r}: {exc.orig}") from exc
+    return engine
+
+
+@contextmanager
+def write_session(engine: Engine) -> Iterator[Session]:
+    """One write transaction: commits on success, rolls back on error. On SQLite it takes the
+    write lock up front (``BEGIN IMMEDIATE``); on PostgreSQL it is an ordinary transaction."""
+    writer = engine.execution_options(hcsp_write=True)
+    with Session(writer, expire_on_commit=False) as session, session.begin():
+        yield session
+
+
+@contextmanager
+def read_session(engine: Engine) -> Iterator[Session]:
+    with Session(engine, expire_on_commit=False) as session, session.begin():
+        yield session
+
+
+def is_transient(exc: BaseException) -> bool:
+    """Whether retrying the same transaction may succeed (lock contention, lost connection)."""
+    if not isinstance(exc, DBAPIError):
+        return False
+    if exc.connection_invalidated:
+        return True
+    code = getattr(exc.orig, "sqlstate", None)
+    if code in TRANSIENT_PG_CODES:
+        return True
+    message = str(exc.orig).lower()
+    return "database is locked" in message or "database is busy" in message
+
+
+def with_retry(fn: Callable[[], T], attempts: int = 8, base_delay_s: float = 0.05) -> T:
+    """Call ``fn`` (a whole transaction), retrying transient database errors with jittered
+    exponential backoff; other errors, and the last transient one, propagate."""
+    for attempt in range(attempts - 1):
+        try:
+            return fn()
+        except DBAPIError as exc:
+            if not is_transient(exc):
+                raise
+            time.sleep(base_delay_s * (2**attempt) * (0.5 + random.random()))
+    return fn()
