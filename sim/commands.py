@@ -1,0 +1,86 @@
+"""The simulator's commands: `hcsp sim ...`, `hcsp bench sim`, `hcsp demo`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+
+def _export(args: argparse.Namespace) -> int:
+    from sim.world import export_mjcf
+
+    export_mjcf(args.path)
+    print(f"wrote {args.path}")
+    return 0
+
+
+def _calibrate(args: argparse.Namespace) -> int:
+    from sim.calibrate import calibration_report
+
+    report = calibration_report()
+    if args.json:
+        print(json.dumps(report))
+        return 0
+    print(f"physics step {report['dt']} s x {report['substeps']} substeps per 50 Hz control step")
+    for target in ("ball_racket", "ball_ground"):
+        print(f"{target}: speed (m/s)  e mean  [min over contact phases, max]  penetration (m)")
+        for row in report[target]:
+            print(f"  {row['speed']:5.1f}  {row['e_mean']:.3f}  [{row['e_min']:.3f}, {row['e_max']:.3f}]"
+                  f"  {row['max_penetration_m']:.4f}")
+    print(f"no tunnelling at 15 m/s: {report['no_tunnelling_at_15_m_s']}")
+    print(f"hover: largest altitude change over 2 s = {report['hover_max_altitude_error_m_2s']} m")
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from sim.bench import bench_sim
+
+    result = bench_sim(batch=args.batch, nthread=args.threads, seconds=args.seconds)
+    print(json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items()))
+    return 0
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from sim.demo import print_summary, run_demo
+
+    result = run_demo(seconds=args.seconds)
+    print(json.dumps(result)) if args.json else print_summary(result)
+    return 0
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return value
+
+
+def register(add) -> None:
+    p = add("sim", "export-mjcf", "write the world as MJCF XML that mujoco.MjModel.from_xml_path loads")
+    p.add_argument("path", help="output file, e.g. world.xml")
+    p.set_defaults(func=_export)
+
+    p = add("sim", "calibrate", "measure restitution (ball on racket and on ground), tunnelling and hover")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_calibrate)
+
+    p = add("bench", "sim", "BatchSim against bare mujoco.rollout on the same model and substeps")
+    p.add_argument("--batch", type=_positive_int, default=256, help="worlds stepped together (default 256)")
+    p.add_argument("--threads", type=_positive_int, default=os.cpu_count() or 1,
+                   help="rollout threads (default: CPU count)")
+    p.add_argument("--seconds", type=_positive_float, default=4.0, help="measuring time (default 4)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_bench)
+
+    p = add(None, "demo", "six drones hold their posts while the ball is served; prints a summary")
+    p.add_argument("--seconds", type=_positive_float, default=4.0, help="simulated seconds (default 4)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_demo)
