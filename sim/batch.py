@@ -166,10 +166,7 @@ class BatchSim:
         """Gives each world its own model: ball-racket restitution (B,), drone mass scale (B,) and
         motor time constant (B,). None leaves a quantity at the spec value."""
         base = self.model
-        pairs = [
-            p for p in range(base.npair)
-            if mujoco.mj_id2name(base, mujoco.mjtObj.mjOBJ_GEOM, base.pair_geom2[p]).startswith("racket")
-        ]
+        pairs = [p for p in range(base.npair) if _is_ball_racket(base, p)]
         models = []
         for b in range(self.batch):
             m = copy.copy(base)
@@ -250,7 +247,14 @@ class BatchSim:
 
     def _finish(self) -> StepOutput:
         last = self._states[:, -1]
-        diverged = ~np.isfinite(last).all(axis=1) | (np.abs(last).max(axis=1) > DIVERGED)
+        # MuJoCo resets a world whose state blows up (and warns); its clock then restarts, so a
+        # clock that did not advance by one control step also marks a diverged world.
+        elapsed = last[:, 0] - self._initial[:, 0]
+        diverged = (
+            ~np.isfinite(last).all(axis=1)
+            | (np.abs(last).max(axis=1) > DIVERGED)
+            | (np.abs(elapsed - self.substeps * self.spec.physics.dt) > 1e-9)
+        )
         if diverged.any():
             self._states[diverged] = self._initial[diverged, None, :]
             self._sensors[diverged] = 0.0
@@ -275,6 +279,11 @@ class BatchSim:
         if self._pool is not None:
             self._pool.close()
             self._pool = None
+
+
+def _is_ball_racket(model: mujoco.MjModel, pair: int) -> bool:
+    names = sorted(model.geom(int(g)).name for g in (model.pair_geom1[pair], model.pair_geom2[pair]))
+    return names[0] == "ball" and names[1].startswith("racket")
 
 
 def damping_for_restitution(restitution: float, model: mujoco.MjModel, pair: int) -> float:
