@@ -49,7 +49,7 @@ def test_restitution_is_0_8_at_three_speeds(target):
     for b in bounces:
         assert b.contacts == 4, b
         assert abs(b.e_mean - 0.8) <= 0.05, b
-        assert 0.75 <= b.e_min and b.e_max <= 0.85, b
+        assert b.e_min >= 0.75 and b.e_max <= 0.85, b
 
 
 def test_no_tunnelling_at_15_m_s_into_racket_and_net():
