@@ -95,7 +95,6 @@ def alembic_config(engine: Engine) -> Config:
     """Alembic configured in code (no alembic.ini in the working directory is needed)."""
     config = Config()
     config.set_main_option("script_location", str(MIGRATIONS))
-    config.set_main_option("sqlalchemy.url", engine.url.render_as_string(hide_password=False))
     config.attributes["engine"] = engine
     return config
 
@@ -135,6 +134,13 @@ def write_session(engine: Engine) -> Iterator[Session]:
     writer = engine.execution_options(hcsp_write=True)
     with Session(writer, expire_on_commit=False) as session, session.begin():
         yield session
+
+
+@contextmanager
+def write_connection(engine: Engine) -> Iterator[sa.Connection]:
+    """``write_session`` without the ORM: one Core transaction that takes the write lock first."""
+    with engine.execution_options(hcsp_write=True).begin() as conn:
+        yield conn
 
 
 @contextmanager

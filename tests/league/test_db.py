@@ -1,0 +1,67 @@
+"""Opening the database: URL resolution, pragmas, and migrations on an empty database."""
+
+from __future__ import annotations
+
+import pytest
+import sqlalchemy as sa
+
+from league.db import database_url, head_version, make_engine, open_database, schema_version, upgrade
+from league.models import Base
+from sim.errors import UserError
+
+
+def test_migration_upgrades_an_empty_database_to_every_model_table(db_url):
+    engine = make_engine(db_url)
+    assert schema_version(engine) is None
+    assert sa.inspect(engine).get_table_names() == []
+    upgrade(engine)
+    assert schema_version(engine) == head_version()
+    tables = set(sa.inspect(engine).get_table_names())
+    assert tables == set(Base.metadata.tables) | {"alembic_version"}
+    for name, table in Base.metadata.tables.items():
+        columns = {c["name"] for c in sa.inspect(engine).get_columns(name)}
+        assert columns == {c.name for c in table.columns}, name
+    engine.dispose()
+
+
+def test_opening_twice_is_a_no_op_at_head(db_url):
+    open_database(db_url).dispose()
+    engine = open_database(db_url)
+    assert schema_version(engine) == head_version()
+    engine.dispose()
+
+
+def test_sqlite_runs_in_wal_mode_with_a_busy_timeout_and_foreign_keys(sqlite_url):
+    engine = open_database(sqlite_url)
+    with engine.connect() as conn:
+        assert conn.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
+        assert conn.exec_driver_sql("PRAGMA busy_timeout").scalar() >= 1000
+        assert conn.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
+    engine.dispose()
+
+
+def test_url_precedence_flag_then_environment_then_run_directory(tmp_path, monkeypatch):
+    monkeypatch.setenv("HCSP_DATABASE_URL", "sqlite:///from-env.db")
+    assert database_url("sqlite:///from-flag.db") == "sqlite:///from-flag.db"
+    assert database_url(None) == "sqlite:///from-env.db"
+    monkeypatch.delenv("HCSP_DATABASE_URL")
+    assert database_url(None, run_dir=tmp_path / "run") == f"sqlite:///{tmp_path / 'run' / 'league.db'}"
+    assert (tmp_path / "run").is_dir()
+
+
+@pytest.mark.parametrize(
+    ("url", "named"),
+    [
+        ("not a url", "'not a url'"),
+        ("mysql://u@h/db", "'mysql'"),
+        ("sqlite//missing-colon", "sqlite//missing"),
+    ],
+)
+def test_malformed_or_unsupported_url_is_a_clear_error_naming_it(url, named):
+    with pytest.raises(UserError, match=named):
+        database_url(url)
+
+
+def test_unreachable_postgres_is_a_user_error_naming_the_url():
+    with pytest.raises(UserError, match="127.0.0.1:1"):
+        open_database("postgresql+psycopg://nobody@127.0.0.1:1/none?connect_timeout=2")
