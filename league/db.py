@@ -23,7 +23,7 @@ from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
 from sqlalchemy import event
 from sqlalchemy.engine import Engine
-from sqlalchemy.exc import ArgumentError, DBAPIError, OperationalError
+from sqlalchemy.exc import ArgumentError, DBAPIError, NoSuchModuleError, OperationalError
 from sqlalchemy.orm import Session
 
 from sim.errors import UserError
@@ -49,16 +49,21 @@ def database_url(url: str | None = None, run_dir: str | Path = "runs") -> str:
         return f"sqlite:///{path}"
     try:
         parsed = sa.engine.make_url(chosen)
-    except ArgumentError as exc:
+    except (ArgumentError, ValueError) as exc:
         raise UserError(
-            f"malformed database URL {chosen!r}: expected e.g. sqlite:///runs/league.db "
+            f"malformed database URL {chosen!r} ({exc}): expected e.g. sqlite:///runs/league.db "
             "or postgresql+psycopg://user@host:5432/db"
         ) from exc
+    shown = parsed.render_as_string(hide_password=True)
     if parsed.get_backend_name() not in SUPPORTED_BACKENDS:
         raise UserError(
-            f"unsupported database backend {parsed.get_backend_name()!r} in "
-            f"{parsed.render_as_string(hide_password=True)!r}; use one of {', '.join(SUPPORTED_BACKENDS)}"
+            f"unsupported database backend {parsed.get_backend_name()!r} in database URL {shown!r}; "
+            f"use one of {', '.join(SUPPORTED_BACKENDS)}"
         )
+    try:
+        parsed.get_dialect()
+    except NoSuchModuleError as exc:
+        raise UserError(f"unknown database driver {parsed.drivername!r} in database URL {shown!r}") from exc
     return chosen
 
 

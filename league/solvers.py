@@ -106,12 +106,19 @@ def check_payoff(payoff: object) -> np.ndarray:
             f"payoff matrix has a non-finite cell [{i}][{j}] = {matrix[i, j]} "
             f"({len(bad)} in all; an unplayed matchup has no win rate)"
         )
+    diagonal = np.flatnonzero(np.abs(np.diag(matrix)) > ANTISYMMETRY_ATOL)
+    if len(diagonal):
+        k = diagonal[0]
+        raise UserError(
+            f"payoff matrix diagonal [{k}][{k}] = {matrix[k, k]} must be 0 (a policy against itself); "
+            "win rates need --win-rates"
+        )
     asym = np.abs(matrix + matrix.T)
     if asym.max() > ANTISYMMETRY_ATOL:
         i, j = np.unravel_index(np.argmax(asym), asym.shape)
         raise UserError(
             f"payoff matrix is not antisymmetric: [{i}][{j}] = {matrix[i, j]} but [{j}][{i}] = "
-            f"{matrix[j, i]} (need payoff[i][j] == -payoff[j][i], zero diagonal)"
+            f"{matrix[j, i]} (need payoff[i][j] == -payoff[j][i])"
         )
     return matrix
 
@@ -258,9 +265,7 @@ def _max_support_point(payoff: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return dist / dist.sum(), support
 
 
-def _affine_equilibria(
-    payoff: np.ndarray, dist: np.ndarray, inside: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+def _affine_equilibria(payoff: np.ndarray, dist: np.ndarray, inside: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The nearest point to ``dist[inside]`` on {p : payoff[S, S] p = 0, sum p = 1} and an
     orthonormal basis ``(k, d)`` of that affine set's directions."""
     system = np.vstack([payoff[np.ix_(inside, inside)], np.ones(len(inside))])  # (k + 1, k)

@@ -55,6 +55,8 @@ def test_url_precedence_flag_then_environment_then_run_directory(tmp_path, monke
         ("not a url", "'not a url'"),
         ("mysql://u@h/db", "'mysql'"),
         ("sqlite//missing-colon", "sqlite//missing"),
+        ("postgresql://u@h:port/db", "'postgresql://u@h:port/db'"),
+        ("postgresql+nodriver://u@h/db", "'postgresql\\+nodriver'"),
     ],
 )
 def test_malformed_or_unsupported_url_is_a_clear_error_naming_it(url, named):

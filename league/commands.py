@@ -1,0 +1,174 @@
+"""The league's commands: `hcsp league show`, `hcsp league solve`, `hcsp bench solvers`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sim.errors import UserError
+
+AddCommand = Callable[[str | None, str, str], argparse.ArgumentParser]
+
+
+def register(add: AddCommand) -> None:
+    show = add("league", "show", "populations, members, win-rate matrix and meta-strategy of a run")
+    show.add_argument("--run", type=int, help="run id (default: the newest run)")
+    show.add_argument("--db", help="database URL (default: $HCSP_DATABASE_URL, else runs/league.db)")
+    show.add_argument("--json", action="store_true", help="print one JSON object")
+    show.set_defaults(func=show_command)
+
+    solve = add("league", "solve", "solve a meta-game: distribution, game value and exploitability")
+    solve.add_argument("matrix", type=Path, help="JSON file: a list of rows (payoffs, or win rates)")
+    solve.add_argument("--solver", default="maxent_nash", help="meta-solver name (default: maxent_nash)")
+    solve.add_argument("--win-rates", action="store_true", help="the rows are win rates in [0, 1]")
+    solve.add_argument("--json", action="store_true", help="print one JSON object")
+    solve.set_defaults(func=solve_command)
+
+    bench = add("bench", "solvers", "seconds per solve and exploitability of psro_nash and maxent_nash")
+    bench.add_argument("--json", action="store_true", help="print one JSON object")
+    bench.add_argument("--sizes", default="10,50,100,200,500", help="comma-separated matrix sizes")
+    bench.add_argument("--repeats", type=int, default=5, help="random matrices per size")
+    bench.add_argument("--seed", type=int, default=0)
+    bench.set_defaults(func=bench_command)
+
+
+def solve_command(args: argparse.Namespace) -> int:
+    from league.matrix import check_win_rates, payoff_from_win_rates
+    from league.solvers import check_payoff, exploitability, game_value, get_solver
+
+    solver = get_solver(args.solver)
+    rows = _read_json(args.matrix)
+    payoff = check_payoff(payoff_from_win_rates(check_win_rates(rows)) if args.win_rates else rows)
+    dist = solver(payoff)
+    report = {
+        "solver": args.solver,
+        "n": len(payoff),
+        "distribution": dist.tolist(),
+        "game_value": game_value(payoff),
+        "exploitability": exploitability(payoff, dist),
+    }
+    if args.json:
+        print(json.dumps(report))
+        return 0
+    print(f"solver {args.solver}, {len(payoff)} policies")
+    for k, weight in enumerate(dist):
+        print(f"  {k:>4}  {weight:.6f}")
+    print(f"game value {report['game_value']:.3g}, exploitability {report['exploitability']:.3g}")
+    return 0
+
+
+def show_command(args: argparse.Namespace) -> int:
+    from league.db import open_database, read_session
+
+    engine = open_database(args.db)
+    with read_session(engine) as session:
+        report = _league_state(session, args.run)
+    engine.dispose()
+    if args.json:
+        print(json.dumps(report))
+    else:
+        _print_state(report)
+    return 0
+
+
+def bench_command(args: argparse.Namespace) -> int:
+    from league.bench_solvers import bench_solvers
+
+    try:
+        sizes = [int(s) for s in args.sizes.split(",")]
+    except ValueError:
+        raise UserError(f"--sizes must be comma-separated integers, got {args.sizes!r}") from None
+    if min(sizes) < 1 or args.repeats < 1:
+        raise UserError(f"sizes and repeats must be positive, got {sizes} and {args.repeats}")
+    report = bench_solvers(sizes, args.repeats, args.seed)
+    if args.json:
+        print(json.dumps(report))
+        return 0
+    print(f"{'n':>5} {'psro_nash s':>12} {'maxent_nash s':>14} {'highs_lp s':>11} {'max exploitability':>19}")
+    for row in report["results"]:
+        worst = max(row["psro_nash"]["max_exploitability"], row["maxent_nash"]["max_exploitability"])
+        print(
+            f"{row['n']:>5} {row['psro_nash']['seconds']:>12.4f} {row['maxent_nash']['seconds']:>14.4f} "
+            f"{row['highs_lp_seconds']:>11.4f} {worst:>19.2e}"
+        )
+    print("targets met" if report["targets_met"] else f"targets missed: {report['targets']}")
+    return 0
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise UserError(f"matrix file {str(path)!r} does not exist") from None
+    except json.JSONDecodeError as exc:
+        raise UserError(f"matrix file {str(path)!r} is not JSON: {exc}") from None
+
+
+def _league_state(session, run_id: int | None) -> dict[str, Any]:
+    from league.matrix import load_counts
+    from league.registry import get_run, latest_meta_strategy, latest_run
+
+    run = get_run(session, run_id) if run_id is not None else latest_run(session)
+    if run is None:
+        return {"run": None, "populations": []}
+    populations = []
+    for population in run.populations:
+        members = [m.policy for m in population.members]
+        counts = load_counts(session, [p.id for p in members])
+        strategy = latest_meta_strategy(session, population.id)
+        populations.append(
+            {
+                "id": population.id,
+                "name": population.name,
+                "solver": population.solver,
+                "members": [
+                    {"id": p.id, "name": p.name, "kind": p.kind, "stage": p.stage, "role": p.role, "skill": p.skill}
+                    for p in members
+                ],
+                "win_rates": _nan_to_none(counts.win_rates()),
+                "episodes": counts.episodes.tolist(),
+                "meta_strategy": None
+                if strategy is None
+                else {
+                    "iteration": strategy.iteration,
+                    "solver": strategy.solver,
+                    "policy_ids": strategy.policy_ids,
+                    "weights": strategy.weights,
+                },
+            }
+        )
+    return {
+        "run": {"id": run.id, "name": run.name, "status": run.status, "created_at": run.created_at.isoformat()},
+        "populations": populations,
+    }
+
+
+def _nan_to_none(matrix: np.ndarray) -> list[list[float | None]]:
+    return [[None if math.isnan(v) else float(v) for v in row] for row in matrix]
+
+
+def _print_state(report: dict[str, Any]) -> None:
+    run = report["run"]
+    if run is None:
+        print("no runs in this database")
+        return
+    print(f"run {run['id']} {run['name']!r} ({run['status']}, created {run['created_at']})")
+    for population in report["populations"]:
+        members = population["members"]
+        print(f"\npopulation {population['id']} {population['name']!r}: {len(members)} members, {population['solver']}")
+        strategy = population["meta_strategy"]
+        weights = dict(zip(strategy["policy_ids"], strategy["weights"], strict=True)) if strategy else {}
+        if strategy:
+            print(f"meta-strategy at iteration {strategy['iteration']} ({strategy['solver']})")
+        header = "".join(f"{m['id']:>8}" for m in members)
+        print(f"  {'id':>6} {'name':<20} {'kind':<10} {'weight':>7} | win rate against {header}")
+        for member, rates in zip(members, population["win_rates"], strict=True):
+            weight = f"{weights[member['id']]:.3f}" if member["id"] in weights else "-"
+            cells = "".join(f"{'-' if r is None else f'{r:.3f}':>8}" for r in rates)
+            print(f"  {member['id']:>6} {member['name'][:20]:<20} {member['kind']:<10} {weight:>7} | {' ' * 17}{cells}")

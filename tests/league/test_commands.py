@@ -1,0 +1,89 @@
+"""The league's CLI commands, run through `hcsp`'s own parser."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from league.cli import main
+from league.db import open_database, write_session
+from league.registry import add_member, create_population, record_meta_strategy
+from league.results import Side, record_result
+from tests.league.seed import seed_policies
+
+
+def run_json(capsys, argv: list[str]) -> dict:
+    assert main(argv) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_solve_prints_distribution_value_and_exploitability(tmp_path, capsys):
+    path = tmp_path / "rps.json"
+    path.write_text(json.dumps([[0, -1, 1], [1, 0, -1], [-1, 1, 0]]))
+    report = run_json(capsys, ["league", "solve", str(path), "--solver", "psro_nash", "--json"])
+    assert report["distribution"] == pytest.approx([1 / 3] * 3)
+    assert report["game_value"] == pytest.approx(0, abs=1e-12)
+    assert report["exploitability"] == pytest.approx(0, abs=1e-12)
+
+
+def test_solve_accepts_win_rates(tmp_path, capsys):
+    path = tmp_path / "w.json"
+    path.write_text(json.dumps([[0.5, 0.7], [0.3, 0.5]]))
+    report = run_json(capsys, ["league", "solve", str(path), "--win-rates", "--json"])
+    assert report["distribution"] == pytest.approx([1, 0])
+
+
+@pytest.mark.parametrize(
+    ("matrix", "extra", "message"),
+    [
+        ([[0, 1], [1, 0]], [], "not antisymmetric: [0][1] = 1.0 but [1][0] = 1.0"),
+        ([[0, 1]], [], "square and non-empty"),
+        ([[0, 1], [-1, 0]], ["--solver", "alpha"], "unknown solver 'alpha'"),
+        ([[0.5, 1.5], [-0.5, 0.5]], ["--win-rates"], "win rate [0][1] = 1.5"),
+    ],
+)
+def test_solve_bad_input_is_one_clear_line(tmp_path, capsys, matrix, extra, message):
+    path = tmp_path / "m.json"
+    path.write_text(json.dumps(matrix))
+    assert main(["league", "solve", str(path), *extra]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+
+
+def test_show_lists_populations_members_matrix_and_meta_strategy(tmp_path, capsys):
+    url = f"sqlite:///{tmp_path / 'league.db'}"
+    engine = open_database(url)
+    run_id, (a, b) = seed_policies(engine, 2)
+    with write_session(engine) as session:
+        population = create_population(session, run_id, "stage2", "psro_nash")
+        add_member(session, population.id, a)
+        add_member(session, population.id, b)
+        record_meta_strategy(session, population.id, 0, "psro_nash", [0.0, 1.0])
+    record_result(engine, Side(a), Side(b), seed=0, wins=1, draws=2, losses=7, key="k")
+    engine.dispose()
+    report = run_json(capsys, ["league", "show", "--db", url, "--json"])
+    assert report["run"]["id"] == run_id
+    (shown,) = report["populations"]
+    assert [m["id"] for m in shown["members"]] == [a, b]
+    assert shown["win_rates"] == [[0.5, 0.2], [0.8, 0.5]]
+    assert shown["meta_strategy"]["weights"] == [0.0, 1.0]
+    assert main(["league", "show", "--db", url]) == 0
+    table = capsys.readouterr().out
+    assert "stage2" in table and "0.200" in table and "1.000" in table
+
+
+def test_show_unknown_run_and_bad_url_are_clear_errors(tmp_path, capsys):
+    url = f"sqlite:///{tmp_path / 'league.db'}"
+    assert main(["league", "show", "--db", url, "--run", "42"]) == 2
+    assert "unknown run id 42" in capsys.readouterr().err
+    assert main(["league", "show", "--db", "postgres://:::"]) == 2
+    assert "database URL" in capsys.readouterr().err
+
+
+def test_bench_solvers_reports_times_and_exploitability_per_size(capsys):
+    report = run_json(capsys, ["bench", "solvers", "--json", "--sizes", "5,20", "--repeats", "2"])
+    assert [row["n"] for row in report["results"]] == [5, 20]
+    for row in report["results"]:
+        for name in ("psro_nash", "maxent_nash"):
+            assert row[name]["seconds"] > 0 and row[name]["max_exploitability"] < 1e-9
