@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import multiprocessing
+
 import pytest
 import sqlalchemy as sa
 
@@ -67,3 +69,17 @@ def test_malformed_or_unsupported_url_is_a_clear_error_naming_it(url, named):
 def test_unreachable_postgres_is_a_user_error_naming_the_url():
     with pytest.raises(UserError, match="127.0.0.1:1"):
         open_database("postgresql+psycopg://nobody@127.0.0.1:1/none?connect_timeout=2")
+
+
+def _open(url: str) -> str | None:
+    engine = open_database(url)
+    version = schema_version(engine)
+    engine.dispose()
+    return version
+
+
+@pytest.mark.slow
+def test_processes_opening_a_fresh_database_at_once_migrate_it_once(db_url):
+    with multiprocessing.get_context("spawn").Pool(6) as pool:
+        versions = pool.map(_open, [db_url] * 6)
+    assert versions == [head_version()] * 6

@@ -67,9 +67,7 @@ def upgrade() -> None:
         sa.Column("created_at", sa.DateTime(timezone=True), nullable=False),
         sa.Column("meta", sa.JSON(), nullable=False),
         sa.CheckConstraint("kind IN ('skill', 'high_level', 'flat')", name="ck_policies_kind"),
-        sa.CheckConstraint(
-            "checkpoint_sha256 IS NULL OR length(checkpoint_sha256) = 64", name="ck_policies_sha"
-        ),
+        sa.CheckConstraint("checkpoint_sha256 IS NULL OR length(checkpoint_sha256) = 64", name="ck_policies_sha"),
         sa.ForeignKeyConstraint(
             ["parent_id"],
             ["policies.id"],
@@ -154,9 +152,7 @@ def upgrade() -> None:
         sa.UniqueConstraint("idempotency_key"),
     )
     with op.batch_alter_table("match_results", schema=None) as batch_op:
-        batch_op.create_index(
-            "ix_match_results_policies", ["side_a_policy_id", "side_b_policy_id"], unique=False
-        )
+        batch_op.create_index("ix_match_results_policies", ["side_a_policy_id", "side_b_policy_id"], unique=False)
 
     op.create_table(
         "meta_strategies",
