@@ -41,6 +41,34 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _scenario(args: argparse.Namespace) -> int:
+    from sim.scenario import load_scenario, run_scenario
+
+    scenario = load_scenario(args.file)
+    result = run_scenario(scenario).as_dict()
+    if scenario.expect is not None:
+        result["expected"] = scenario.expect.model_dump(exclude_none=True, mode="json")
+        result["mismatches"] = scenario.expect.mismatches(result)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        winner = "draw" if result["draw"] else f"team {result['winner']} wins"
+        fault = "" if result["team"] is None else f", fault of team {result['team']}"
+        fault += "" if result["drone"] is None else f" (drone {result['drone']})"
+        print(f"{winner}: {result['reason']}{fault} at {result['time_s']:.3f} s; touches {result['touches']}")
+        for line in result.get("mismatches", []):
+            print(f"  not as expected: {line}")
+    return 1 if result.get("mismatches") else 0
+
+
+def _bench_game(args: argparse.Namespace) -> int:
+    from sim.bench import bench_game
+
+    result = bench_game(batch=args.batch, nthread=args.threads, seconds=args.seconds)
+    print(json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items()))
+    return 0
+
+
 def _demo(args: argparse.Namespace) -> int:
     from sim.demo import print_summary, run_demo
 
@@ -79,6 +107,19 @@ def register(add) -> None:
     p.add_argument("--seconds", type=_positive_float, default=4.0, help="measuring time (default 4)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_bench)
+
+    p = add("sim", "scenario", "run one game set up from a TOML file until its point ends (a rules debugger)")
+    p.add_argument("file", help="scenario TOML (see sim/scenarios/ for one per rule)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_scenario)
+
+    p = add("bench", "game", "the game step (physics, referee, observations) against bare mujoco.rollout")
+    p.add_argument("--batch", type=_positive_int, default=256, help="games stepped together (default 256)")
+    p.add_argument("--threads", type=_positive_int, default=os.cpu_count() or 1,
+                   help="rollout threads (default: CPU count)")
+    p.add_argument("--seconds", type=_positive_float, default=6.0, help="measuring time (default 6)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_bench_game)
 
     p = add(None, "demo", "six drones hold their posts while the ball is served; prints a summary")
     p.add_argument("--seconds", type=_positive_float, default=4.0, help="simulated seconds (default 4)")

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from sim import spec as S
+from sim.frames import quat_to_mat
 from sim.spec import Drone
 
 
@@ -31,19 +32,6 @@ def mixer(wrench: np.ndarray, drone: Drone) -> np.ndarray:
 
 def fraction_to_prt(fraction: np.ndarray) -> np.ndarray:
     return 2.0 * fraction - 1.0
-
-
-def quat_to_mat(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) from unit quaternions (..., 4) in wxyz order."""
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        -2,
-    )
 
 
 class PositionController:
