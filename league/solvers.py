@@ -159,9 +159,10 @@ def _equilibrium_support(payoff: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
     with threadpool_limits(1, user_api="blas"):  # BLAS threads only slow matrices this small
         dist, support = _central_point(payoff)
-    dist = _project(payoff, dist, support)
-    if _strictly_inside(payoff, dist, support):
-        return dist, support
+    if support.any():
+        dist = _project(payoff, dist, support)
+        if _strictly_inside(payoff, dist, support):
+            return dist, support
     dist, support = _max_support_point(payoff)
     projected = _project(payoff, dist, support)
     return (projected if _strictly_inside(payoff, projected, support) else dist), support

@@ -8,11 +8,17 @@ import nashpy
 import numpy as np
 import pytest
 
+from league import solvers
 from league.solvers import SOLVERS, check_payoff, exploitability, game_value, maxent_nash, psro_nash, solve
 from sim.errors import UserError
 
 RPS = np.array([[0.0, -1.0, 1.0], [1.0, 0.0, -1.0], [-1.0, 1.0, 0.0]])
 NASH_SOLVERS = ["psro_nash", "maxent_nash"]
+# Two clones of a policy that ties with a third, which a fourth beats only at the margin: the
+# equilibria form a triangle whose entropy maximum sits on an inequality's boundary.
+ACTIVE_INEQUALITY = np.array(
+    [[0.0, 0.0, 0.0, 0.2], [0.0, 0.0, 0.0, 0.2], [0.0, 0.0, 0.0, -0.6], [-0.2, -0.2, 0.6, 0.0]]
+)
 
 
 def random_antisymmetric(n: int, rng: np.random.Generator) -> np.ndarray:
@@ -67,17 +73,8 @@ def test_maxent_keeps_a_strategy_that_is_in_no_support_at_zero():
     np.testing.assert_allclose(maxent_nash(game), [1 / 3, 1 / 3, 1 / 3, 0], atol=1e-12)
 
 
-def test_maxent_with_an_active_inequality_matches_a_direct_optimisation():
-    # Two clones of a policy that ties with a third, which a fourth beats only at the margin:
-    # the equilibria form a segment whose entropy maximum sits on an inequality's boundary.
-    game = np.array(
-        [
-            [0.0, 0.0, 0.0, 0.2],
-            [0.0, 0.0, 0.0, 0.2],
-            [0.0, 0.0, 0.0, -0.6],
-            [-0.2, -0.2, 0.6, 0.0],
-        ]
-    )
+def test_maxent_with_an_active_inequality_matches_the_closed_form():
+    game = ACTIVE_INEQUALITY
     dist = maxent_nash(game)
     assert exploitability(game, dist) < 1e-9
     # On {p4 = 0, 0.2 (p1 + p2) - 0.6 p3 >= 0} the maximum is p3 = 1/4 (boundary), p1 = p2 = 3/8.
@@ -145,3 +142,32 @@ def test_bad_matrices_are_refused_naming_the_cell(payoff, message):
 def test_unknown_solver_is_named_with_the_choices():
     with pytest.raises(UserError, match="unknown solver 'nash'; choose one of sp, fsp"):
         solve("nash", RPS)
+
+
+SUPPORT_GAMES = {
+    "rps_cloned": RPS[np.ix_([0, 0, 0, 1, 2], [0, 0, 0, 1, 2])],
+    "active_inequality": ACTIVE_INEQUALITY,
+    "transitive": transitive(5),
+    "all_draws": np.zeros((3, 3)),
+    "random": random_antisymmetric(30, np.random.default_rng(5)),
+}
+
+
+@pytest.mark.parametrize("name", SUPPORT_GAMES)
+def test_interior_point_and_highs_maximal_support_lps_agree_on_the_support(name):
+    game = SUPPORT_GAMES[name]
+    _, central_support = solvers._central_point(game)
+    point, highs_support = solvers._max_support_point(game)
+    assert central_support.tolist() == highs_support.tolist()
+    assert exploitability(game, point) < 1e-7
+
+
+def test_when_the_interior_point_solve_fails_the_highs_path_gives_the_same_equilibria(monkeypatch):
+    def failed(payoff):
+        return np.full(len(payoff), 1.0 / len(payoff)), np.zeros(len(payoff), dtype=bool)
+
+    expected = {name: maxent_nash(game) for name, game in SUPPORT_GAMES.items()}
+    monkeypatch.setattr(solvers, "_central_point", failed)
+    for name, game in SUPPORT_GAMES.items():
+        np.testing.assert_allclose(maxent_nash(game), expected[name], atol=1e-8, err_msg=name)
+        assert exploitability(game, psro_nash(game)) < 1e-9
