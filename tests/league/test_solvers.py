@@ -14,8 +14,8 @@ from sim.errors import UserError
 
 RPS = np.array([[0.0, -1.0, 1.0], [1.0, 0.0, -1.0], [-1.0, 1.0, 0.0]])
 NASH_SOLVERS = ["psro_nash", "maxent_nash"]
-# Two clones of a policy that ties with a third, which a fourth beats only at the margin: the
-# equilibria form a triangle whose entropy maximum sits on an inequality's boundary.
+# Two clones of a policy tie with a third; a fourth loses to the clones but beats the third. The
+# equilibria form a triangle whose entropy maximum sits on the fourth's inequality.
 ACTIVE_INEQUALITY = np.array(
     [[0.0, 0.0, 0.0, 0.2], [0.0, 0.0, 0.0, 0.2], [0.0, 0.0, 0.0, -0.6], [-0.2, -0.2, 0.6, 0.0]]
 )
