@@ -17,8 +17,8 @@ from league.registry import get_policies, get_population, get_run
 from league.solvers import get_solver
 from sim.errors import UserError
 
-MATCHUP_JOB = "matchup"
-NASH_EVALUATION_JOB = "nash_evaluation"
+MATCHUP_JOB = "play_matchup"
+NASH_EVALUATION_JOB = "nash_average"
 REQUEST_PRIORITY = 10  # a person is waiting for it: ahead of the run's own routine work
 
 

@@ -1,0 +1,147 @@
+"""`hcsp bench api`: a seeded database, one uvicorn worker in a subprocess, and load from a
+second process against the win-rate matrix route and a list route."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.request
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import sqlalchemy as sa
+
+from api.auth import TOKEN_ENV
+from league.db import open_database, write_session
+from league.models import MatchResult
+from league.registry import add_member, create_population, create_run, record_meta_strategy, register_policy
+
+TARGET_RPS = 300
+TARGET_P99_MS = 50
+STARTUP_TIMEOUT_S = 60
+EPISODES_PER_RESULT = 20
+INSERT_CHUNK = 10_000
+
+
+def seed(url: str, policies: int, results: int, rng_seed: int = 0) -> int:
+    """A run with ``policies`` high-level policies in one population and ``results`` random
+    policy-vs-policy results; returns the population id. The results are bulk-inserted (one
+    executemany per chunk) rather than recorded one transaction each: this is a load fixture."""
+    engine = open_database(url)
+    with write_session(engine) as session:
+        run = create_run(session, "bench-api")
+        population = create_population(session, run.id, "bench population", "psro_nash")
+        ids = []
+        for k in range(policies):
+            ids.append(register_policy(session, run.id, f"hl-{k}", "high_level", stage=2).id)
+            add_member(session, population.id, ids[-1])
+        record_meta_strategy(session, population.id, 0, "psro_nash", np.full(policies, 1.0 / policies))
+        run_id, population_id = run.id, population.id
+    rng = np.random.default_rng(rng_seed)
+    side_a = rng.integers(0, policies, results)
+    side_b = (side_a + rng.integers(1, policies, results)) % policies  # never a policy against itself
+    wins = rng.integers(0, EPISODES_PER_RESULT + 1, results)
+    draws = rng.integers(0, EPISODES_PER_RESULT - wins + 1)
+    for start in range(0, results, INSERT_CHUNK):
+        rows = [
+            {
+                "run_id": run_id,
+                "idempotency_key": f"bench:{k}",
+                "side_a_policy_id": ids[side_a[k]],
+                "side_b_policy_id": ids[side_b[k]],
+                "seed": k,
+                "episodes": EPISODES_PER_RESULT,
+                "wins": int(wins[k]),
+                "draws": int(draws[k]),
+                "losses": int(EPISODES_PER_RESULT - wins[k] - draws[k]),
+                "fault_counts": {},
+            }
+            for k in range(start, min(start + INSERT_CHUNK, results))
+        ]
+        with write_session(engine) as session:
+            session.execute(sa.insert(MatchResult), rows)
+    engine.dispose()
+    return population_id
+
+
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def _wait_healthy(base_url: str, server: subprocess.Popen) -> None:
+    deadline = time.monotonic() + STARTUP_TIMEOUT_S
+    while time.monotonic() < deadline:
+        if server.poll() is not None:
+            raise RuntimeError(f"the API server exited with status {server.returncode} before it was healthy")
+        try:
+            with urllib.request.urlopen(f"{base_url}/health", timeout=1) as response:
+                if response.status == 200:
+                    return
+        except OSError:
+            time.sleep(0.1)
+    raise RuntimeError(f"the API server did not answer {base_url}/health within {STARTUP_TIMEOUT_S} s")
+
+
+def _timed_get(url: str) -> float:
+    start = time.perf_counter()
+    with urllib.request.urlopen(url, timeout=60) as response:
+        response.read()
+    return (time.perf_counter() - start) * 1000
+
+
+def _load(base_url: str, path: str, clients: int, seconds: float) -> dict[str, Any]:
+    out = subprocess.run(
+        [sys.executable, "-m", "api.loadgen", base_url, path, "--clients", str(clients), "--seconds", str(seconds)],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
+    return json.loads(out.stdout)
+
+
+def bench_api(policies: int, results: int, clients: int, seconds: float) -> dict[str, Any]:
+    with tempfile.TemporaryDirectory(prefix="hcsp-bench-api-") as tmp:
+        url = f"sqlite:///{Path(tmp) / 'league.db'}"
+        began = time.perf_counter()
+        population_id = seed(url, policies, results)
+        seed_s = time.perf_counter() - began
+        port = _free_port()
+        base_url = f"http://127.0.0.1:{port}"
+        env = {k: v for k, v in os.environ.items() if k != TOKEN_ENV}
+        server = subprocess.Popen(
+            [sys.executable, "-m", "league.cli", "api", "--db", url, "--port", str(port), "--log-level", "warning"],
+            env=env,
+            stdout=subprocess.DEVNULL,
+        )
+        try:
+            _wait_healthy(base_url, server)
+            matrix_path = f"/populations/{population_id}/matrix"
+            first_ms = _timed_get(base_url + matrix_path)
+            routes = {"matrix": matrix_path, "policies_list": "/policies?limit=50"}
+            loads = {name: _load(base_url, path, clients, seconds) for name, path in routes.items()}
+        finally:
+            server.terminate()
+            server.wait(timeout=30)
+    matrix = loads["matrix"]
+    return {
+        "policies": policies,
+        "results": results,
+        "clients": clients,
+        "seconds_per_route": seconds,
+        "workers": 1,
+        "seed_s": round(seed_s, 2),
+        "matrix_first_request_ms": round(first_ms, 1),
+        "routes": {name: {"path": routes[name], **figures} for name, figures in loads.items()},
+        "targets": {"matrix_requests_per_s": TARGET_RPS, "matrix_p99_ms": TARGET_P99_MS},
+        "meets_targets": matrix["requests_per_s"] >= TARGET_RPS
+        and matrix["p99_ms"] <= TARGET_P99_MS
+        and matrix["errors"] == 0,
+    }

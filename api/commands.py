@@ -1,0 +1,76 @@
+"""The api room's commands: `hcsp api` serves the league database; `hcsp bench api` loads it."""
+
+from __future__ import annotations
+
+import argparse
+import ipaddress
+import json
+
+from sim.errors import UserError
+
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_PORT = 8000
+LOG_LEVELS = ("critical", "error", "warning", "info", "debug")
+
+
+def register(add) -> None:
+    serve = add(None, "api", "serve the league database over HTTP: JSON API, OpenAPI docs at /docs, dashboard at /")
+    serve.add_argument("--db", metavar="URL", help="database URL (default: $HCSP_DATABASE_URL, else runs/league.db)")
+    serve.add_argument("--host", default=DEFAULT_HOST, help=f"address to bind (default {DEFAULT_HOST}, loopback only)")
+    serve.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"TCP port (default {DEFAULT_PORT}; 0 picks one)")
+    serve.add_argument(
+        "--log-level", default="info", choices=LOG_LEVELS, help="uvicorn's log level (info logs each request)"
+    )
+    serve.set_defaults(func=run_serve)
+
+    bench = add(
+        "bench", "api", "load the API (one uvicorn worker) from a second process: requests/s and p50/p99 latency"
+    )
+    bench.add_argument("--json", action="store_true", help="print one JSON object (the default output too)")
+    bench.add_argument("--policies", type=int, default=100, help="policies in the seeded population (default 100)")
+    bench.add_argument("--results", type=int, default=100_000, help="match results seeded (default 100000)")
+    bench.add_argument("--clients", type=int, default=8, help="concurrent client connections (default 8)")
+    bench.add_argument("--seconds", type=float, default=5.0, help="load duration per route (default 5)")
+    bench.set_defaults(func=run_bench)
+
+
+def check_bind(host: str, port: int) -> None:
+    try:
+        ipaddress.ip_address(host)
+    except ValueError:
+        if host != "localhost":
+            raise UserError(
+                f"--host {host!r} is not an IP address (e.g. 127.0.0.1, or 0.0.0.0 for every interface)"
+            ) from None
+    if not 0 <= port <= 65535:
+        raise UserError(f"--port {port} is outside 0..65535")
+
+
+def run_serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from api.app import create_app
+    from league.db import open_database
+
+    check_bind(args.host, args.port)
+    engine = open_database(args.db)
+    app = create_app(engine)
+    writes = "enabled" if app.state.token else "disabled (set HCSP_API_TOKEN to enable them)"
+    print(f"hcsp api: serving {engine.url.render_as_string(hide_password=True)}; write routes {writes}", flush=True)
+    uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level)
+    return 0
+
+
+def run_bench(args: argparse.Namespace) -> int:
+    from api.bench import bench_api
+
+    for name in ("results", "clients"):
+        if getattr(args, name) < 1:
+            raise UserError(f"--{name} must be at least 1, got {getattr(args, name)}")
+    if args.policies < 2:
+        raise UserError(f"--policies must be at least 2 (a matrix needs pairs), got {args.policies}")
+    if not 0 < args.seconds <= 600:
+        raise UserError(f"--seconds must be in (0, 600], got {args.seconds}")
+    report = bench_api(policies=args.policies, results=args.results, clients=args.clients, seconds=args.seconds)
+    print(json.dumps(report, indent=2))
+    return 0

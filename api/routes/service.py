@@ -1,0 +1,79 @@
+"""The service itself: health, Prometheus metrics, and the dashboard page with its two assets."""
+
+from __future__ import annotations
+
+from importlib.resources import files
+
+import sqlalchemy as sa
+from fastapi import APIRouter
+from fastapi.responses import JSONResponse, Response
+from sqlalchemy.exc import SQLAlchemyError
+
+from api.deps import EngineDep, MetricsDep
+from api.metrics import CONTENT_TYPE
+from api.schemas import Health
+from league.db import head_version, read_session, schema_version
+from league.models import JOB_STATES, Job, MatchResult, Policy, Population, Run
+
+router = APIRouter()
+
+# The dashboard's files, by fixed name: no route turns a client's path into a file path.
+STATIC = files("api") / "static"
+ASSETS = {
+    "index.html": "text/html; charset=utf-8",
+    "app.js": "text/javascript; charset=utf-8",
+    "style.css": "text/css; charset=utf-8",
+}
+
+
+@router.get(
+    "/health", response_model=Health, responses={503: {"description": "the database is unreachable"}}, tags=["service"]
+)
+def health(engine: EngineDep):
+    """Whether the database answers, and the schema version it is at."""
+    shown = engine.url.render_as_string(hide_password=True)
+    try:
+        version = schema_version(engine)
+    except SQLAlchemyError as exc:
+        return JSONResponse({"status": "unavailable", "database": shown, "detail": str(exc.orig)}, status_code=503)
+    return Health(status="ok", database=shown, schema_version=version, schema_head=head_version())
+
+
+@router.get("/metrics", response_class=Response, responses={200: {"content": {CONTENT_TYPE: {}}}}, tags=["service"])
+def metrics(engine: EngineDep, registry: MetricsDep):
+    """Prometheus text: request counts and latencies per route, and gauges of the league's state."""
+    with read_session(engine) as session:
+
+        def count(model) -> int:
+            return session.scalar(sa.select(sa.func.count()).select_from(model))
+
+        by_state = dict(session.execute(sa.select(Job.state, sa.func.count()).group_by(Job.state)).all())
+        episodes = session.scalar(sa.select(sa.func.coalesce(sa.func.sum(MatchResult.episodes), 0)))
+        gauges = {
+            "hcsp_runs": ("Runs in the database.", [({}, count(Run))]),
+            "hcsp_policies": ("Policies registered.", [({}, count(Policy))]),
+            "hcsp_populations": ("Populations.", [({}, count(Population))]),
+            "hcsp_match_results": ("Match results recorded.", [({}, count(MatchResult))]),
+            "hcsp_match_episodes": ("Episodes over all recorded match results.", [({}, episodes)]),
+            "hcsp_jobs": ("Jobs by state.", [({"state": s}, by_state.get(s, 0)) for s in JOB_STATES]),
+        }
+    return Response(registry.render(gauges), media_type=CONTENT_TYPE)
+
+
+def _asset(name: str) -> Response:
+    return Response((STATIC / name).read_bytes(), media_type=ASSETS[name], headers={"Cache-Control": "no-cache"})
+
+
+@router.get("/", include_in_schema=False)
+def dashboard():
+    return _asset("index.html")
+
+
+@router.get("/static/app.js", include_in_schema=False)
+def dashboard_script():
+    return _asset("app.js")
+
+
+@router.get("/static/style.css", include_in_schema=False)
+def dashboard_style():
+    return _asset("style.css")

@@ -1,0 +1,196 @@
+"""Jobs (matchups and other work) by state with progress, recorded match results, Nash-averaging
+evaluations, and the token-guarded requests that queue new evaluations."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Annotated
+
+import sqlalchemy as sa
+from fastapi import APIRouter, Depends, Path, Query
+
+from api.auth import require_token
+from api.deps import EngineDep
+from api.pagination import Cursor, Limit, each, fetch_page
+from api.routes.league_state import NAME_PATTERN, RunFilter
+from api.schemas import (
+    ID_MAX,
+    JobAccepted,
+    JobOut,
+    JobState,
+    MatchResultOut,
+    MatchupRequest,
+    NashEvaluationOut,
+    NashEvaluationRequest,
+    Page,
+    SideIn,
+    SideOut,
+)
+from league.db import read_session, with_retry, write_session
+from league.errors import UnknownId
+from league.models import Job, MatchResult, NashEvaluation, Policy, Population
+from league.requests import SideRequest, request_matchup, request_nash_evaluation
+
+router = APIRouter()
+
+IdPath = Annotated[int, Path(ge=1, le=ID_MAX)]
+
+
+@router.get("/jobs", response_model=Page[JobOut], tags=["jobs"])
+def list_jobs(
+    engine: EngineDep,
+    limit: Limit = 50,
+    cursor: Cursor = None,
+    state: Annotated[list[JobState] | None, Query(description="one or more states (repeat the parameter)")] = None,
+    kind: Annotated[str | None, Query(pattern=NAME_PATTERN)] = None,
+    run_id: RunFilter = None,
+):
+    """Jobs newest first, with their progress (0..1)."""
+    statement = sa.select(Job)
+    if state:
+        statement = statement.where(Job.state.in_(state))
+    if kind is not None:
+        statement = statement.where(Job.kind == kind)
+    if run_id is not None:
+        statement = statement.where(Job.run_id == run_id)
+    with read_session(engine) as session:
+        return fetch_page(session, statement, Job.id, limit, cursor, each(JobOut))
+
+
+@router.get("/jobs/{job_id}", response_model=JobOut, tags=["jobs"])
+def show_job(engine: EngineDep, job_id: IdPath):
+    with read_session(engine) as session:
+        job = session.get(Job, job_id)
+        if job is None:
+            raise UnknownId("job", [job_id])
+        return JobOut.model_validate(job)
+
+
+def _results_out(session: sa.orm.Session, rows: Sequence[MatchResult]) -> list[MatchResultOut]:
+    policy_ids = {i for r in rows for i in (r.side_a_policy_id, r.side_b_policy_id) if i is not None}
+    population_ids = {i for r in rows for i in (r.side_a_population_id, r.side_b_population_id) if i is not None}
+    policies = dict(session.execute(sa.select(Policy.id, Policy.name).where(Policy.id.in_(policy_ids))).all())
+    populations = dict(
+        session.execute(sa.select(Population.id, Population.name).where(Population.id.in_(population_ids))).all()
+    )
+
+    def side(policy_id: int | None, population_id: int | None, weights: list[float] | None) -> SideOut:
+        name = policies[policy_id] if policy_id is not None else populations[population_id]
+        return SideOut(policy_id=policy_id, population_id=population_id, name=name, weights=weights)
+
+    return [
+        MatchResultOut(
+            id=r.id,
+            run_id=r.run_id,
+            job_id=r.job_id,
+            side_a=side(r.side_a_policy_id, r.side_a_population_id, r.side_a_weights),
+            side_b=side(r.side_b_policy_id, r.side_b_population_id, r.side_b_weights),
+            seed=r.seed,
+            episodes=r.episodes,
+            wins=r.wins,
+            draws=r.draws,
+            losses=r.losses,
+            fault_counts=r.fault_counts,
+            created_at=r.created_at,
+        )
+        for r in rows
+    ]
+
+
+@router.get("/results", response_model=Page[MatchResultOut], tags=["jobs"])
+def list_results(
+    engine: EngineDep,
+    limit: Limit = 50,
+    cursor: Cursor = None,
+    run_id: RunFilter = None,
+    policy_id: Annotated[
+        int | None, Query(ge=1, le=ID_MAX, description="results with this policy on either side")
+    ] = None,
+):
+    """Recorded match results, newest first, from side A's point of view."""
+    statement = sa.select(MatchResult)
+    if run_id is not None:
+        statement = statement.where(MatchResult.run_id == run_id)
+    if policy_id is not None:
+        statement = statement.where(
+            sa.or_(MatchResult.side_a_policy_id == policy_id, MatchResult.side_b_policy_id == policy_id)
+        )
+    with read_session(engine) as session:
+        return fetch_page(session, statement, MatchResult.id, limit, cursor, lambda rows: _results_out(session, rows))
+
+
+@router.get("/nash-evaluations", response_model=Page[NashEvaluationOut], tags=["nash averaging"])
+def list_nash_evaluations(engine: EngineDep, limit: Limit = 20, cursor: Cursor = None, run_id: RunFilter = None):
+    """Nash-averaging evaluations: the policy set, its payoff matrix, the max-entropy Nash weights,
+    and each population's result against that mixture."""
+    statement = sa.select(NashEvaluation)
+    if run_id is not None:
+        statement = statement.where(NashEvaluation.run_id == run_id)
+    with read_session(engine) as session:
+        return fetch_page(
+            session,
+            statement,
+            NashEvaluation.id,
+            limit,
+            cursor,
+            each(NashEvaluationOut),
+        )
+
+
+@router.get("/nash-evaluations/{evaluation_id}", response_model=NashEvaluationOut, tags=["nash averaging"])
+def show_nash_evaluation(engine: EngineDep, evaluation_id: IdPath):
+    with read_session(engine) as session:
+        evaluation = session.get(NashEvaluation, evaluation_id)
+        if evaluation is None:
+            raise UnknownId("Nash evaluation", [evaluation_id])
+        return NashEvaluationOut.model_validate(evaluation)
+
+
+def _accepted(job: Job) -> JobAccepted:
+    return JobAccepted(job_id=job.id, kind=job.kind, state=job.state, url=f"/jobs/{job.id}")
+
+
+def _side(side: SideIn) -> SideRequest:
+    return SideRequest(policy_id=side.policy_id, population_id=side.population_id)
+
+
+@router.post(
+    "/nash-evaluations",
+    status_code=202,
+    response_model=JobAccepted,
+    dependencies=[Depends(require_token)],
+    tags=["nash averaging"],
+)
+def request_nash(engine: EngineDep, request: NashEvaluationRequest):
+    """Queue a Nash averaging over ``policy_ids`` (the Coordinator plays the pairs it lacks) and
+    each listed population's result against the mixture; answers with the job to watch."""
+
+    def attempt() -> JobAccepted:
+        with write_session(engine) as session:
+            job = request_nash_evaluation(
+                session,
+                request.policy_ids,
+                request.population_ids,
+                episodes_per_pair=request.episodes_per_pair,
+                solver=request.solver,
+                run_id=request.run_id,
+            )
+            return _accepted(job)
+
+    return with_retry(attempt)
+
+
+@router.post(
+    "/matchups", status_code=202, response_model=JobAccepted, dependencies=[Depends(require_token)], tags=["jobs"]
+)
+def request_match(engine: EngineDep, request: MatchupRequest):
+    """Queue a matchup evaluation: ``episodes`` games of side A against side B."""
+
+    def attempt() -> JobAccepted:
+        with write_session(engine) as session:
+            job = request_matchup(
+                session, _side(request.side_a), _side(request.side_b), request.episodes, run_id=request.run_id
+            )
+            return _accepted(job)
+
+    return with_retry(attempt)

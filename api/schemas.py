@@ -1,0 +1,244 @@
+"""The API's response and request bodies (pydantic v2): what a client can rely on."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Any, Generic, Literal, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from league.models import JOB_STATES, POLICY_KINDS, RUN_STATES
+from league.solvers import SOLVERS
+
+ID_MAX = 2**31 - 1  # ids are 32-bit integers on PostgreSQL
+MAX_MATRIX_POLICIES = 200
+
+PolicyKind = Literal[POLICY_KINDS]  # type: ignore[valid-type]
+JobState = Literal[JOB_STATES]  # type: ignore[valid-type]
+RunStatus = Literal[RUN_STATES]  # type: ignore[valid-type]
+SolverName = Literal[tuple(SOLVERS)]  # type: ignore[valid-type]
+IdInt = Annotated[int, Field(ge=1, le=ID_MAX)]
+
+
+class Row(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+
+T = TypeVar("T")
+
+
+class Page(BaseModel, Generic[T]):
+    """One page of a list, newest first. Pass ``next_cursor`` as ``cursor`` for the next page;
+    it is null on the last page."""
+
+    items: list[T]
+    limit: int
+    next_cursor: int | None
+
+
+class RunOut(Row):
+    id: int
+    name: str
+    status: RunStatus
+    config: dict[str, Any]
+    created_at: datetime
+    finished_at: datetime | None
+
+
+class PolicyRef(Row):
+    id: int
+    name: str
+
+
+class PolicyOut(Row):
+    id: int
+    run_id: int
+    name: str
+    kind: PolicyKind
+    skill: str | None
+    role: str | None
+    stage: int | None
+    parent_id: int | None
+    checkpoint_path: str | None
+    checkpoint_sha256: str | None
+    created_at: datetime
+    meta: dict[str, Any]
+
+
+class PolicyDetail(PolicyOut):
+    lineage: list[PolicyRef] = Field(description="the policy's ancestors, parent first, oldest last")
+
+
+class MemberOut(BaseModel):
+    position: int
+    policy_id: int
+    policy_name: str
+    weight: float | None = Field(description="weight in the current meta-strategy; null if it came later")
+
+
+class CurrentStrategy(BaseModel):
+    iteration: int
+    solver: str
+    created_at: datetime
+
+
+class PopulationOut(BaseModel):
+    id: int
+    run_id: int
+    name: str
+    solver: str
+    created_at: datetime
+    members: list[MemberOut]
+    meta_strategy: CurrentStrategy | None
+
+
+class MetaStrategyOut(Row):
+    id: int
+    population_id: int
+    iteration: int
+    solver: str
+    policy_ids: list[int]
+    weights: list[float]
+    created_at: datetime
+
+
+class PoolEntryOut(Row):
+    role: str
+    option: int
+    skill: str
+    policy_id: int | None
+
+
+class SkillPoolVersionOut(Row):
+    id: int
+    run_id: int
+    version: int
+    created_at: datetime
+    entries: list[PoolEntryOut]
+
+
+class JobOut(Row):
+    id: int
+    run_id: int | None
+    kind: str
+    state: JobState
+    priority: int
+    progress: float
+    attempts: int
+    max_attempts: int
+    worker: str | None
+    payload: dict[str, Any]
+    result: dict[str, Any] | None
+    error: str | None
+    created_at: datetime
+    claimed_at: datetime | None
+    heartbeat_at: datetime | None
+    finished_at: datetime | None
+
+
+class SideOut(BaseModel):
+    policy_id: int | None
+    population_id: int | None
+    name: str
+    weights: list[float] | None
+
+
+class MatchResultOut(BaseModel):
+    id: int
+    run_id: int | None
+    job_id: int | None
+    side_a: SideOut
+    side_b: SideOut
+    seed: int
+    episodes: int
+    wins: int
+    draws: int
+    losses: int
+    fault_counts: dict[str, int]
+    created_at: datetime
+
+
+class NashEvaluationOut(Row):
+    id: int
+    run_id: int | None
+    job_id: int | None
+    solver: str
+    policy_ids: list[int]
+    payoff: list[list[float]]
+    weights: list[float]
+    results: dict[str, Any] = Field(description="population id -> its result against the equilibrium mixture")
+    created_at: datetime
+
+
+class MatrixOut(BaseModel):
+    """The win-rate matrix over ``policy_ids`` (row policy's view, both seatings merged, draws
+    as half a win), the counts behind it, a 95% Wilson interval per cell, and the payoff 2w - 1,
+    rates rounded to 6 decimals. Unplayed cells have null win rate and payoff and the interval
+    [0, 1]."""
+
+    policy_ids: list[int]
+    policy_names: list[str]
+    last_result_id: int = Field(description="the newest match result when this matrix was derived (0: none)")
+    win_rates: list[list[float | None]]
+    payoff: list[list[float | None]]
+    wins: list[list[int]]
+    draws: list[list[int]]
+    losses: list[list[int]]
+    episodes: list[list[int]]
+    ci_low: list[list[float]]
+    ci_high: list[list[float]]
+    unplayed: list[tuple[int, int]]
+
+
+class Health(BaseModel):
+    status: Literal["ok"]
+    database: str
+    schema_version: str | None
+    schema_head: str
+
+
+class SideIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    policy_id: IdInt | None = None
+    population_id: IdInt | None = None
+
+    @model_validator(mode="after")
+    def exactly_one(self) -> SideIn:
+        if (self.policy_id is None) == (self.population_id is None):
+            raise ValueError("a side names exactly one of policy_id and population_id")
+        return self
+
+
+class MatchupRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    side_a: SideIn
+    side_b: SideIn
+    episodes: int = Field(ge=1, le=100_000)
+    run_id: IdInt | None = None
+
+
+class NashEvaluationRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    policy_ids: list[IdInt] = Field(min_length=2, max_length=MAX_MATRIX_POLICIES)
+    population_ids: list[IdInt] = Field(default_factory=list, max_length=MAX_MATRIX_POLICIES)
+    episodes_per_pair: int = Field(default=100, ge=1, le=100_000)
+    solver: SolverName = "maxent_nash"
+    run_id: IdInt | None = None
+
+    @model_validator(mode="after")
+    def ids_unique(self) -> NashEvaluationRequest:
+        for name in ("policy_ids", "population_ids"):
+            ids = getattr(self, name)
+            if len(set(ids)) != len(ids):
+                raise ValueError(f"{name} repeat an id: {ids}")
+        return self
+
+
+class JobAccepted(BaseModel):
+    job_id: int
+    kind: str
+    state: JobState
+    url: str = Field(description="where the job's state and progress can be read")
