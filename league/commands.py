@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from sqlalchemy.orm import Session
 
 from sim.errors import UserError
 
@@ -110,7 +111,7 @@ def _read_json(path: Path) -> Any:
         raise UserError(f"matrix file {str(path)!r} is not JSON: {exc}") from None
 
 
-def _league_state(session, run_id: int | None) -> dict[str, Any]:
+def _league_state(session: Session, run_id: int | None) -> dict[str, Any]:
     from league.matrix import load_counts
     from league.registry import get_run, latest_meta_strategy, latest_run
 
