@@ -1,0 +1,119 @@
+"""The win-rate matrix route: counts merged from both seatings, draws as half, Wilson intervals,
+the antisymmetric payoff, the PNG heatmap, and a cache that a new result or member invalidates."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import pytest
+
+from api.schemas import MAX_MATRIX_POLICIES
+from league.db import write_session
+from league.registry import add_member
+from league.results import Side, record_result
+
+Z = 1.959963984540054
+
+
+def wilson(successes: float, n: int) -> tuple[float, float]:
+    p = successes / n
+    denom = 1 + Z**2 / n
+    centre = (p + Z**2 / (2 * n)) / denom
+    half = Z * math.sqrt(p * (1 - p) / n + Z**2 / (4 * n**2)) / denom
+    return centre - half, centre + half
+
+
+def png_size(body: bytes) -> tuple[int, int]:
+    assert body[:8] == b"\x89PNG\r\n\x1a\n"
+    assert body[12:16] == b"IHDR"
+    return struct.unpack(">II", body[16:24])
+
+
+def test_population_matrix_merges_both_seatings_with_draws_as_half(client, league):
+    hl0, hl1, hl2 = league.hl
+    m = client.get(f"/populations/{league.stage2}/matrix").json()
+    assert m["policy_ids"] == [hl0, hl1, hl2] and m["policy_names"] == ["hl-0", "hl-1", "hl-2"]
+    # hl-0 v hl-1 was 7/1/2 and hl-1 v hl-0 was 3/0/7: from hl-0's side 14 wins, 1 draw, 5 losses.
+    assert (m["wins"][0][1], m["draws"][0][1], m["losses"][0][1], m["episodes"][0][1]) == (14, 1, 5, 20)
+    assert (m["wins"][1][0], m["losses"][1][0]) == (5, 14)
+    assert m["win_rates"][0][1] == pytest.approx(14.5 / 20) and m["win_rates"][1][0] == pytest.approx(5.5 / 20)
+    assert m["win_rates"][0][2] == pytest.approx(0.3) and m["win_rates"][2][0] == pytest.approx(0.7)
+    assert m["win_rates"][1][2] is None and m["payoff"][1][2] is None
+    assert m["unplayed"] == [[hl1, hl2]]
+    assert [m["win_rates"][k][k] for k in range(3)] == [0.5, 0.5, 0.5]
+
+
+def test_payoff_is_two_w_minus_one_and_antisymmetric(client, league):
+    m = client.get(f"/populations/{league.stage2}/matrix").json()
+    for i in range(3):
+        for j in range(3):
+            if m["win_rates"][i][j] is not None:
+                assert m["payoff"][i][j] == pytest.approx(2 * m["win_rates"][i][j] - 1, abs=1e-6)
+                assert m["payoff"][i][j] == pytest.approx(-m["payoff"][j][i], abs=1e-6)
+
+
+def test_cells_carry_a_95_percent_wilson_interval(client, league):
+    m = client.get(f"/populations/{league.stage2}/matrix").json()
+    low, high = wilson(14.5, 20)
+    assert (low, high) == pytest.approx((0.50589, 0.87161), abs=1e-5)
+    assert (m["ci_low"][0][1], m["ci_high"][0][1]) == pytest.approx((low, high), abs=1e-6)
+    assert m["ci_low"][0][1] < m["win_rates"][0][1] < m["ci_high"][0][1]
+    assert (m["ci_low"][1][2], m["ci_high"][1][2]) == (0.0, 1.0)  # never played: no information
+
+
+def test_explicit_policy_list_keeps_the_order_given(client, league):
+    hl0, _, hl2 = league.hl
+    m = client.get("/matrix", params={"policy_ids": [hl2, hl0]}).json()
+    assert m["policy_names"] == ["hl-2", "hl-0"]
+    assert m["win_rates"] == [[0.5, pytest.approx(0.7)], [pytest.approx(0.3), 0.5]]
+
+
+def test_explicit_list_with_an_unknown_id_is_404_naming_it(client, league):
+    response = client.get("/matrix", params={"policy_ids": [league.hl[0], 4242]})
+    assert response.status_code == 404 and "4242" in response.json()["detail"]
+
+
+def test_too_many_policies_is_refused(client, league):
+    response = client.get("/matrix", params={"policy_ids": list(range(1, MAX_MATRIX_POLICIES + 2))})
+    assert response.status_code == 422 and "policy_ids" in response.json()["message"]
+
+
+@pytest.mark.parametrize("path", ["/populations/{stage2}/matrix.png", "/matrix.png?policy_ids={hl0}&policy_ids={hl1}"])
+def test_heatmap_is_a_png(client, league, path):
+    response = client.get(path.format(stage2=league.stage2, hl0=league.hl[0], hl1=league.hl[1]))
+    assert response.status_code == 200 and response.headers["content-type"] == "image/png"
+    width, height = png_size(response.content)
+    assert width > 200 and height > 200
+
+
+def _cache_counts(client) -> dict[str, float]:
+    lines = client.get("/metrics").text.splitlines()
+    return {
+        outcome: float(line.split()[-1])
+        for outcome in ("hit", "miss")
+        for line in lines
+        if line.startswith(f'hcsp_matrix_cache_total{{outcome="{outcome}"}}')
+    }
+
+
+def test_a_new_result_invalidates_the_cached_matrix(client, engine, league):
+    _, hl1, hl2 = league.hl
+    path = f"/populations/{league.stage2}/matrix"
+    before = client.get(path).json()
+    assert client.get(path).json() == before
+    assert _cache_counts(client) == {"hit": 1, "miss": 1}
+    assert record_result(engine, Side(hl1), Side(hl2), seed=50, wins=6, draws=0, losses=4, key="late")
+    after = client.get(path).json()
+    assert after["win_rates"][1][2] == pytest.approx(0.6)
+    assert after["last_result_id"] > before["last_result_id"]
+    assert after["unplayed"] == []
+    assert _cache_counts(client) == {"hit": 1, "miss": 2}
+
+
+def test_a_new_member_invalidates_the_population_matrix(client, engine, league):
+    path = f"/populations/{league.fsp}/matrix"
+    assert len(client.get(path).json()["policy_ids"]) == 2
+    with write_session(engine) as session:
+        add_member(session, league.fsp, league.hl[2])
+    assert client.get(path).json()["policy_ids"] == list(league.hl)

@@ -1,0 +1,85 @@
+"""Health, Prometheus metrics, the dashboard's fixed files, and the OpenAPI document."""
+
+from __future__ import annotations
+
+import pytest
+
+from league.db import head_version
+
+
+def test_health_names_the_schema_version(client):
+    body = client.get("/health").json()
+    assert body["status"] == "ok"
+    assert body["schema_version"] == body["schema_head"] == head_version()
+
+
+def test_health_is_503_when_the_database_cannot_be_read(client, engine):
+    with engine.begin() as connection:
+        connection.exec_driver_sql("DROP TABLE alembic_version")
+        connection.exec_driver_sql("CREATE VIEW alembic_version AS SELECT * FROM no_such_table")
+    response = client.get("/health")
+    assert response.status_code == 503 and response.json()["status"] == "unavailable"
+
+
+def _samples(text: str) -> dict[str, float]:
+    return {
+        line.rsplit(" ", 1)[0]: float(line.rsplit(" ", 1)[1]) for line in text.splitlines() if not line.startswith("#")
+    }
+
+
+def test_metrics_count_requests_by_route_template_and_gauge_the_league(client, league):
+    for policy_id in league.hl:
+        client.get(f"/policies/{policy_id}")
+    client.get("/policies/999")
+    client.get("/no/such/route")
+    response = client.get("/metrics")
+    assert response.headers["content-type"].startswith("text/plain; version=0.0.4")
+    samples = _samples(response.text)
+    route = 'method="GET",route="/policies/{policy_id}"'
+    assert samples[f'hcsp_http_requests_total{{{route},status="200"}}'] == 3
+    assert samples[f'hcsp_http_requests_total{{{route},status="404"}}'] == 1
+    assert samples['hcsp_http_requests_total{method="GET",route="unmatched",status="404"}'] == 1
+    assert samples[f"hcsp_http_request_duration_seconds_count{{{route}}}"] == 4
+    assert samples[f'hcsp_http_request_duration_seconds_bucket{{{route},le="+Inf"}}'] == 4
+    assert samples["hcsp_policies"] == 5
+    assert samples["hcsp_match_results"] == 4
+    assert samples["hcsp_match_episodes"] == 40  # four results of 10 episodes
+    assert (samples['hcsp_jobs{state="queued"}'], samples['hcsp_jobs{state="running"}']) == (1, 1)
+
+
+@pytest.mark.parametrize(
+    ("path", "content_type", "contains"),
+    [
+        ("/", "text/html", "<title>hcsp league</title>"),
+        ("/static/app.js", "text/javascript", "REFRESH_MS"),
+        ("/static/style.css", "text/css", "#heatmap"),
+    ],
+)
+def test_dashboard_files_are_served(client, path, content_type, contains):
+    response = client.get(path)
+    assert response.status_code == 200 and response.headers["content-type"].startswith(content_type)
+    assert contains in response.text
+
+
+@pytest.mark.parametrize("path", ["/static/../app.py", "/static/%2e%2e/schemas.py", "/static/index.html", "/app.py"])
+def test_no_route_serves_a_file_the_client_names(client, path):
+    assert client.get(path).status_code == 404
+
+
+def test_openapi_documents_every_route_and_the_bearer_scheme(client):
+    schema = client.get("/openapi.json").json()
+    for path in [
+        "/health",
+        "/metrics",
+        "/runs",
+        "/populations/{population_id}/matrix",
+        "/matrix.png",
+        "/jobs",
+        "/nash-evaluations",
+        "/matchups",
+        "/policies/{policy_id}",
+        "/results",
+    ]:
+        assert path in schema["paths"], path
+    assert schema["components"]["securitySchemes"]["HTTPBearer"]["scheme"] == "bearer"
+    assert schema["paths"]["/matchups"]["post"]["security"] == [{"HTTPBearer": []}]
