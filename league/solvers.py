@@ -57,7 +57,8 @@ def psro_uniform(payoff: np.ndarray) -> np.ndarray:
 def psro_nash(payoff: np.ndarray) -> np.ndarray:
     """A Nash equilibrium by linear program (``_equilibrium_support``), made exact by solving
     the equalities that hold on its support."""
-    dist, _ = _equilibrium_support(payoff)
+    with _one_blas_thread():
+        dist, _ = _equilibrium_support(payoff)
     return dist
 
 
@@ -70,12 +71,13 @@ def maxent_nash(payoff: np.ndarray) -> np.ndarray:
     the few dimensions of N; none at all when the equilibrium is unique, as it is for a
     generic game).
     """
-    dist, support = _equilibrium_support(payoff)
-    inside, outside = np.flatnonzero(support), np.flatnonzero(~support)
-    start, null_space = _affine_equilibria(payoff, dist, inside)
-    if null_space.shape[1] == 0:
-        return dist
-    weights = _max_entropy(start, null_space, payoff[np.ix_(outside, inside)])
+    with _one_blas_thread():
+        dist, support = _equilibrium_support(payoff)
+        inside, outside = np.flatnonzero(support), np.flatnonzero(~support)
+        start, null_space = _affine_equilibria(payoff, dist, inside)
+        if null_space.shape[1] == 0:
+            return dist
+        weights = _max_entropy(start, null_space, payoff[np.ix_(outside, inside)])
     result = np.zeros(len(payoff))
     result[inside] = weights
     return result / result.sum()
@@ -149,6 +151,11 @@ def game_value(payoff: np.ndarray) -> float:
     return float((dist @ payoff).min())
 
 
+def _one_blas_thread() -> threadpool_limits:
+    """BLAS threads only slow down matrices this small (and fight over a shared machine)."""
+    return threadpool_limits(1, user_api="blas")
+
+
 def _equilibrium_support(payoff: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """An equilibrium strictly inside the equilibrium polytope, and its support, which is the
     maximal one (the union of every equilibrium's support).
@@ -157,8 +164,7 @@ def _equilibrium_support(payoff: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     has exactly that support; projecting onto the support's equalities makes it exact. If that
     point fails the check, the maximal-support LP (scipy HiGHS) decides instead.
     """
-    with threadpool_limits(1, user_api="blas"):  # BLAS threads only slow matrices this small
-        dist, support = _central_point(payoff)
+    dist, support = _central_point(payoff)
     if support.any():
         dist = _project(payoff, dist, support)
         if _strictly_inside(payoff, dist, support):
