@@ -53,7 +53,8 @@ async def _unknown_id(_request: Request, exc: UnknownId) -> JSONResponse:
 
 
 async def _bad_input(_request: Request, exc: UserError) -> JSONResponse:
-    return JSONResponse({"message": str(exc), "detail": str(exc)}, status_code=422)
+    detail = [{"loc": [], "msg": str(exc), "type": "value_error"}]  # shaped as validation errors are
+    return JSONResponse({"message": str(exc), "detail": detail}, status_code=422)
 
 
 async def _database_unavailable(_request: Request, exc: OperationalError) -> JSONResponse:

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from datetime import datetime
+from datetime import UTC, datetime
 from typing import Annotated, Any, Generic, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
 from league.models import JOB_STATES, POLICY_KINDS, RUN_STATES
 from league.solvers import SOLVERS
@@ -18,6 +18,14 @@ JobState = Literal[JOB_STATES]  # type: ignore[valid-type]
 RunStatus = Literal[RUN_STATES]  # type: ignore[valid-type]
 SolverName = Literal[tuple(SOLVERS)]  # type: ignore[valid-type]
 IdInt = Annotated[int, Field(ge=1, le=ID_MAX)]
+
+
+def _as_utc(moment: datetime) -> datetime:
+    return moment.replace(tzinfo=UTC) if moment.tzinfo is None else moment
+
+
+# The league writes UTC; SQLite hands it back without the offset, which RFC 3339 requires.
+Timestamp = Annotated[datetime, AfterValidator(_as_utc)]
 
 
 class Row(BaseModel):
@@ -41,8 +49,8 @@ class RunOut(Row):
     name: str
     status: RunStatus
     config: dict[str, Any]
-    created_at: datetime
-    finished_at: datetime | None
+    created_at: Timestamp
+    finished_at: Timestamp | None
 
 
 class PolicyRef(Row):
@@ -61,7 +69,7 @@ class PolicyOut(Row):
     parent_id: int | None
     checkpoint_path: str | None
     checkpoint_sha256: str | None
-    created_at: datetime
+    created_at: Timestamp
     meta: dict[str, Any]
 
 
@@ -79,7 +87,7 @@ class MemberOut(BaseModel):
 class CurrentStrategy(BaseModel):
     iteration: int
     solver: str
-    created_at: datetime
+    created_at: Timestamp
 
 
 class PopulationOut(BaseModel):
@@ -87,7 +95,7 @@ class PopulationOut(BaseModel):
     run_id: int
     name: str
     solver: str
-    created_at: datetime
+    created_at: Timestamp
     members: list[MemberOut]
     meta_strategy: CurrentStrategy | None
 
@@ -99,7 +107,7 @@ class MetaStrategyOut(Row):
     solver: str
     policy_ids: list[int]
     weights: list[float]
-    created_at: datetime
+    created_at: Timestamp
 
 
 class PoolEntryOut(Row):
@@ -113,7 +121,7 @@ class SkillPoolVersionOut(Row):
     id: int
     run_id: int
     version: int
-    created_at: datetime
+    created_at: Timestamp
     entries: list[PoolEntryOut]
 
 
@@ -130,10 +138,10 @@ class JobOut(Row):
     payload: dict[str, Any]
     result: dict[str, Any] | None
     error: str | None
-    created_at: datetime
-    claimed_at: datetime | None
-    heartbeat_at: datetime | None
-    finished_at: datetime | None
+    created_at: Timestamp
+    claimed_at: Timestamp | None
+    heartbeat_at: Timestamp | None
+    finished_at: Timestamp | None
 
 
 class SideOut(BaseModel):
@@ -155,7 +163,7 @@ class MatchResultOut(BaseModel):
     draws: int
     losses: int
     fault_counts: dict[str, int]
-    created_at: datetime
+    created_at: Timestamp
 
 
 class NashEvaluationOut(Row):
@@ -167,7 +175,7 @@ class NashEvaluationOut(Row):
     payoff: list[list[float]]
     weights: list[float]
     results: dict[str, Any] = Field(description="population id -> its result against the equilibrium mixture")
-    created_at: datetime
+    created_at: Timestamp
 
 
 class MatrixOut(BaseModel):
@@ -187,7 +195,9 @@ class MatrixOut(BaseModel):
     episodes: list[list[int]]
     ci_low: list[list[float]]
     ci_high: list[list[float]]
-    unplayed: list[tuple[int, int]]
+    unplayed: list[Annotated[list[int], Field(min_length=2, max_length=2)]] = Field(
+        description="policy-id pairs [a, b] that have no recorded episode"
+    )
 
 
 class Health(BaseModel):
