@@ -26,6 +26,7 @@ from sqlalchemy.engine import Engine
 from sqlalchemy.exc import ArgumentError, DBAPIError, NoSuchModuleError, OperationalError
 from sqlalchemy.orm import Session
 
+from league.errors import DatabaseUnavailable
 from sim.errors import UserError
 
 ENV_URL = "HCSP_DATABASE_URL"
@@ -67,17 +68,18 @@ def database_url(url: str | None = None, run_dir: str | Path = "runs") -> str:
     return chosen
 
 
-def make_engine(url: str) -> Engine:
-    """An engine for ``url`` with the SQLite pragmas and transaction handling set (no schema work)."""
+def make_engine(url: str, busy_timeout_ms: int = SQLITE_BUSY_TIMEOUT_MS) -> Engine:
+    """An engine for ``url`` with the SQLite pragmas and transaction handling set (no schema
+    work). ``busy_timeout_ms``: how long a SQLite statement waits for another writer's lock."""
     parsed = sa.engine.make_url(url)
     if parsed.get_backend_name() == "sqlite":
-        engine = sa.create_engine(url, connect_args={"timeout": SQLITE_BUSY_TIMEOUT_MS / 1000})
-        _configure_sqlite(engine)
+        engine = sa.create_engine(url, connect_args={"timeout": busy_timeout_ms / 1000})
+        _configure_sqlite(engine, busy_timeout_ms)
         return engine
     return sa.create_engine(url, pool_pre_ping=True)
 
 
-def _configure_sqlite(engine: Engine) -> None:
+def _configure_sqlite(engine: Engine, busy_timeout_ms: int) -> None:
     @event.listens_for(engine, "connect")
     def on_connect(dbapi_connection, _record) -> None:
         # Let SQLAlchemy emit BEGIN itself (pysqlite's implicit BEGIN would defeat IMMEDIATE).
@@ -85,7 +87,7 @@ def _configure_sqlite(engine: Engine) -> None:
         cursor = dbapi_connection.cursor()
         if engine.url.database not in (None, "", ":memory:"):
             cursor.execute("PRAGMA journal_mode=WAL")
-        cursor.execute(f"PRAGMA busy_timeout={SQLITE_BUSY_TIMEOUT_MS}")
+        cursor.execute(f"PRAGMA busy_timeout={busy_timeout_ms}")
         cursor.execute("PRAGMA foreign_keys=ON")
         cursor.execute("PRAGMA synchronous=NORMAL")
         cursor.close()
@@ -126,9 +128,9 @@ def open_database(url: str | None = None, run_dir: str | Path = "runs") -> Engin
     engine = make_engine(resolved)
     try:
         with_retry(lambda: upgrade(engine))
-    except OperationalError as exc:
+    except (OperationalError, DatabaseUnavailable) as exc:
         shown = engine.url.render_as_string(hide_password=True)
-        raise UserError(f"cannot open database {shown!r}: {exc.orig}") from exc
+        raise UserError(f"cannot open database {shown!r}: {getattr(exc, 'orig', exc)}") from exc
     return engine
 
 
@@ -169,12 +171,15 @@ def is_transient(exc: BaseException) -> bool:
 
 def with_retry(fn: Callable[[], T], attempts: int = 8, base_delay_s: float = 0.05) -> T:
     """Call ``fn`` (a whole transaction), retrying transient database errors with jittered
-    exponential backoff; other errors, and the last transient one, propagate."""
-    for attempt in range(attempts - 1):
+    exponential backoff. Other errors propagate as they are; a transient error that outlasts
+    every attempt becomes ``DatabaseUnavailable``."""
+    for attempt in range(attempts):
         try:
             return fn()
         except DBAPIError as exc:
             if not is_transient(exc):
                 raise
+            if attempt == attempts - 1:
+                raise DatabaseUnavailable(f"database still unavailable after {attempts} attempts: {exc.orig}") from exc
             time.sleep(base_delay_s * (2**attempt) * (0.5 + random.random()))
-    return fn()
+    raise ValueError(f"attempts must be at least 1, got {attempts}")

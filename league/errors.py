@@ -19,3 +19,7 @@ class UnknownId(UserError):
 
 class JobStateError(UserError):
     """A job transition that its current state or owner does not allow."""
+
+
+class DatabaseUnavailable(RuntimeError):
+    """The database stayed locked or unreachable through every retry; nothing was written."""

@@ -3,12 +3,25 @@
 from __future__ import annotations
 
 import multiprocessing
+import sqlite3
+import threading
 
 import pytest
 import sqlalchemy as sa
 
-from league.db import database_url, head_version, make_engine, open_database, schema_version, upgrade
+from league.db import (
+    database_url,
+    head_version,
+    make_engine,
+    open_database,
+    schema_version,
+    upgrade,
+    with_retry,
+    write_session,
+)
+from league.errors import DatabaseUnavailable
 from league.models import Base
+from league.registry import create_run
 from sim.errors import UserError
 
 
@@ -83,3 +96,47 @@ def test_processes_opening_a_fresh_database_at_once_migrate_it_once(db_url):
     with multiprocessing.get_context("spawn").Pool(6) as pool:
         versions = pool.map(_open, [db_url] * 6)
     assert versions == [head_version()] * 6
+
+
+def _insert_run(engine: sa.Engine, name: str) -> int:
+    with write_session(engine) as session:
+        return create_run(session, name).id
+
+
+def test_a_write_blocked_by_another_writer_is_retried_until_the_lock_goes(sqlite_url):
+    open_database(sqlite_url).dispose()
+    engine = make_engine(sqlite_url, busy_timeout_ms=20)
+    path = sqlite_url.removeprefix("sqlite:///")
+    blocker = sqlite3.connect(path, isolation_level=None, check_same_thread=False)
+    blocker.execute("BEGIN IMMEDIATE")
+    release = threading.Timer(0.3, blocker.rollback)
+    release.start()
+    assert with_retry(lambda: _insert_run(engine, "after-the-lock"), attempts=8, base_delay_s=0.02) >= 1
+    release.join()
+    blocker.close()
+    engine.dispose()
+
+
+def test_a_lock_that_never_goes_is_a_clear_error_after_the_last_attempt(sqlite_url):
+    open_database(sqlite_url).dispose()
+    engine = make_engine(sqlite_url, busy_timeout_ms=10)
+    blocker = sqlite3.connect(sqlite_url.removeprefix("sqlite:///"), isolation_level=None)
+    blocker.execute("BEGIN IMMEDIATE")
+    with pytest.raises(DatabaseUnavailable, match="after 3 attempts: database is locked"):
+        with_retry(lambda: _insert_run(engine, "never"), attempts=3, base_delay_s=0.01)
+    blocker.rollback()
+    blocker.close()
+    engine.dispose()
+
+
+@pytest.mark.postgres
+def test_a_dropped_postgres_connection_is_replaced(postgres_url):
+    engine = open_database(postgres_url)
+    with engine.connect() as conn:
+        pid = conn.exec_driver_sql("SELECT pg_backend_pid()").scalar()
+    admin = sa.create_engine(postgres_url)
+    with admin.begin() as conn:
+        assert conn.exec_driver_sql(f"SELECT pg_terminate_backend({pid})").scalar()
+    admin.dispose()
+    assert with_retry(lambda: _insert_run(engine, "after-the-drop")) >= 1
+    engine.dispose()
