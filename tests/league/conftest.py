@@ -3,6 +3,7 @@ per test when HCSP_TEST_POSTGRES_URL is set (`.ci/run` sets it)."""
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import uuid
 from collections.abc import Iterator
@@ -13,6 +14,7 @@ import sqlalchemy as sa
 from league.db import open_database
 
 POSTGRES_ENV = "HCSP_TEST_POSTGRES_URL"
+PROCESSES = 8
 
 
 def postgres_url_or_skip() -> str:
@@ -54,3 +56,10 @@ def engine(db_url) -> Iterator[sa.Engine]:
     engine = open_database(db_url)
     yield engine
     engine.dispose()
+
+
+@pytest.fixture(scope="session")
+def processes() -> Iterator[multiprocessing.pool.Pool]:
+    """Eight worker processes (spawned once: starting them is most of a concurrency test's time)."""
+    with multiprocessing.get_context("spawn").Pool(PROCESSES) as pool:
+        yield pool

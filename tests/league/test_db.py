@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import multiprocessing
 import sqlite3
 import threading
 
@@ -92,10 +91,9 @@ def _open(url: str) -> str | None:
 
 
 @pytest.mark.slow
-def test_processes_opening_a_fresh_database_at_once_migrate_it_once(db_url):
-    with multiprocessing.get_context("spawn").Pool(6) as pool:
-        versions = pool.map(_open, [db_url] * 6)
-    assert versions == [head_version()] * 6
+def test_processes_opening_a_fresh_database_at_once_migrate_it_once(db_url, processes):
+    versions = processes.map(_open, [db_url] * 8, chunksize=1)
+    assert versions == [head_version()] * 8
 
 
 def _insert_run(engine: sa.Engine, name: str) -> int:

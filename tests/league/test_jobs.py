@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import multiprocessing
 from datetime import timedelta
 
 import pytest
@@ -83,11 +82,9 @@ def _claim_all(url: str, worker: str) -> list[int]:
 
 
 @pytest.mark.slow
-def test_concurrent_claimants_never_get_the_same_job(engine, db_url):
+def test_concurrent_claimants_never_get_the_same_job(engine, db_url, processes):
     ids = _enqueue(engine, JOBS)
-    context = multiprocessing.get_context("spawn")
-    with context.Pool(CLAIMANTS) as pool:
-        taken = pool.starmap(_claim_all, [(db_url, f"w{k}") for k in range(CLAIMANTS)])
+    taken = processes.starmap(_claim_all, [(db_url, f"w{k}") for k in range(CLAIMANTS)])
     flat = [job_id for batch in taken for job_id in batch]
     assert len(flat) == len(set(flat)) == JOBS
     assert sorted(flat) == ids

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import multiprocessing
-
 import pytest
 
 from league.db import read_session, write_session
@@ -109,12 +107,10 @@ def _record_many(url: str, writer: int, a: int, b: int, job: int) -> int:
 
 
 @pytest.mark.slow
-def test_concurrent_recording_from_8_processes_loses_nothing_and_counts_nothing_twice(engine, db_url):
+def test_concurrent_recording_from_8_processes_loses_nothing_and_counts_nothing_twice(engine, db_url, processes):
     _, (a, b) = seed_policies(engine, 2)
     job = _job(engine)
-    context = multiprocessing.get_context("spawn")
-    with context.Pool(WRITERS) as pool:
-        recorded = pool.starmap(_record_many, [(db_url, w, a, b, job) for w in range(WRITERS)])
+    recorded = processes.starmap(_record_many, [(db_url, w, a, b, job) for w in range(WRITERS)])
     assert sum(recorded) == WRITERS * RESULTS_PER_WRITER
     expected = {"a_wins": 0, "draws": 0, "a_losses": 0}
     for writer in range(WRITERS):
