@@ -68,13 +68,18 @@ function drawPopulations(populations) {
 
 function drawHeatmap() {
   const id = document.getElementById("matrix-population").value;
-  const img = document.getElementById("heatmap");
+  const shown = document.getElementById("heatmap");
   if (!id) {
-    img.removeAttribute("src");
+    shown.removeAttribute("src");
     return;
   }
-  // The server caches the rendered image until a new result arrives; the stamp defeats the browser's cache.
-  img.src = `/populations/${id}/matrix.png?t=${Date.now()}`;
+  // Swap in the new image only once it has loaded, so the old one stays up meanwhile. The
+  // server caches it until a new result arrives; the stamp defeats the browser's cache.
+  const next = new Image();
+  next.id = shown.id;
+  next.alt = shown.alt;
+  next.onload = () => document.getElementById("heatmap").replaceWith(next);
+  next.src = `/populations/${id}/matrix.png?t=${Date.now()}`;
 }
 
 function progressCell(progress) {

@@ -76,7 +76,7 @@ def page(server_url):
         browser.close()
 
 
-def test_dashboard_shows_the_league(page, tmp_path):
+def test_dashboard_shows_the_league(page, league, tmp_path):
     runs = page.locator("#runs tbody").inner_text()
     assert "hcsp-demo" in runs and "running" in runs
     stage2 = page.locator(".population", has_text="Stage II PSRO")
@@ -92,11 +92,14 @@ def test_dashboard_shows_the_league(page, tmp_path):
     assert "play_matchup" in jobs and "40%" in jobs and "worker-1" in jobs and "train_best_response" in jobs
     results = page.locator("#results tbody").inner_text()
     assert "7 / 1 / 2" in results and "FSP baseline" in results
-    page.wait_for_function(
-        "() => { const i = document.getElementById('heatmap'); return i.complete && i.naturalWidth > 0; }"
-    )
-    assert page.eval_on_selector("#heatmap", "img => img.naturalWidth") > 200
-    assert page.eval_on_selector("#heatmap", "img => img.getAttribute('src')").startswith("/populations/")
+    heatmap = page.wait_for_function(
+        """() => {
+            const img = document.getElementById("heatmap");
+            return img.complete && img.naturalWidth > 0 && [img.naturalWidth, img.getAttribute("src")];
+        }"""
+    ).json_value()
+    width, src = heatmap
+    assert width > 200 and src.startswith(f"/populations/{league.fsp}/matrix.png")
     page.screenshot(path=str(tmp_path / "dashboard.png"), full_page=True)
 
 
