@@ -85,6 +85,7 @@ class RefereeStep:
     fault_drone: np.ndarray  # int: -1 when no single drone did it
     time_s: np.ndarray  # float: when the point ended
     touches: np.ndarray  # (B, 2) int
+    ball_at_end: np.ndarray  # (B, 3): the ball's position at the substep where the point ended
 
     def records(self) -> list[EpisodeRecord]:
         """Records of the games that ended in this step, in batch order."""
@@ -109,7 +110,8 @@ class Referee:
         self.batch, self.spec = batch, spec
         n = self.n = layout.n_drones
         self.layout = layout
-        self.team_of = (np.arange(n) >= n // 2).astype(np.int64)  # (n,)
+        self.team_of = np.asarray(spec.teams, dtype=np.int64)  # (n,)
+        self._team_mask = np.stack([self.team_of == 0, self.team_of == 1])  # (2, n)
         self.debounce = max(1, round(DEBOUNCE_S / spec.physics.dt))
         self.dt = spec.physics.dt
         # columns in the full state
@@ -154,6 +156,15 @@ class Referee:
         self.ground_contact[games] = False
         self.touches[games] = 0
         self.steps[games] = 0
+
+    def _by_team(self, mask: np.ndarray) -> np.ndarray:
+        """(B, n) drone mask to (B, 2): whether any drone of each team is in it."""
+        return (mask[:, None, :] & self._team_mask[None]).any(axis=2)
+
+    def _first_drone_by_team(self, mask: np.ndarray) -> np.ndarray:
+        """(B, 2): the first drone index of each team in the mask (-1 if none)."""
+        per_team = mask[:, None, :] & self._team_mask[None]  # (B, 2, n)
+        return np.where(per_team.any(axis=2), per_team.argmax(axis=2), -1)
 
     def step(self, states: np.ndarray, sensors: np.ndarray) -> RefereeStep:
         """Judges one control step from states (B, S, nstate) and sensors (B, S, nsensor)."""
@@ -211,19 +222,19 @@ class Referee:
                 self.last_drone[has] = hitter[has]
                 np.add.at(self.touches, (rows[has], team_of[hitter[has]]), 1)
                 if illegal.any():
-                    add(_by_team(illegal), Reason.OUT_OF_TURN, _first_drone_by_team(illegal))
+                    add(self._by_team(illegal), Reason.OUT_OF_TURN, self._first_drone_by_team(illegal))
             # --- wrong hits: the ball on a frame, debounced alike
             contact = body[:, s]
             new_wrong = contact & (self.body_gap >= self.debounce) & live[:, None]
             self.body_gap = np.where(contact, 0, self.body_gap + 1)
             if new_wrong.any():
-                add(_by_team(new_wrong), Reason.WRONG_HIT, _first_drone_by_team(new_wrong))
+                add(self._by_team(new_wrong), Reason.WRONG_HIT, self._first_drone_by_team(new_wrong))
             # --- drones
             if low[:, s].any():
-                add(_by_team(low[:, s]), Reason.DRONE_LOW, _first_drone_by_team(low[:, s]))
+                add(self._by_team(low[:, s]), Reason.DRONE_LOW, self._first_drone_by_team(low[:, s]))
             if across[:, s].any():
-                add(_by_team(across[:, s]), Reason.DRONE_CROSSED_NET,
-                    _first_drone_by_team(across[:, s]))
+                add(self._by_team(across[:, s]), Reason.DRONE_CROSSED_NET,
+                    self._first_drone_by_team(across[:, s]))
             # --- the ball meeting the net or the ground (rising edges)
             hit_net = net[:, s] & ~self.net_contact & live
             self.net_contact = net[:, s]
@@ -258,8 +269,9 @@ class Referee:
         if timeout.any():
             done |= timeout
             reason = np.where(timeout, REASON_CODE[Reason.TIME_LIMIT], reason)
+        ball_at_end = states[rows, end_substep][:, self.ball_x : self.ball_x + 3]
         return RefereeStep(hits, legal_hits, crossed, done, winner, reason, team, drone, time_s,
-                           self.touches.copy())
+                           self.touches.copy(), ball_at_end)
 
 
 class _Faults:
@@ -282,20 +294,6 @@ class _Faults:
         if drone is not None:
             self.drone[fresh] = drone[fresh]
         self.new |= fresh
-
-
-def _by_team(mask: np.ndarray) -> np.ndarray:
-    """(B, n) drone mask to (B, 2): whether any drone of each team is in it."""
-    half = mask.shape[1] // 2
-    return np.stack([mask[:, :half].any(axis=1), mask[:, half:].any(axis=1)], axis=1)
-
-
-def _first_drone_by_team(mask: np.ndarray) -> np.ndarray:
-    """(B, 2): the first drone index of each team in the mask (-1 if none)."""
-    half = mask.shape[1] // 2
-    first0 = np.where(mask[:, :half].any(axis=1), mask[:, :half].argmax(axis=1), -1)
-    first1 = np.where(mask[:, half:].any(axis=1), mask[:, half:].argmax(axis=1) + half, -1)
-    return np.stack([first0, first1], axis=1)
 
 
 def _one_hot_team(mask: np.ndarray, team: np.ndarray) -> np.ndarray:

@@ -141,7 +141,13 @@ class WorldSpec:
     drone: Drone = field(default_factory=Drone)
     contact: Contact = field(default_factory=Contact)
     physics: Physics = field(default_factory=Physics)
-    n_drones: int = N_DRONES
+    # The team of each drone, in body order. The game has (0, 0, 0, 1, 1, 1); a Stage I skill
+    # world has only the drones its task needs, e.g. (0,) for Serve.
+    teams: tuple[int, ...] = (0, 0, 0, 1, 1, 1)
+
+    @property
+    def n_drones(self) -> int:
+        return len(self.teams)
 
 
 # CTBR (collective thrust and body rates) followed by a rate PID at 800 Hz (SPEC section 3).

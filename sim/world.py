@@ -75,7 +75,7 @@ def build_mjcf(spec: WorldSpec | None = None) -> str:
 
     rotor_xy = drone.rotor_xy
     for i in range(spec.n_drones):
-        team = 0 if i < spec.n_drones // 2 else 1
+        team = spec.teams[i]
         x0 = 4.0 if team == 0 else -4.0
         body = ET.SubElement(world, "body", name=f"drone{i}", pos=_fmt([x0, -2 + 2 * (i % 3), 1.5]))
         ET.SubElement(body, "joint", type="free", name=f"drone{i}_joint", damping=_fmt(drone.drag))

@@ -1,0 +1,452 @@
+"""Stage I skill tasks, the world side: batched single-drone environments (SPEC section 7).
+
+A task declares only what differs from the others: the drones its world holds, how an episode
+starts, which frozen skills play inside it (policy chaining), its reward terms (weights in
+`weights`, overridable from config), when it ends and its success test. `SkillTask` does the
+rest: stepping, auto-reset, episode statistics.
+
+Frozen partner skills are callables `obs (N, d) -> actions (N, 4)` supplied by the caller
+(`workers` wraps trained networks), so this module needs neither torch nor a checkpoint.
+A chained task starts its episodes from a bank of states recorded at the moment the preceding
+frozen skill hit the ball (SPEC section 13: episodes started from a bank of post-serve states).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from sim.batch import BatchSim
+from sim.errors import UserError
+from sim.frames import euler_to_quat
+from sim.game import ANGLE_NOISE, BALL_START, SERVER_START, VELOCITY_NOISE
+from sim.observations import HOVER, SERVE, drone_states
+from sim.referee import Reason, Referee
+from sim.spec import WorldSpec
+
+Policy = Callable[[np.ndarray], np.ndarray]
+GRAVITY = 9.81
+UPRIGHT = 0.9  # up-vector z above this counts as upright (about 25 degrees of tilt)
+PARK_BALL = (-3.0, 0.0, 0.1)  # where tasks without a ball leave it, at rest on the ground
+
+
+def predicted_landing(pos: np.ndarray, vel: np.ndarray, radius: float) -> np.ndarray:
+    """Where a ballistic ball (..., 3) at pos with vel first comes down to z = radius: (..., 2)."""
+    height = np.maximum(pos[..., 2] - radius, 0.0)
+    vz = vel[..., 2]
+    t = (vz + np.sqrt(vz**2 + 2.0 * GRAVITY * height)) / GRAVITY
+    return pos[..., :2] + vel[..., :2] * t[..., None]
+
+
+def hover_reward(distance: np.ndarray, up_z: np.ndarray, spin_z: np.ndarray, scale: float) -> np.ndarray:
+    """SPEC: scale * (r_pose + r_pose * (r_up + r_spin))."""
+    r_pose = 1.0 / (1.0 + (1.2 * distance) ** 2)
+    r_up = ((up_z + 1.0) / 2.0) ** 2
+    r_spin = 1.0 / (1.0 + spin_z**4)
+    return scale * (r_pose + r_pose * (r_up + r_spin))
+
+
+@dataclass
+class TaskStep:
+    obs: np.ndarray  # (B, obs_dim): after auto-reset where an episode ended
+    final_obs: np.ndarray  # (B, obs_dim): before the auto-reset (to bootstrap timed-out episodes)
+    reward: np.ndarray  # (B,)
+    done: np.ndarray  # (B,) bool: the episode ended (terminated or timed out)
+    timeout: np.ndarray  # (B,) bool: it ended by its time limit (bootstrap the value there)
+    success: np.ndarray  # (B,) bool, valid where done
+    error: np.ndarray  # (B,) float: target error (m) of finished episodes, nan where none
+    failure: list[str]  # per finished episode (batch order): why it failed, or "success"
+    terms: dict[str, np.ndarray]  # the reward terms, (B,) each
+
+
+class SkillTask:
+    """B worlds of one Stage I task for the drone `trained` (index in the world)."""
+
+    name: ClassVar[str]
+    obs_dim: ClassVar[int]
+    teams: ClassVar[tuple[int, ...]] = (0,)
+    trained: ClassVar[int] = 0
+    chained: ClassVar[tuple[str, ...]] = ()  # frozen skills that play inside the task
+    episode_s: ClassVar[float] = 5.0
+    default_weights: ClassVar[dict[str, float]] = {}
+
+    def __init__(self, batch: int, seed: int = 0, nthread: int | None = None,
+                 weights: Mapping[str, float] | None = None, partners: Mapping[str, Policy] | None = None,
+                 bank_size: int = 2048) -> None:
+        unknown = set(weights or {}) - set(self.default_weights)
+        if unknown:
+            raise UserError(f"unknown reward weights for {self.name}: {sorted(unknown)}; "
+                            f"known: {sorted(self.default_weights)}")
+        missing = set(self.chained) - set(partners or {})
+        if missing:
+            raise UserError(f"{self.name} chains the frozen skills {list(self.chained)}; missing: {sorted(missing)}")
+        self.weights = {**self.default_weights, **(weights or {})}
+        self.partners = dict(partners or {})
+        self.batch = batch
+        self.rng = np.random.default_rng(seed)
+        self.sim = BatchSim(batch, WorldSpec(teams=self.teams), nthread=nthread)
+        self.spec = self.sim.spec
+        self.n = self.spec.n_drones
+        self.max_steps = round(self.episode_s * self.spec.physics.control_hz)
+        self.t = np.zeros(batch, dtype=np.int64)
+        self.hover = self.spec.drone.hover_action
+        self.bank_size = bank_size
+        self.setup()
+        self.reset_worlds(np.arange(batch))
+
+    # ---------------------------------------------------------------- what a task declares
+    def setup(self) -> None:
+        """Per-task arrays and banks, before the first reset."""
+
+    def start(self, worlds: np.ndarray) -> np.ndarray:
+        """Full-physics states (N, nstate) for new episodes in `worlds`; set per-world task state."""
+        raise NotImplementedError
+
+    def observe(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def judge(self, states: np.ndarray, sensors: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
+        """After a control step: reward terms (already weighted), terminated (B,), success (B,)."""
+        raise NotImplementedError
+
+    def finish(self, worlds: np.ndarray, success: np.ndarray) -> tuple[np.ndarray, list[str]]:
+        """Target errors (N,) and failure names (N,) of the episodes that ended in `worlds`."""
+        return np.full(len(worlds), np.nan), ["success" if s else "failed" for s in success]
+
+    # ---------------------------------------------------------------------- shared machinery
+    def reset_worlds(self, worlds: np.ndarray) -> None:
+        if worlds.size == 0:
+            return
+        self.sim.set_states(worlds, self.start(worlds))
+        self.t[worlds] = 0
+
+    def reset(self) -> np.ndarray:
+        self.reset_worlds(np.arange(self.batch))
+        return self.observe()
+
+    def actions_for(self, action: np.ndarray) -> np.ndarray:
+        """(B, n, 4): the trained drone's action, the others hover (tasks with partners override)."""
+        full = np.full((self.batch, self.n, 4), self.hover)
+        full[:, self.trained] = action
+        return full
+
+    def step(self, action: np.ndarray) -> TaskStep:
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != (self.batch, 4):
+            raise UserError(f"{self.name}: actions must have shape {(self.batch, 4)}, got {action.shape}")
+        out = self.sim.step(np.clip(self.actions_for(action), -1.0, 1.0))
+        self.t += 1
+        terms, terminated, success = self.judge(out.states, out.sensors)
+        terminated = terminated | out.diverged
+        success = success & ~out.diverged
+        timeout = ~terminated & (self.t >= self.max_steps)
+        done = terminated | timeout
+        reward = sum(terms.values()) if terms else np.zeros(self.batch)
+        ended = np.flatnonzero(done)
+        error = np.full(self.batch, np.nan)
+        failure: list[str] = []
+        final = self.observe()
+        if ended.size:
+            error[ended], failure = self.finish(ended, success[ended])
+            self.reset_worlds(ended)
+            obs = self.observe()
+        else:
+            obs = final
+        return TaskStep(obs, final, reward, done, timeout, success, error, failure, terms)
+
+    def close(self) -> None:
+        self.sim.close()
+
+    # ------------------------------------------------------------------------------ helpers
+    def drone_state(self, drone: int | None = None) -> np.ndarray:
+        """(B, 23) world-frame state of one drone (team 0's frame: Stage I worlds are team 0's)."""
+        states = drone_states(self.sim.qpos(), self.sim.qvel(), self.sim.act(), self.n)
+        return states[:, self.trained if drone is None else drone]
+
+    def ball(self) -> tuple[np.ndarray, np.ndarray]:
+        q, v = self.sim.qpos(), self.sim.qvel()
+        return q[:, 7 * self.n : 7 * self.n + 3], v[:, 6 * self.n : 6 * self.n + 3]
+
+    def noisy_drone(self, qpos: np.ndarray, qvel: np.ndarray, drone: int, pos: np.ndarray,
+                    angle_noise: float = ANGLE_NOISE, velocity_noise: float = VELOCITY_NOISE) -> None:
+        count = pos.shape[0]
+        angles = self.rng.uniform(-angle_noise, angle_noise, size=(count, 3))
+        qpos[:, 7 * drone : 7 * drone + 3] = pos
+        qpos[:, 7 * drone + 3 : 7 * drone + 7] = euler_to_quat(angles[:, 0], angles[:, 1], angles[:, 2])
+        qvel[:, 6 * drone : 6 * drone + 6] = self.rng.uniform(-velocity_noise, velocity_noise, size=(count, 6))
+
+    def blank(self, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        qpos = np.zeros((count, self.sim.model.nq))
+        qvel = np.zeros((count, self.sim.model.nv))
+        qpos[:, 7 * self.n : 7 * self.n + 3] = PARK_BALL
+        qpos[:, 7 * self.n + 3] = 1.0
+        act = np.full((count, self.sim.model.nu), (self.hover + 1.0) / 2.0)
+        return qpos, qvel, act
+
+    def uniform(self, low, high, count: int) -> np.ndarray:
+        low, high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
+        return low + (high - low) * self.rng.random((count, low.size))
+
+    def drone_faults(self, states: np.ndarray, sensors: np.ndarray, drone: int) -> np.ndarray:
+        """(B,) the drone went below 0.3 m, touched the ground, or crossed the net, in any substep."""
+        q = states[:, :, self.sim.offsets["qpos"].start + 7 * drone :][:, :, :3]
+        low = (q[..., 2] < 0.3).any(axis=1) | (sensors[:, :, self.sim.layout.drone_ground.start + drone] > 0).any(1)
+        team = self.teams[drone]
+        across = (q[..., 0] < 0).any(axis=1) if team == 0 else (q[..., 0] > 0).any(axis=1)
+        return low | across
+
+
+class PositionTask(SkillTask):
+    """Hover and GoTo: hold or reach a position, upright and still (SPEC: 26-dim observation)."""
+
+    obs_dim = HOVER
+    scale: ClassVar[float] = 3.0
+    success_radius: ClassVar[float] = 0.3
+    judged_last_s: ClassVar[float] = 1.0  # success needs the drone there over this final window
+    default_weights = {"hover": 1.0, "effort": 0.0, "fault": -10.0}
+
+    def setup(self) -> None:
+        self.target = np.zeros((self.batch, 3))
+        self.good_steps = np.zeros(self.batch, dtype=np.int64)
+        self.faulted = np.zeros(self.batch, dtype=bool)
+
+    def observe(self) -> np.ndarray:
+        state = self.drone_state()
+        heading = state[:, 13:16]
+        target_heading = np.broadcast_to([1.0, 0.0, 0.0], heading.shape)
+        return np.concatenate([self.target - state[:, :3], state[:, 3:], target_heading - heading], -1)
+
+    def judge(self, states, sensors):
+        state = self.drone_state()
+        distance = np.linalg.norm(self.target - state[:, :3], axis=1)
+        up_z, spin_z = state[:, 18], state[:, 12]
+        fault = self.drone_faults(states, sensors, self.trained)
+        effort = self.sim.act()[:, 4 * self.trained : 4 * self.trained + 4].sum(axis=1)
+        w = self.weights
+        terms = {
+            "hover": w["hover"] * hover_reward(distance, up_z, spin_z, self.scale),
+            "effort": w["effort"] * np.exp(-effort),
+            "fault": w["fault"] * fault,
+        }
+        window = round(self.judged_last_s * self.spec.physics.control_hz)
+        in_window = self.t > self.max_steps - window
+        good = (distance < self.success_radius) & (up_z > UPRIGHT)
+        self.good_steps = np.where(in_window & good, self.good_steps + 1, self.good_steps)
+        self.faulted = fault
+        success = ~fault & (self.t >= self.max_steps) & (self.good_steps >= window)
+        return terms, fault, success
+
+    def finish(self, worlds, success):
+        distance = np.linalg.norm(self.target[worlds] - self.drone_state()[worlds, :3], axis=1)
+        names = ["success" if s else ("drone_fault" if f else "off_target")
+                 for s, f in zip(success, self.faulted[worlds], strict=True)]
+        return distance, names
+
+    def reset_worlds(self, worlds: np.ndarray) -> None:
+        super().reset_worlds(worlds)
+        self.good_steps[worlds] = 0
+
+
+class GoTo(PositionTask):
+    """Fly from anywhere in the own half to a random target; judged at 4 s (SPEC 7 and issue 5)."""
+
+    name = "goto"
+    episode_s = 4.0
+    scale = 1.0
+    success_radius = 0.2
+    judged_last_s = 0.02  # one control step: "within 0.2 m of the target after 4 s"
+    default_weights = {"hover": 1.0, "effort": 0.1, "fault": -10.0}
+    REGION = ((1.0, -2.8, 0.8), (5.8, 2.8, 3.0))
+
+    def start(self, worlds):
+        count = worlds.size
+        qpos, qvel, act = self.blank(count)
+        self.noisy_drone(qpos, qvel, 0, self.uniform(*self.REGION, count), angle_noise=0.3, velocity_noise=1.0)
+        self.target[worlds] = self.uniform(*self.REGION, count)
+        return self.sim.make_states(qpos, qvel, act)
+
+
+@dataclass(frozen=True)
+class HoverAfter:
+    """Declares one hover skill: the post and the ball skill whose hit it follows."""
+
+    name: str
+    preceding: str
+    post: tuple[float, float, float]
+
+
+class ChainedHover(PositionTask):
+    """Hover at a post for 5 s after the preceding frozen skill's hit, started from a bank of
+    states recorded at that hit. One subclass per preceding skill (see `hover_task`)."""
+
+    declaration: ClassVar[HoverAfter]
+    preceding_task: ClassVar[type[SkillTask]]
+
+    def setup(self) -> None:
+        super().setup()
+        self.bank = record_hit_bank(self.preceding_task, self.partners[self.declaration.preceding],
+                                    self.bank_size, seed=int(self.rng.integers(1 << 31)))
+
+    def start(self, worlds):
+        rows = self.bank[self.rng.integers(0, len(self.bank), size=worlds.size)]
+        self.target[worlds] = self.declaration.post
+        return rows
+
+
+def hover_task(declaration: HoverAfter, preceding_task: type[SkillTask]) -> type[ChainedHover]:
+    return type(
+        f"{declaration.name.title().replace('_', '')}Task",
+        (ChainedHover,),
+        {"name": declaration.name, "chained": (declaration.preceding,), "declaration": declaration,
+         "preceding_task": preceding_task, "teams": preceding_task.teams, "trained": preceding_task.trained},
+    )
+
+
+class BallTask(SkillTask):
+    """A ball skill: before its hit, after its hit, end (the paper's three reward phases)."""
+
+    def setup(self) -> None:
+        self.referee = Referee(self.batch, self.sim.layout, self.spec, qpos_start=self.sim.offsets["qpos"].start)
+        self.hit = np.zeros(self.batch, dtype=bool)  # the trained drone has hit the ball
+        self.hit_now = np.zeros(self.batch, dtype=bool)
+        self.outcome = np.full(self.batch, -1, dtype=np.int64)  # referee reason code at the end
+        self.fault_team = np.full(self.batch, -1, dtype=np.int64)
+        self.peak = np.zeros(self.batch)
+
+    def reset_worlds(self, worlds: np.ndarray) -> None:
+        super().reset_worlds(worlds)
+        self.hit[worlds] = False
+        self.peak[worlds] = 0.0
+
+
+class Serve(BallTask):
+    """Serve: hit the released ball once so that it lands near an anchor in the other half."""
+
+    name = "serve"
+    obs_dim = SERVE
+    episode_s = 5.0
+    ANCHOR = ((-5.5, -0.5), (-4.5, 0.5))
+    default_weights = {
+        "dist_to_ball": 0.16, "hit": 10.0, "near_net": -150.0, "altitude": -1.0, "tilt": -1.0,
+        "anchor": 16.0, "in_side": 10.0, "high_ball": 1.5, "ground": -0.1, "wrong_hit": -10.0,
+    }
+
+    def setup(self) -> None:
+        super().setup()
+        self.anchor = np.zeros((self.batch, 2))
+
+    def start(self, worlds):
+        count = worlds.size
+        qpos, qvel, act = self.blank(count)
+        self.noisy_drone(qpos, qvel, 0, self.uniform(*SERVER_START, count))
+        qpos[:, 7:10] = self.uniform(*BALL_START, count)
+        self.anchor[worlds] = self.uniform(*self.ANCHOR, count)
+        rows = self.sim.make_states(qpos, qvel, act)
+        self.referee.start(worlds, np.zeros(count, dtype=np.int64), ball_x=qpos[:, 7])
+        return rows
+
+    def observe(self):
+        state = self.drone_state()
+        ball, vel = self.ball()
+        may_hit = ~self.hit
+        target = np.concatenate([self.anchor, np.zeros((self.batch, 1))], axis=1)
+        return np.concatenate([state, ball, ball - state[:, :3], vel,
+                               np.stack([may_hit, ~may_hit], -1).astype(float), ball - target], -1)
+
+    def judge(self, states, sensors):
+        judged = self.referee.step(states, sensors)
+        w = self.weights
+        state = self.drone_state()
+        ball, vel = self.ball()
+        hit_now = (judged.legal_hits[:, 0] > 0) & ~self.hit
+        before = ~self.hit & ~hit_now
+        self.hit |= hit_now
+        self.peak = np.maximum(self.peak, ball[:, 2])
+        d_ball = np.linalg.norm(ball - state[:, :3], axis=1)
+        tilt = np.arccos(np.clip(state[:, 18], -1, 1))
+        yaw = np.abs(np.arctan2(state[:, 14], state[:, 13]))
+        landing = predicted_landing(ball, vel, self.spec.ball.radius)
+        d_anchor = np.linalg.norm(landing - self.anchor, axis=1)
+        done = judged.done
+        reason = judged.reason
+        landed_there = done & (reason == _code(Reason.BALL_LANDED)) & (judged.fault_team == 1)
+        success = landed_there & (judged.touches[:, 0] == 1)
+        wrong = done & (reason == _code(Reason.WRONG_HIT))
+        ground = done & (reason == _code(Reason.DRONE_LOW))
+        terms = {
+            "dist_to_ball": w["dist_to_ball"] * before / (1.0 + d_ball**2),
+            "hit": w["hit"] * hit_now,
+            "near_net": w["near_net"] * (before & (state[:, 0] < 4.0)),
+            "altitude": w["altitude"] * before * (np.maximum(state[:, 2] - 3.0, 0) + np.maximum(1.2 - state[:, 2], 0)),
+            "tilt": w["tilt"] * before * (np.maximum(tilt - 0.5, 0) + np.maximum(yaw - 0.5, 0)),
+            "anchor": w["anchor"] * self.hit * ~hit_now / (1.0 + (1.2 * d_anchor) ** 2),
+            "in_side": w["in_side"] * success,
+            "high_ball": w["high_ball"] * (done & self.hit & (self.peak > 3.0)),
+            "ground": w["ground"] * ground,
+            "wrong_hit": w["wrong_hit"] * wrong,
+        }
+        self.outcome = np.where(done, reason, self.outcome)
+        self.fault_team = np.where(done, judged.fault_team, self.fault_team)
+        self._landing = judged.ball_at_end[:, :2]
+        return terms, done, success
+
+    def finish(self, worlds, success):
+        error = np.linalg.norm(self._landing[worlds] - self.anchor[worlds], axis=1)
+        landed = self.outcome[worlds] == _code(Reason.BALL_LANDED)
+        error = np.where(landed | (self.outcome[worlds] == _code(Reason.BALL_OUT)), error, np.nan)
+        names = []
+        for s, code, team, hit in zip(success, self.outcome[worlds], self.fault_team[worlds], self.hit[worlds],
+                                      strict=True):
+            if s:
+                names.append("success")
+            elif code < 0:
+                names.append("time_limit" if hit else "no_hit")
+            else:
+                names.append(f"{_REASONS[code]}" + ("" if team != 1 else "_opponent"))
+        return error, names
+
+
+_REASONS = tuple(Reason)
+
+
+def _code(reason: Reason) -> int:
+    return _REASONS.index(reason)
+
+
+def record_hit_bank(task_cls: type[SkillTask], policy: Policy, size: int, seed: int = 0,
+                    batch: int = 256, max_steps: int = 400) -> np.ndarray:
+    """Full-physics states (size, nstate) at the moment `policy` (frozen, deterministic) hits the
+    ball in `task_cls`'s episodes: the starts of the hover (or next skill) trained after it."""
+    task = task_cls(batch, seed=seed, nthread=None)
+    rows: list[np.ndarray] = []
+    obs = task.reset()
+    steps = 0
+    while sum(len(r) for r in rows) < size and steps < max_steps * 50:
+        before = task.hit.copy()
+        out = task.step(policy(obs))
+        obs = out.obs
+        steps += 1
+        # worlds whose hit happened in this step and whose episode did not end with it
+        new = np.flatnonzero(task.hit & ~before & ~out.done)
+        if new.size:
+            rows.append(task.sim.state[new].copy())
+    task.close()
+    if not rows:
+        raise UserError(f"the frozen {task_cls.name} policy never hit the ball in {steps} steps: cannot chain")
+    return np.concatenate(rows)[:size]
+
+
+SERVE_HOVER = HoverAfter("serve_hover", "serve", (4.5, 0.0, 2.0))
+ServeHover = hover_task(SERVE_HOVER, Serve)
+
+TASKS: dict[str, type[SkillTask]] = {t.name: t for t in (GoTo, Serve, ServeHover)}
+
+
+def task_class(name: str) -> type[SkillTask]:
+    try:
+        return TASKS[name]
+    except KeyError:
+        raise UserError(f"unknown skill {name!r}; known: {sorted(TASKS)}") from None

@@ -1,0 +1,108 @@
+"""Stage I tasks, world side: reward terms on constructed states, success tests, Gymnasium API."""
+
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from sim.errors import UserError
+from sim.gym_env import SkillEnv
+from sim.tasks import GoTo, Serve, ServeHover, hover_reward, predicted_landing, record_hit_bank
+
+
+def hover_policy(obs):
+    return np.full((obs.shape[0], 4), 0.242)
+
+
+def test_hover_reward_terms_follow_the_spec():
+    # at the post, level and still: r_pose = 1, r_up = 1, r_spin = 1 -> 3 * (1 + 1 * 2) = 9
+    assert hover_reward(np.array([0.0]), np.array([1.0]), np.array([0.0]), 3.0)[0] == pytest.approx(9.0)
+    # 1 m away, upside down, spinning at 1 rad/s: r_pose = 1/2.44, r_up = 0, r_spin = 1/2
+    value = hover_reward(np.array([1.0]), np.array([-1.0]), np.array([1.0]), 3.0)[0]
+    assert value == pytest.approx(3 * (1 / 2.44) * (1 + 0.5))
+
+
+def test_predicted_landing_is_ballistic():
+    pos = np.array([[0.0, 0.0, 5.0 + 0.1]])
+    vel = np.array([[2.0, -1.0, 0.0]])
+    t = np.sqrt(2 * 5.0 / 9.81)
+    np.testing.assert_allclose(predicted_landing(pos, vel, 0.1), [[2.0 * t, -1.0 * t]])
+
+
+def _serve_terms(task, ball_pos, ball_vel, hit):
+    q, v = task.sim.qpos(), task.sim.qvel()
+    q[:, 7:10], v[:, 6:9] = ball_pos, ball_vel
+    task.hit[:] = hit
+    states = np.repeat(task.sim.state[:, None], task.sim.substeps, axis=1)
+    sensors = np.zeros((task.batch, task.sim.substeps, task.sim.model.nsensordata))
+    return task.judge(states, sensors)
+
+
+def test_serve_after_hit_term_pays_for_the_predicted_landing_not_the_ball_position():
+    task = Serve(2, seed=0, nthread=1)
+    task.anchor[:] = [-5.0, 0.0]
+    # both balls are 8 m from the anchor now; only the first one is flying to it
+    t_fall = np.sqrt(2 * 2.9 / 9.81)
+    terms, _, _ = _serve_terms(task, np.array([[3.0, 0.0, 3.0], [3.0, 0.0, 3.0]]),
+                               np.array([[-8.0 / t_fall, 0.0, 0.0], [8.0 / t_fall, 0.0, 0.0]]), hit=True)
+    assert terms["anchor"][0] == pytest.approx(16.0, rel=1e-6)
+    assert terms["anchor"][1] < 0.2
+    assert terms["dist_to_ball"].tolist() == [0.0, 0.0]  # a before-hit term, off after the hit
+    task.close()
+
+
+def test_serve_before_hit_terms():
+    task = Serve(1, seed=0, nthread=1)
+    q = task.sim.qpos()
+    q[0, 0:3] = [3.5, 0.0, 3.5]  # too close to the net (x < 4) and too high (z > 3)
+    drone = q[0, 0:3].copy()
+    terms, _, _ = _serve_terms(task, drone + [0.0, 0.0, 1.0], np.zeros((1, 3)), hit=False)
+    assert terms["dist_to_ball"][0] == pytest.approx(0.16 / 2.0)
+    assert terms["near_net"][0] == -150.0
+    assert terms["altitude"][0] == pytest.approx(-0.5)
+    assert terms["anchor"][0] == 0.0
+    task.close()
+
+
+def test_unknown_reward_weight_is_named():
+    with pytest.raises(UserError, match="hover_bonus"):
+        GoTo(1, weights={"hover_bonus": 1.0})
+
+
+def test_goto_success_needs_the_target_at_the_end():
+    task = GoTo(2, seed=0, nthread=1)
+    task.target[:] = task.drone_state()[:, :3]  # the target where the drones start
+    task.target[1, 2] += 1.0  # the second one 1 m above its start
+    # held still at hover: the drones stay put (a tiny tilt noise drifts a little in 4 s)
+    q = task.sim.qpos()
+    q[:, 3:7] = [1, 0, 0, 0]
+    task.sim.qvel()[:] = 0.0
+    done_success = None
+    for _ in range(task.max_steps):
+        step = task.step(np.full((2, 4), task.hover))
+        if step.done.any():
+            done_success = step.success.copy()
+            break
+    assert step.done.all() and step.timeout.all()
+    assert done_success.tolist() == [True, False]
+    task.close()
+
+
+def test_serve_hover_chains_from_a_bank_of_post_hit_states():
+    bank = record_hit_bank(Serve, hover_policy, 8, seed=1, batch=8)
+    assert len(bank) == 8
+    task = ServeHover(4, seed=0, nthread=1, partners={"serve": hover_policy}, bank_size=8)
+    ball_z = task.sim.qpos()[:, 9]
+    drone_z = task.sim.qpos()[:, 2]
+    # each episode starts at the serve's hit: the ball on (or just above) the racket
+    assert (np.abs(ball_z - drone_z - 0.175) < 0.05).all()
+    assert task.target.tolist() == [[4.5, 0.0, 2.0]] * 4
+    task.close()
+    with pytest.raises(UserError, match="missing"):
+        ServeHover(1)
+
+
+@pytest.mark.parametrize("skill", ["goto", "serve", "serve_hover"])
+def test_gymnasium_env_check(skill):
+    env = SkillEnv(skill, partners={"serve": hover_policy})
+    check_env(env, skip_render_check=True)
+    env.close()

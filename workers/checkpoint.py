@@ -1,0 +1,139 @@
+"""Skill checkpoints: weights plus a manifest, loaded with `torch.load(weights_only=True)`.
+
+A checkpoint is one file holding {"manifest": {...}, "weights": state_dict} and, for resuming,
+"trainer": optimizer state and counters. The manifest says what the weights are (skill, the
+observation and action layout, config, steps, wall time, the weights' sha256, code version);
+loading checks the layout, so a checkpoint of another skill or shape is refused by name.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import pickle
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from sim.errors import UserError
+from sim.tasks import task_class
+from workers.config import PPOConfig
+from workers.policy import SkillPolicy
+
+FORMAT = 1
+ACTION_LAYOUT = "prt4"
+REPO = Path(__file__).resolve().parents[1]
+SHIPPED = REPO / "checkpoints" / "skills"
+MANIFEST = SHIPPED / "manifest.json"
+
+
+def code_version() -> str:
+    try:
+        out = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True,
+                             text=True, timeout=5)
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def weights_sha256(state_dict: dict[str, torch.Tensor]) -> str:
+    digest = hashlib.sha256()
+    for key in sorted(state_dict):
+        digest.update(key.encode())
+        digest.update(state_dict[key].detach().cpu().contiguous().numpy().tobytes())
+    return digest.hexdigest()
+
+
+def file_sha256(path: str | Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def save(path: str | Path, policy: SkillPolicy, skill: str, config: dict, steps: int, wall_time_s: float,
+         chained_with: list[dict] | None = None, trainer: dict | None = None) -> dict:
+    """Writes atomically (a crash mid-write leaves the previous file); returns the manifest."""
+    weights = policy.state_dict()
+    manifest = {
+        "format": FORMAT,
+        "skill": skill,
+        "obs_dim": policy.obs_dim,
+        "act_dim": policy.act_dim,
+        "action_layout": ACTION_LAYOUT,
+        "config": config,
+        "steps": int(steps),
+        "wall_time_s": float(wall_time_s),
+        "weights_sha256": weights_sha256(weights),
+        "code_version": code_version(),
+        "chained_with": chained_with or [],
+    }
+    payload: dict[str, Any] = {"manifest_json": json.dumps(manifest), "weights": weights}
+    if trainer is not None:
+        payload["trainer"] = trainer
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+    return manifest
+
+
+def load(path: str | Path, skill: str | None = None) -> tuple[SkillPolicy, dict, dict | None]:
+    """The policy, its manifest and the trainer state (None if absent); refuses a wrong layout."""
+    path = Path(path)
+    if not path.exists():
+        raise UserError(f"checkpoint not found: {path}")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+        manifest = json.loads(payload["manifest_json"])
+    except (RuntimeError, KeyError, ValueError, EOFError, TypeError, pickle.UnpicklingError) as exc:
+        raise UserError(f"{path} is not an hcsp skill checkpoint: {exc}") from None
+    if manifest.get("format") != FORMAT:
+        raise UserError(f"{path}: checkpoint format {manifest.get('format')!r}, this code reads {FORMAT}")
+    if skill is not None and manifest["skill"] != skill:
+        raise UserError(f"{path} is a checkpoint of skill {manifest['skill']!r}, not {skill!r}")
+    expected = task_class(manifest["skill"]).obs_dim
+    if manifest["obs_dim"] != expected or manifest["act_dim"] != 4 or manifest["action_layout"] != ACTION_LAYOUT:
+        raise UserError(
+            f"{path}: layout obs {manifest['obs_dim']} / act {manifest['act_dim']} {manifest['action_layout']}, "
+            f"but skill {manifest['skill']!r} needs obs {expected} / act 4 {ACTION_LAYOUT}"
+        )
+    ppo = PPOConfig.model_validate(manifest["config"].get("ppo", {}))
+    policy = SkillPolicy(manifest["obs_dim"], manifest["act_dim"], ppo)
+    try:
+        policy.load_state_dict(payload["weights"])
+    except RuntimeError as exc:
+        raise UserError(f"{path}: weights do not fit the declared network: {exc}") from None
+    if weights_sha256(policy.state_dict()) != manifest["weights_sha256"]:
+        raise UserError(f"{path}: weights do not match their recorded sha256 (corrupted file?)")
+    return policy, manifest, payload.get("trainer")
+
+
+def shipped_manifest() -> dict:
+    if not MANIFEST.exists():
+        return {"skills": {}}
+    return json.loads(MANIFEST.read_text())
+
+
+def shipped_checkpoint(skill: str) -> Path:
+    entry = shipped_manifest()["skills"].get(skill)
+    if entry is None:
+        raise UserError(f"no shipped checkpoint for skill {skill!r} in {MANIFEST}; train it first "
+                        f"(hcsp train skill {skill}) or name one in the config's [partners]")
+    return REPO / entry["checkpoint"]
+
+
+def record_shipped(skill: str, checkpoint: Path, entry: dict) -> None:
+    """Adds or replaces the manifest entry of a shipped skill (atomic write)."""
+    manifest = shipped_manifest()
+    rel = checkpoint.resolve().relative_to(REPO)
+    manifest["skills"][skill] = {"checkpoint": str(rel), "sha256": file_sha256(checkpoint), **entry}
+    MANIFEST.parent.mkdir(parents=True, exist_ok=True)
+    tmp = MANIFEST.with_suffix(".tmp")
+    tmp.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+    os.replace(tmp, MANIFEST)

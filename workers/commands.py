@@ -1,0 +1,96 @@
+"""Commands of the learning room: `hcsp train skill`, `hcsp eval skill`, `hcsp bench train`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
+    return value
+
+
+def _train(args: argparse.Namespace) -> int:
+    from sim.tasks import task_class
+    from workers.config import load_config
+    from workers.skills import train_skill
+
+    task_class(args.name)  # an unknown skill is an error before anything starts
+    config = load_config(args.name, args.config)
+    if args.envs:
+        config.envs = args.envs
+    out = Path(args.out or f"runs/skills/{args.name}")
+    result = train_skill(args.name, config, args.steps, out)
+    print(json.dumps({k: result[k] for k in ("skill", "checkpoint", "steps", "wall_time_s", "success_rate",
+                                             "mean_return")}))
+    return 0
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from workers import checkpoint
+    from workers.config import load_config
+    from workers.skills import evaluate_skill
+
+    config = load_config(args.name, args.config)
+    result = evaluate_skill(args.name, args.checkpoint, args.episodes, args.seed, config)
+    if args.ship:
+        _, manifest, _ = checkpoint.load(args.checkpoint, skill=args.name)
+        target = checkpoint.SHIPPED / f"{args.name}.pt"
+        target.parent.mkdir(parents=True, exist_ok=True)
+        if Path(args.checkpoint).resolve() != target.resolve():
+            shutil.copyfile(args.checkpoint, target)
+        checkpoint.record_shipped(args.name, target, {
+            "steps": manifest["steps"], "wall_time_s": round(manifest["wall_time_s"], 1),
+            "success_rate": result["success_rate"], "median_target_error_m": result["median_target_error_m"],
+            "eval_episodes": args.episodes, "eval_seed": args.seed, "chained_with": result["chained_with"],
+        })
+        result["shipped"] = str(target)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(f"{result['skill']}: success {result['success_rate']:.3f} over {result['episodes']} episodes "
+              f"(seed {result['seed']}), median target error {result['median_target_error_m']}")
+        for why, count in result["failures"].items():
+            print(f"  {why}: {count}")
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from workers.bench import bench_train
+
+    result = bench_train(args.skill, envs=args.envs, updates=args.updates)
+    print(json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items()))
+    return 0
+
+
+def register(add) -> None:
+    p = add("train", "skill", "train one Stage I skill with PPO (resumes from OUT/last.pt)")
+    p.add_argument("name", help="goto, serve, serve_hover, ...")
+    p.add_argument("--config", help="TOML overriding PPO values and reward weights")
+    p.add_argument("--steps", type=_positive_int, default=20_000_000, help="environment steps (default 2e7)")
+    p.add_argument("--envs", type=_positive_int, help="parallel worlds (default from the config: 512)")
+    p.add_argument("--out", help="output folder (default runs/skills/NAME)")
+    p.set_defaults(func=_train)
+
+    p = add("eval", "skill", "success rate, median target error and failure counts of a skill checkpoint")
+    p.add_argument("name")
+    p.add_argument("--checkpoint", required=True)
+    p.add_argument("--episodes", type=_positive_int, default=500)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--config", help="TOML naming partner checkpoints ([partners])")
+    p.add_argument("--ship", action="store_true",
+                   help="copy to checkpoints/skills/NAME.pt and record it in the manifest with these figures")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_eval)
+
+    p = add("bench", "train", "PPO training throughput (collection + update) against bare mujoco.rollout")
+    p.add_argument("--skill", default="serve")
+    p.add_argument("--envs", type=_positive_int, default=512)
+    p.add_argument("--updates", type=_positive_int, default=3)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_bench)

@@ -1,0 +1,80 @@
+"""Training configuration: every PPO value and reward weight, validated (pydantic, TOML files).
+
+Defaults are the paper's skill table (SPEC section 7); a TOML file overrides any of them, and an
+unknown key or a bad value is an error naming the key before anything starts.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from sim.errors import UserError
+
+# Learning rates that differ from 5e-4 in the paper's skill table.
+SKILL_LR = {"receive": 1e-5, "pass": 1e-5, "pass_hover": 1e-5, "receive_hover": 1e-4}
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class PPOConfig(_Strict):
+    hidden: list[int] = [256, 128, 128]
+    layer_norm: bool = True
+    actor_lr: float = Field(5e-4, gt=0)
+    critic_lr: float = Field(5e-4, gt=0)
+    rollout_steps: int = Field(64, ge=1)  # steps per env per update
+    minibatches: int = Field(16, ge=1)
+    epochs: int = Field(4, ge=1)
+    clip: float = Field(0.1, gt=0)
+    gamma: float = Field(0.995, gt=0, le=1)
+    gae_lambda: float = Field(0.95, ge=0, le=1)
+    entropy: float = Field(0.001, ge=0)
+    max_grad_norm: float = Field(10.0, gt=0)
+    value_coef: float = Field(1.0, gt=0)
+    init_std: float = Field(0.3, gt=0)
+    action_offset: float = 0.242  # added to the mean: an untrained policy starts at hover thrust
+    obs_clip: float = Field(10.0, gt=0)
+
+
+class SkillTrainConfig(_Strict):
+    envs: int = Field(512, ge=1)
+    seed: int = 0
+    threads: int | None = Field(None, ge=1)  # MuJoCo threads; None: the CPU count
+    # One torch thread: with more, torch and the MuJoCo threads fight over the cores (measured 6x
+    # slower inference on 2 busy cores).
+    torch_threads: int = Field(1, ge=1)
+    checkpoint_every_s: float = Field(180.0, gt=0)
+    ppo: PPOConfig = PPOConfig()
+    rewards: dict[str, float] = {}
+    partners: dict[str, str] = {}  # frozen skill name -> checkpoint path (default: the shipped one)
+
+
+def default_config(skill: str) -> SkillTrainConfig:
+    config = SkillTrainConfig()
+    if skill in SKILL_LR:
+        config.ppo.actor_lr = config.ppo.critic_lr = SKILL_LR[skill]
+    return config
+
+
+def load_config(skill: str, path: str | Path | None) -> SkillTrainConfig:
+    """The skill's defaults, overridden by the TOML file at `path`."""
+    base = default_config(skill).model_dump()
+    if path is None:
+        return SkillTrainConfig.model_validate(base)
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise UserError(f"config file not found: {path}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise UserError(f"{path}: not valid TOML: {exc}") from None
+    merged = {**base, **data, "ppo": {**base["ppo"], **data.get("ppo", {})}}
+    try:
+        return SkillTrainConfig.model_validate(merged)
+    except ValidationError as exc:
+        problems = "; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors())
+        raise UserError(f"{path}: {problems}") from None

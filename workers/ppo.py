@@ -1,0 +1,101 @@
+"""PPO as a straight line: collect a rollout, compute GAE, update in minibatches for a few epochs.
+
+Shapes: T = rollout steps, B = environments, d = observation size, a = action size.
+Value normalisation: the critic predicts returns normalised by the running statistics of the
+return targets; GAE works in real units (values denormalised), the loss in normalised units.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from workers.config import PPOConfig
+from workers.policy import SkillPolicy
+
+
+def gae(rewards: np.ndarray, values: np.ndarray, dones: np.ndarray, last_value: np.ndarray,
+        gamma: float, lam: float) -> tuple[np.ndarray, np.ndarray]:
+    """Advantages and returns (T, B) from rewards, values, dones (T, B) and the value after the
+    last step (B,). dones[t] means the episode ended at step t (no bootstrap across it)."""
+    steps = rewards.shape[0]
+    advantages = np.zeros_like(rewards)
+    running = np.zeros_like(last_value)
+    for t in reversed(range(steps)):
+        next_value = last_value if t == steps - 1 else values[t + 1]
+        alive = 1.0 - dones[t]
+        delta = rewards[t] + gamma * next_value * alive - values[t]
+        running = delta + gamma * lam * alive * running
+        advantages[t] = running
+    return advantages, advantages + values
+
+
+@dataclass
+class Rollout:
+    obs: np.ndarray  # (T, B, d): normalised features, as the policy saw them when it acted
+    actions: np.ndarray  # (T, B, a)
+    logp: np.ndarray  # (T, B)
+    values: np.ndarray  # (T, B)
+    rewards: np.ndarray  # (T, B)
+    dones: np.ndarray  # (T, B)
+
+    @classmethod
+    def empty(cls, steps: int, envs: int, obs_dim: int, act_dim: int) -> Rollout:
+        z = np.zeros
+        return cls(z((steps, envs, obs_dim), np.float32), z((steps, envs, act_dim)), z((steps, envs)),
+                   z((steps, envs)), z((steps, envs)), z((steps, envs)))
+
+
+class PPO:
+    def __init__(self, policy: SkillPolicy, config: PPOConfig, seed: int = 0) -> None:
+        self.policy, self.config = policy, config
+        self.generator = torch.Generator().manual_seed(seed)
+        actor_params = list(policy.actor.parameters()) + [policy.log_std]
+        self.optimizer = torch.optim.Adam(
+            [{"params": actor_params, "lr": config.actor_lr},
+             {"params": policy.critic.parameters(), "lr": config.critic_lr}],
+            eps=1e-5,
+        )
+
+    def update(self, rollout: Rollout, last_value: np.ndarray) -> dict[str, float]:
+        c, policy = self.config, self.policy
+        adv, returns = gae(rollout.rewards, rollout.values, rollout.dones, last_value, c.gamma, c.gae_lambda)
+        features = torch.as_tensor(rollout.obs.reshape(-1, rollout.obs.shape[-1]))
+        actions = torch.as_tensor(rollout.actions.reshape(-1, rollout.actions.shape[-1]), dtype=torch.float32)
+        old_logp = torch.as_tensor(rollout.logp.reshape(-1), dtype=torch.float32)
+        adv_t = torch.as_tensor(adv.reshape(-1), dtype=torch.float32)
+        adv_t = (adv_t - adv_t.mean()) / (adv_t.std() + 1e-8)
+        returns_t = torch.as_tensor(returns.reshape(-1, 1), dtype=torch.float64)
+        policy.value_norm.update(returns_t)
+        target = policy.value_norm.normalize(returns_t).squeeze(-1).to(torch.float32)
+        n = features.shape[0]
+        size = max(1, n // c.minibatches)
+        stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0, "clip_frac": 0.0}
+        count = 0
+        for _ in range(c.epochs):
+            order = torch.randperm(n, generator=self.generator)
+            for start in range(0, n - size + 1, size):
+                idx = order[start : start + size]
+                x = features[idx]
+                dist = policy.distribution(x)
+                logp = dist.log_prob(actions[idx]).sum(-1)
+                ratio = torch.exp(logp - old_logp[idx])
+                a = adv_t[idx]
+                policy_loss = -torch.min(ratio * a, ratio.clamp(1 - c.clip, 1 + c.clip) * a).mean()
+                value_loss = 0.5 * (policy.value(x) - target[idx]).pow(2).mean()
+                entropy = dist.entropy().sum(-1).mean()
+                loss = policy_loss + c.value_coef * value_loss - c.entropy * entropy
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(policy.parameters(), c.max_grad_norm)
+                self.optimizer.step()
+                with torch.no_grad():
+                    stats["policy_loss"] += float(policy_loss)
+                    stats["value_loss"] += float(value_loss)
+                    stats["entropy"] += float(entropy)
+                    stats["approx_kl"] += float(((ratio - 1) - torch.log(ratio)).mean())
+                    stats["clip_frac"] += float(((ratio - 1).abs() > c.clip).float().mean())
+                count += 1
+        return {k: v / max(count, 1) for k, v in stats.items()}

@@ -1,0 +1,185 @@
+"""Stage I, the policy side: train a skill with PPO, evaluate it, and load frozen partners.
+
+`train_skill` shows progress (steps, steps/s, ETA, mean return, success rate), writes
+TensorBoard scalars and a checkpoint every few minutes, and resumes from its last checkpoint.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from sim.tasks import SkillTask, task_class
+from workers import checkpoint
+from workers.config import SkillTrainConfig
+from workers.policy import FrozenSkill, SkillPolicy
+from workers.ppo import PPO, Rollout
+
+
+def load_partners(task_cls: type[SkillTask], config: SkillTrainConfig) -> tuple[dict, list[dict]]:
+    """The frozen skills a task chains, as callables, and their identities (skill, sha256)."""
+    partners, identities = {}, []
+    for name in task_cls.chained:
+        path = Path(config.partners[name]) if name in config.partners else checkpoint.shipped_checkpoint(name)
+        policy, manifest, _ = checkpoint.load(path, skill=name)
+        partners[name] = FrozenSkill(policy)
+        identities.append({"skill": name, "sha256": checkpoint.file_sha256(path),
+                           "weights_sha256": manifest["weights_sha256"]})
+    return partners, identities
+
+
+def _threads(config: SkillTrainConfig) -> None:
+    if config.torch_threads:
+        torch.set_num_threads(config.torch_threads)
+
+
+class EpisodeStats:
+    """Returns and outcomes of finished episodes, over a moving window."""
+
+    def __init__(self, envs: int, window: int = 500) -> None:
+        self.running = np.zeros(envs)
+        self.returns: list[float] = []
+        self.success: list[bool] = []
+        self.window = window
+
+    def add(self, reward: np.ndarray, done: np.ndarray, success: np.ndarray) -> None:
+        self.running += reward
+        ended = np.flatnonzero(done)
+        self.returns += self.running[ended].tolist()
+        self.success += success[ended].tolist()
+        self.running[ended] = 0.0
+        self.returns, self.success = self.returns[-self.window :], self.success[-self.window :]
+
+    def summary(self) -> dict[str, float]:
+        if not self.returns:
+            return {"mean_return": float("nan"), "success_rate": float("nan")}
+        return {"mean_return": float(np.mean(self.returns)), "success_rate": float(np.mean(self.success))}
+
+
+def train_skill(name: str, config: SkillTrainConfig, steps: int, out: Path, log=print) -> dict:
+    task_cls = task_class(name)
+    _threads(config)
+    torch.manual_seed(config.seed)
+    partners, chained_with = load_partners(task_cls, config)
+    task = task_cls(config.envs, seed=config.seed, nthread=config.threads, weights=config.rewards,
+                    partners=partners)
+    policy = SkillPolicy(task.obs_dim, 4, config.ppo)
+    ppo = PPO(policy, config.ppo, seed=config.seed)
+    last = out / "last.pt"
+    done_steps, wall_before, updates = 0, 0.0, 0
+    if last.exists():
+        loaded, manifest, trainer = checkpoint.load(last, skill=name)
+        policy.load_state_dict(loaded.state_dict())
+        if trainer is not None:
+            ppo.optimizer.load_state_dict(trainer["optimizer"])
+            updates = int(trainer["updates"])
+        done_steps, wall_before = manifest["steps"], manifest["wall_time_s"]
+        log(f"resuming {name} from {last} at {done_steps} steps")
+    from torch.utils.tensorboard import SummaryWriter
+
+    writer = SummaryWriter(str(out / "tb"))
+    stats = EpisodeStats(config.envs)
+    c = config.ppo
+    rollout = Rollout.empty(c.rollout_steps, config.envs, task.obs_dim, 4)
+    obs = task.reset()
+    start, last_save = time.perf_counter(), time.perf_counter()
+    per_update = c.rollout_steps * config.envs
+    history = out / "progress.jsonl"
+
+    def save(path: Path) -> dict:
+        return checkpoint.save(path, policy, name, config.model_dump(), done_steps,
+                               wall_before + time.perf_counter() - start, chained_with,
+                               trainer={"optimizer": ppo.optimizer.state_dict(), "updates": updates})
+
+    first_step = done_steps
+    bar = tqdm(total=steps, initial=min(done_steps, steps), unit="step", unit_scale=True, dynamic_ncols=True,
+               disable=not sys.stderr.isatty(), desc=name)
+    try:
+        while done_steps < steps:
+            for t in range(c.rollout_steps):
+                x, action, logp, value = policy.sample(obs)
+                step = task.step(action)
+                reward = step.reward.copy()
+                if step.timeout.any():  # a time limit is not a terminal state: bootstrap its value
+                    reward[step.timeout] += c.gamma * policy.values(step.final_obs[step.timeout])
+                rollout.obs[t], rollout.actions[t], rollout.logp[t], rollout.values[t] = x, action, logp, value
+                rollout.rewards[t], rollout.dones[t] = reward, step.done
+                stats.add(step.reward, step.done, step.success)
+                obs = step.obs
+            losses = ppo.update(rollout, policy.values(obs))
+            updates += 1
+            done_steps += per_update
+            elapsed = time.perf_counter() - start
+            summary = {**stats.summary(), **losses, "steps": done_steps,
+                       "steps_per_s": (done_steps - first_step) / max(elapsed, 1e-9),
+                       "wall_time_s": wall_before + elapsed}
+            for key, value in summary.items():
+                writer.add_scalar(f"{name}/{key}", value, done_steps)
+            with history.open("a") as f:
+                f.write(json.dumps({k: round(v, 5) if isinstance(v, float) else v for k, v in summary.items()}) + "\n")
+            bar.update(per_update)
+            bar.set_postfix(ret=f"{summary['mean_return']:.1f}", succ=f"{summary['success_rate']:.3f}",
+                            sps=f"{summary['steps_per_s']:.0f}")
+            if bar.disable and updates % 10 == 0:  # not a terminal: structured progress lines
+                eta = (steps - done_steps) / max(summary["steps_per_s"], 1e-9)
+                log(json.dumps({"skill": name, "steps": done_steps, "steps_per_s": round(summary["steps_per_s"]),
+                                "eta_s": round(eta), "mean_return": round(summary["mean_return"], 3),
+                                "success_rate": round(summary["success_rate"], 4)}))
+            if time.perf_counter() - last_save > config.checkpoint_every_s:
+                save(last)
+                last_save = time.perf_counter()
+    finally:
+        bar.close()
+        writer.close()
+        manifest = save(last)
+        task.close()
+    session = done_steps - first_step
+    return {"skill": name, "checkpoint": str(last), **manifest, **stats.summary(),
+            "session_steps_per_s": session / max(time.perf_counter() - start, 1e-9)}
+
+
+def evaluate_skill(name: str, path: str | Path, episodes: int, seed: int, config: SkillTrainConfig | None = None,
+                   nthread: int | None = None) -> dict:
+    """Runs `episodes` episodes (one per world, deterministic actions) and reports the success
+    rate, the median target error and the counts per failure reason."""
+    task_cls = task_class(name)
+    policy, manifest, _ = checkpoint.load(path, skill=name)
+    config = config or SkillTrainConfig()
+    partners, chained_with = load_partners(task_cls, config)
+    task = task_cls(episodes, seed=seed, nthread=nthread, weights=manifest["config"].get("rewards"),
+                    partners=partners)
+    frozen = FrozenSkill(policy)
+    obs = task.reset()
+    finished = np.zeros(episodes, dtype=bool)
+    success = np.zeros(episodes, dtype=bool)
+    error = np.full(episodes, np.nan)
+    failures: dict[str, int] = {}
+    while not finished.all():
+        step = task.step(frozen(obs))
+        obs = step.obs
+        ended = np.flatnonzero(step.done)
+        for world, why in zip(ended, step.failure, strict=True):
+            if finished[world]:
+                continue
+            finished[world] = True
+            success[world] = step.success[world]
+            error[world] = step.error[world]
+            failures[why] = failures.get(why, 0) + 1
+    task.close()
+    measured = error[np.isfinite(error)]
+    return {
+        "skill": name,
+        "episodes": episodes,
+        "seed": seed,
+        "success_rate": float(success.mean()),
+        "median_target_error_m": float(np.median(measured)) if measured.size else None,
+        "failures": dict(sorted(failures.items())),
+        "checkpoint_sha256": checkpoint.file_sha256(path),
+        "chained_with": chained_with,
+    }
