@@ -1,4 +1,5 @@
-"""A seeded SQLite league per test, and clients of the app over it (FastAPI's TestClient)."""
+"""A seeded league per test, on a SQLite file and (when HCSP_TEST_POSTGRES_URL is set) in a fresh
+PostgreSQL schema, and clients of the app over it (FastAPI's TestClient)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import sqlalchemy as sa
 from api.app import create_app
 from league.db import open_database
 from tests.api.seed import League, seed_league
+from tests.league.conftest import postgres_url  # noqa: F401  (a fixture, used by name)
 
 with warnings.catch_warnings():
     # Starlette asks for httpx2 instead of httpx; the client works the same either way.
@@ -21,8 +23,13 @@ TOKEN = "s3cret-token-for-tests"
 
 
 @pytest.fixture
-def engine(tmp_path) -> Iterator[sa.Engine]:
-    engine = open_database(f"sqlite:///{tmp_path / 'league.db'}")
+def sqlite_url(tmp_path) -> str:
+    return f"sqlite:///{tmp_path / 'league.db'}"
+
+
+@pytest.fixture(params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
+def engine(request) -> Iterator[sa.Engine]:
+    engine = open_database(request.getfixturevalue(f"{request.param}_url"))
     yield engine
     engine.dispose()
 

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from league.db import head_version
+from api.app import create_app
+from league.db import head_version, make_engine
+from tests.api.conftest import TestClient
 
 
 def test_health_names_the_schema_version(client):
@@ -13,12 +15,13 @@ def test_health_names_the_schema_version(client):
     assert body["schema_version"] == body["schema_head"] == head_version()
 
 
-def test_health_is_503_when_the_database_cannot_be_read(client, engine):
-    with engine.begin() as connection:
-        connection.exec_driver_sql("DROP TABLE alembic_version")
-        connection.exec_driver_sql("CREATE VIEW alembic_version AS SELECT * FROM no_such_table")
-    response = client.get("/health")
-    assert response.status_code == 503 and response.json()["status"] == "unavailable"
+def test_health_is_503_when_the_database_cannot_be_reached(tmp_path):
+    unreachable = make_engine(f"sqlite:///{tmp_path / 'no-such-dir' / 'league.db'}")
+    with TestClient(create_app(unreachable, token="")) as client:
+        response = client.get("/health")
+        assert response.status_code == 503 and response.json()["status"] == "unavailable"
+        listing = client.get("/runs")
+        assert listing.status_code == 503 and "unavailable" in listing.json()["message"]
 
 
 def _samples(text: str) -> dict[str, float]:
