@@ -10,6 +10,7 @@ from collections.abc import Callable, Hashable, Sequence
 import numpy as np
 import sqlalchemy as sa
 from sqlalchemy.engine import Connection, Engine
+from sqlalchemy.orm import Session
 
 from api.heatmap import render_heatmap
 from api.metrics import Metrics
@@ -115,7 +116,7 @@ class MatrixCache:
         return self.get((fmt, "policies", tuple(policy_ids)), render)
 
     @staticmethod
-    def _render(session, policy_ids: Sequence[int], fmt: str, title: str) -> bytes:
+    def _render(session: Session, policy_ids: Sequence[int], fmt: str, title: str) -> bytes:
         names = [p.name for p in get_policies(session, list(policy_ids))]
         counts = load_counts(session, policy_ids)
         if fmt == "png":

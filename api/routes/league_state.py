@@ -7,11 +7,12 @@ from collections.abc import Sequence
 from typing import Annotated
 
 import sqlalchemy as sa
-from fastapi import APIRouter, Path, Query
+from fastapi import APIRouter, Query
 from sqlalchemy.orm import Session, selectinload
 
 from api.deps import EngineDep
 from api.pagination import Cursor, Limit, each, fetch_page
+from api.params import IdPath, NameFilter, RunFilter
 from api.schemas import (
     ID_MAX,
     CurrentStrategy,
@@ -32,11 +33,6 @@ from league.models import MetaStrategy, Policy, Population, PopulationMember, Ru
 from league.registry import get_population, get_run, latest_meta_strategy, lineage
 
 router = APIRouter()
-
-IdPath = Annotated[int, Path(ge=1, le=ID_MAX)]
-RunFilter = Annotated[int | None, Query(ge=1, le=ID_MAX, description="only this run's")]
-NAME_PATTERN = r"^[A-Za-z0-9_.:-]{1,64}$"
-NameFilter = Annotated[str | None, Query(pattern=NAME_PATTERN)]
 
 
 @router.get("/runs", response_model=Page[RunOut], tags=["runs"])

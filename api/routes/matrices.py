@@ -4,11 +4,12 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Path, Query
+from fastapi import APIRouter, Query
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import Response
 
 from api.deps import MatricesDep
+from api.params import IdPath
 from api.schemas import ID_MAX, MAX_MATRIX_POLICIES, MatrixOut
 
 router = APIRouter(tags=["matrix"])
@@ -18,7 +19,6 @@ PolicyIds = Annotated[
     list[Annotated[int, Query(ge=1, le=ID_MAX)]],
     Query(min_length=1, max_length=MAX_MATRIX_POLICIES, description="repeat the parameter: ?policy_ids=3&policy_ids=7"),
 ]
-PopulationPath = Annotated[int, Path(ge=1, le=ID_MAX)]
 
 
 def _distinct(policy_ids: list[int]) -> list[int]:
@@ -30,13 +30,13 @@ def _distinct(policy_ids: list[int]) -> list[int]:
 
 
 @router.get("/populations/{population_id}/matrix", response_model=MatrixOut)
-def population_matrix(matrices: MatricesDep, population_id: PopulationPath):
+def population_matrix(matrices: MatricesDep, population_id: IdPath):
     """The matrix over the population's members, in member order."""
     return Response(matrices.population(population_id, "json"), media_type="application/json")
 
 
 @router.get("/populations/{population_id}/matrix.png", response_class=Response, responses=PNG)
-def population_heatmap(matrices: MatricesDep, population_id: PopulationPath):
+def population_heatmap(matrices: MatricesDep, population_id: IdPath):
     return Response(matrices.population(population_id, "png"), media_type="image/png")
 
 

@@ -7,12 +7,12 @@ from collections.abc import Sequence
 from typing import Annotated
 
 import sqlalchemy as sa
-from fastapi import APIRouter, Depends, Path, Query
+from fastapi import APIRouter, Depends, Query, Response
 
 from api.auth import require_token
 from api.deps import EngineDep
 from api.pagination import Cursor, Limit, each, fetch_page
-from api.routes.league_state import NAME_PATTERN, RunFilter
+from api.params import IdPath, NameFilter, RunFilter
 from api.schemas import (
     ID_MAX,
     JobAccepted,
@@ -33,8 +33,6 @@ from league.requests import SideRequest, request_matchup, request_nash_evaluatio
 
 router = APIRouter()
 
-IdPath = Annotated[int, Path(ge=1, le=ID_MAX)]
-
 
 @router.get("/jobs", response_model=Page[JobOut], tags=["jobs"])
 def list_jobs(
@@ -42,7 +40,7 @@ def list_jobs(
     limit: Limit = 50,
     cursor: Cursor = None,
     state: Annotated[list[JobState] | None, Query(description="one or more states (repeat the parameter)")] = None,
-    kind: Annotated[str | None, Query(pattern=NAME_PATTERN)] = None,
+    kind: NameFilter = None,
     run_id: RunFilter = None,
 ):
     """Jobs newest first, with their progress (0..1)."""
@@ -146,8 +144,10 @@ def show_nash_evaluation(engine: EngineDep, evaluation_id: IdPath):
         return NashEvaluationOut.model_validate(evaluation)
 
 
-def _accepted(job: Job) -> JobAccepted:
-    return JobAccepted(job_id=job.id, kind=job.kind, state=job.state, url=f"/jobs/{job.id}")
+def _accepted(job: Job, response: Response) -> JobAccepted:
+    url = f"/jobs/{job.id}"
+    response.headers["Location"] = url
+    return JobAccepted(job_id=job.id, kind=job.kind, state=job.state, url=url)
 
 
 def _side(side: SideIn) -> SideRequest:
@@ -161,7 +161,7 @@ def _side(side: SideIn) -> SideRequest:
     dependencies=[Depends(require_token)],
     tags=["nash averaging"],
 )
-def request_nash(engine: EngineDep, request: NashEvaluationRequest):
+def request_nash(engine: EngineDep, request: NashEvaluationRequest, response: Response):
     """Queue a Nash averaging over ``policy_ids`` (the Coordinator plays the pairs it lacks) and
     each listed population's result against the mixture; answers with the job to watch."""
 
@@ -175,7 +175,7 @@ def request_nash(engine: EngineDep, request: NashEvaluationRequest):
                 solver=request.solver,
                 run_id=request.run_id,
             )
-            return _accepted(job)
+            return _accepted(job, response)
 
     return with_retry(attempt)
 
@@ -183,7 +183,7 @@ def request_nash(engine: EngineDep, request: NashEvaluationRequest):
 @router.post(
     "/matchups", status_code=202, response_model=JobAccepted, dependencies=[Depends(require_token)], tags=["jobs"]
 )
-def request_match(engine: EngineDep, request: MatchupRequest):
+def request_match(engine: EngineDep, request: MatchupRequest, response: Response):
     """Queue a matchup evaluation: ``episodes`` games of side A against side B."""
 
     def attempt() -> JobAccepted:
@@ -191,6 +191,6 @@ def request_match(engine: EngineDep, request: MatchupRequest):
             job = request_matchup(
                 session, _side(request.side_a), _side(request.side_b), request.episodes, run_id=request.run_id
             )
-            return _accepted(job)
+            return _accepted(job, response)
 
     return with_retry(attempt)

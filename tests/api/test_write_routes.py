@@ -58,6 +58,7 @@ def test_a_matchup_request_is_queued_as_a_job(guarded_client, engine, league):
             "side_b": {"policy_id": None, "population_id": league.stage2},
             "episodes": 64,
         }
+    assert response.headers["location"] == accepted["url"]
     assert guarded_client.get(accepted["url"]).json()["state"] == "queued"
 
 
