@@ -255,3 +255,26 @@ class NashEvaluation(Base):
     weights: Mapped[list[Any]] = mapped_column(JSON)
     results: Mapped[dict[str, Any]] = mapped_column(default=dict)
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
+class Replay(Base):
+    """An MCAP replay file of one episode or match, in the run's artifact directory.
+
+    ``path`` is relative to the artifact directory (never a client-supplied path); the API serves
+    a replay by id only.
+    """
+
+    __tablename__ = "replays"
+    __table_args__ = (Index("ix_replays_run", "run_id"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    run_id: Mapped[int | None] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"))
+    job_id: Mapped[int | None] = mapped_column(ForeignKey("jobs.id"))
+    path: Mapped[str] = mapped_column(String(500), unique=True)
+    sha256: Mapped[str] = mapped_column(String(64))
+    size_bytes: Mapped[int]
+    episodes: Mapped[int]
+    duration_s: Mapped[float] = mapped_column(Float)
+    # run, job, policies, seed, outcome, reason: what the file's own metadata record says
+    meta: Mapped[dict[str, Any]] = mapped_column(default=dict)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
