@@ -36,7 +36,9 @@ router = APIRouter()
 
 
 @router.get("/runs", response_model=Page[RunOut], tags=["runs"])
-def list_runs(engine: EngineDep, limit: Limit = 20, cursor: Cursor = None, status: RunStatus | None = None):
+def list_runs(
+    engine: EngineDep, limit: Limit = 20, cursor: Cursor = None, status: RunStatus | None = None
+) -> Page[RunOut]:
     statement = sa.select(Run)
     if status is not None:
         statement = statement.where(Run.status == status)
@@ -45,13 +47,15 @@ def list_runs(engine: EngineDep, limit: Limit = 20, cursor: Cursor = None, statu
 
 
 @router.get("/runs/{run_id}", response_model=RunOut, tags=["runs"])
-def show_run(engine: EngineDep, run_id: IdPath):
+def show_run(engine: EngineDep, run_id: IdPath) -> RunOut:
     with read_session(engine) as session:
         return RunOut.model_validate(get_run(session, run_id))
 
 
 @router.get("/runs/{run_id}/skill-pool", response_model=Page[SkillPoolVersionOut], tags=["runs"])
-def list_skill_pool_versions(engine: EngineDep, run_id: IdPath, limit: Limit = 20, cursor: Cursor = None):
+def list_skill_pool_versions(
+    engine: EngineDep, run_id: IdPath, limit: Limit = 20, cursor: Cursor = None
+) -> Page[SkillPoolVersionOut]:
     """The run's skill pool versions, newest first, each with every (role, option) it fills."""
     with read_session(engine) as session:
         get_run(session, run_id)
@@ -80,7 +84,7 @@ def list_policies(
     stage: Annotated[int | None, Query(ge=0, le=100)] = None,
     role: NameFilter = None,
     skill: NameFilter = None,
-):
+) -> Page[PolicyOut]:
     statement = sa.select(Policy)
     for column, value in (
         (Policy.run_id, run_id),
@@ -96,7 +100,7 @@ def list_policies(
 
 
 @router.get("/policies/{policy_id}", response_model=PolicyDetail, tags=["policies"])
-def show_policy(engine: EngineDep, policy_id: IdPath):
+def show_policy(engine: EngineDep, policy_id: IdPath) -> PolicyDetail:
     """A policy and its lineage: the policies it was trained from, parent first."""
     with read_session(engine) as session:
         policy, *ancestors = lineage(session, policy_id)
@@ -142,7 +146,9 @@ def _population_out(session: Session, populations: Sequence[Population]) -> list
 
 
 @router.get("/populations", response_model=Page[PopulationOut], tags=["populations"])
-def list_populations(engine: EngineDep, limit: Limit = 20, cursor: Cursor = None, run_id: RunFilter = None):
+def list_populations(
+    engine: EngineDep, limit: Limit = 20, cursor: Cursor = None, run_id: RunFilter = None
+) -> Page[PopulationOut]:
     statement = sa.select(Population)
     if run_id is not None:
         statement = statement.where(Population.run_id == run_id)
@@ -151,7 +157,7 @@ def list_populations(engine: EngineDep, limit: Limit = 20, cursor: Cursor = None
 
 
 @router.get("/populations/{population_id}", response_model=PopulationOut, tags=["populations"])
-def show_population(engine: EngineDep, population_id: IdPath):
+def show_population(engine: EngineDep, population_id: IdPath) -> PopulationOut:
     with read_session(engine) as session:
         return _population_out(session, [get_population(session, population_id)])[0]
 
@@ -163,7 +169,7 @@ def list_meta_strategies(
     limit: Limit = 50,
     cursor: Annotated[int | None, Query(ge=0, le=ID_MAX, description="`next_cursor` (an iteration)")] = None,
     iteration: Annotated[int | None, Query(ge=0, le=ID_MAX, description="only this iteration")] = None,
-):
+) -> Page[MetaStrategyOut]:
     """The population's meta-strategies by iteration, latest first."""
     with read_session(engine) as session:
         get_population(session, population_id)

@@ -30,22 +30,22 @@ def _distinct(policy_ids: list[int]) -> list[int]:
 
 
 @router.get("/populations/{population_id}/matrix", response_model=MatrixOut)
-def population_matrix(matrices: MatricesDep, population_id: IdPath):
+def population_matrix(matrices: MatricesDep, population_id: IdPath) -> Response:
     """The matrix over the population's members, in member order."""
     return Response(matrices.population(population_id, "json"), media_type="application/json")
 
 
 @router.get("/populations/{population_id}/matrix.png", response_class=Response, responses=PNG)
-def population_heatmap(matrices: MatricesDep, population_id: IdPath):
+def population_heatmap(matrices: MatricesDep, population_id: IdPath) -> Response:
     return Response(matrices.population(population_id, "png"), media_type="image/png")
 
 
 @router.get("/matrix", response_model=MatrixOut)
-def policies_matrix(matrices: MatricesDep, policy_ids: PolicyIds):
+def policies_matrix(matrices: MatricesDep, policy_ids: PolicyIds) -> Response:
     """The matrix over the given policies, in the order given."""
     return Response(matrices.policies(_distinct(policy_ids), "json"), media_type="application/json")
 
 
 @router.get("/matrix.png", response_class=Response, responses=PNG)
-def policies_heatmap(matrices: MatricesDep, policy_ids: PolicyIds):
+def policies_heatmap(matrices: MatricesDep, policy_ids: PolicyIds) -> Response:
     return Response(matrices.policies(_distinct(policy_ids), "png"), media_type="image/png")

@@ -29,7 +29,7 @@ ASSETS = {
 @router.get(
     "/health", response_model=Health, responses={503: {"description": "the database is unreachable"}}, tags=["service"]
 )
-def health(engine: EngineDep):
+def health(engine: EngineDep) -> Health | JSONResponse:
     """Whether the database answers, and the schema version it is at."""
     shown = engine.url.render_as_string(hide_password=True)
     try:
@@ -40,7 +40,7 @@ def health(engine: EngineDep):
 
 
 @router.get("/metrics", response_class=Response, responses={200: {"content": {CONTENT_TYPE: {}}}}, tags=["service"])
-def metrics(engine: EngineDep, registry: MetricsDep):
+def metrics(engine: EngineDep, registry: MetricsDep) -> Response:
     """Prometheus text: request counts and latencies per route, and gauges of the league's state."""
     with read_session(engine) as session:
 
@@ -65,15 +65,15 @@ def _asset(name: str) -> Response:
 
 
 @router.get("/", include_in_schema=False)
-def dashboard():
+def dashboard() -> Response:
     return _asset("index.html")
 
 
 @router.get("/static/app.js", include_in_schema=False)
-def dashboard_script():
+def dashboard_script() -> Response:
     return _asset("app.js")
 
 
 @router.get("/static/style.css", include_in_schema=False)
-def dashboard_style():
+def dashboard_style() -> Response:
     return _asset("style.css")

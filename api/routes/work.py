@@ -42,7 +42,7 @@ def list_jobs(
     state: Annotated[list[JobState] | None, Query(description="one or more states (repeat the parameter)")] = None,
     kind: NameFilter = None,
     run_id: RunFilter = None,
-):
+) -> Page[JobOut]:
     """Jobs newest first, with their progress (0..1)."""
     statement = sa.select(Job)
     if state:
@@ -56,7 +56,7 @@ def list_jobs(
 
 
 @router.get("/jobs/{job_id}", response_model=JobOut, tags=["jobs"])
-def show_job(engine: EngineDep, job_id: IdPath):
+def show_job(engine: EngineDep, job_id: IdPath) -> JobOut:
     with read_session(engine) as session:
         job = session.get(Job, job_id)
         if job is None:
@@ -104,7 +104,7 @@ def list_results(
     policy_id: Annotated[
         int | None, Query(ge=1, le=ID_MAX, description="results with this policy on either side")
     ] = None,
-):
+) -> Page[MatchResultOut]:
     """Recorded match results, newest first, from side A's point of view."""
     statement = sa.select(MatchResult)
     if run_id is not None:
@@ -118,7 +118,9 @@ def list_results(
 
 
 @router.get("/nash-evaluations", response_model=Page[NashEvaluationOut], tags=["nash averaging"])
-def list_nash_evaluations(engine: EngineDep, limit: Limit = 20, cursor: Cursor = None, run_id: RunFilter = None):
+def list_nash_evaluations(
+    engine: EngineDep, limit: Limit = 20, cursor: Cursor = None, run_id: RunFilter = None
+) -> Page[NashEvaluationOut]:
     """Nash-averaging evaluations: the policy set, its payoff matrix, the max-entropy Nash weights,
     and each population's result against that mixture."""
     statement = sa.select(NashEvaluation)
@@ -136,7 +138,7 @@ def list_nash_evaluations(engine: EngineDep, limit: Limit = 20, cursor: Cursor =
 
 
 @router.get("/nash-evaluations/{evaluation_id}", response_model=NashEvaluationOut, tags=["nash averaging"])
-def show_nash_evaluation(engine: EngineDep, evaluation_id: IdPath):
+def show_nash_evaluation(engine: EngineDep, evaluation_id: IdPath) -> NashEvaluationOut:
     with read_session(engine) as session:
         evaluation = session.get(NashEvaluation, evaluation_id)
         if evaluation is None:
@@ -161,7 +163,7 @@ def _side(side: SideIn) -> SideRequest:
     dependencies=[Depends(require_token)],
     tags=["nash averaging"],
 )
-def request_nash(engine: EngineDep, request: NashEvaluationRequest, response: Response):
+def request_nash(engine: EngineDep, request: NashEvaluationRequest, response: Response) -> JobAccepted:
     """Queue a Nash averaging over ``policy_ids`` (the Coordinator plays the pairs it lacks) and
     each listed population's result against the mixture; answers with the job to watch."""
 
@@ -183,7 +185,7 @@ def request_nash(engine: EngineDep, request: NashEvaluationRequest, response: Re
 @router.post(
     "/matchups", status_code=202, response_model=JobAccepted, dependencies=[Depends(require_token)], tags=["jobs"]
 )
-def request_match(engine: EngineDep, request: MatchupRequest, response: Response):
+def request_match(engine: EngineDep, request: MatchupRequest, response: Response) -> JobAccepted:
     """Queue a matchup evaluation: ``episodes`` games of side A against side B."""
 
     def attempt() -> JobAccepted:
