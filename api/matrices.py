@@ -3,6 +3,7 @@ they derive from changes. The mathematics is ``league.matrix``'s; this module re
 
 from __future__ import annotations
 
+import itertools
 import threading
 from collections import OrderedDict
 from collections.abc import Callable, Hashable, Sequence
@@ -65,36 +66,53 @@ def matrix_json(counts: MatchCounts, names: Sequence[str], last_result_id: int) 
 
 
 class MatrixCache:
-    """Rendered matrices by key, all dropped when the data version moves on (LRU within one)."""
+    """Rendered matrices by key, all dropped when the data version moves on (LRU within one).
+    One render runs at a time: requests that miss together wait for the first one's result
+    instead of each deriving the same matrix (rendering holds the GIL anyway)."""
 
     def __init__(self, engine: Engine, metrics: Metrics, entries: int = CACHE_ENTRIES) -> None:
         self._engine = engine
         self._metrics = metrics
         self._entries = entries
         self._version: DataVersion | None = None
+        self._version_read = -1  # the read that established _version
+        self._reads = itertools.count()
         self._rendered: OrderedDict[Hashable, bytes] = OrderedDict()
         self._lock = threading.Lock()
+        self._render_lock = threading.Lock()
 
     def get(self, key: Hashable, render: Callable[[], bytes]) -> bytes:
+        read = next(self._reads)
         with self._engine.connect() as connection:
             version = data_version(connection)
+        cached = self._lookup(key, version, read)
+        if cached is not None:
+            return cached
+        with self._render_lock:
+            cached = self._lookup(key, version, read)
+            if cached is not None:
+                return cached
+            self._metrics.cache["miss"] += 1
+            rendered = render()
+            with self._lock:
+                if version == self._version:
+                    self._rendered[key] = rendered
+                    while len(self._rendered) > self._entries:
+                        self._rendered.popitem(last=False)
+            return rendered
+
+    def _lookup(self, key: Hashable, version: DataVersion, read: int) -> bytes | None:
         with self._lock:
-            if version != self._version:
+            if version != self._version and read > self._version_read:
                 self._rendered.clear()
-                self._version = version
+                self._version, self._version_read = version, read
+            # A read that began before the current version was seen does not roll it back: what
+            # is cached is at least as new as what that read saw.
             cached = self._rendered.get(key)
             if cached is not None:
                 self._rendered.move_to_end(key)
                 self._metrics.cache["hit"] += 1
-                return cached
-            self._metrics.cache["miss"] += 1
-        rendered = render()
-        with self._lock:
-            if version == self._version:
-                self._rendered[key] = rendered
-                while len(self._rendered) > self._entries:
-                    self._rendered.popitem(last=False)
-        return rendered
+            return cached
 
     def population(self, population_id: int, fmt: str) -> bytes:
         """The matrix over a population's members, in member order, as ``fmt`` (json or png)."""

@@ -5,9 +5,14 @@ from __future__ import annotations
 
 import math
 import struct
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
+from api.matrices import MatrixCache
+from api.metrics import Metrics
 from api.schemas import MAX_MATRIX_POLICIES
 from league.db import write_session
 from league.registry import add_member
@@ -117,3 +122,25 @@ def test_a_new_member_invalidates_the_population_matrix(client, engine, league):
     with write_session(engine) as session:
         add_member(session, league.fsp, league.hl[2])
     assert client.get(path).json()["policy_ids"] == list(league.hl)
+
+
+def test_requests_that_miss_together_render_once(engine, league):
+    cache = MatrixCache(engine, Metrics())
+    renders = []
+    start = threading.Barrier(8)
+
+    def render() -> bytes:
+        renders.append(1)
+        time.sleep(0.2)
+        return b"matrix"
+
+    def request() -> bytes:
+        start.wait()
+        return cache.get("key", render)
+
+    with ThreadPoolExecutor(8) as pool:
+        answers = list(pool.map(lambda _: request(), range(8)))
+    assert answers == [b"matrix"] * 8 and len(renders) == 1
+    assert record_result(engine, Side(league.hl[1]), Side(league.hl[2]), seed=51, wins=1, draws=0, losses=0, key="x")
+    cache.get("key", render)
+    assert len(renders) == 2
