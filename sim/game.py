@@ -48,6 +48,7 @@ class GameStep:
     judged: RefereeStep  # the referee's arrays for this step
     records: list[EpisodeRecord] = field(default_factory=list)  # finished points, batch order
     diverged: np.ndarray | None = None  # (B,) bool: the physics blew up; the game was reset as a draw
+    final_qpos: np.ndarray | None = None  # (B, nq): qpos at the end of the step, before any auto-reset
 
     @property
     def events(self) -> np.ndarray:
@@ -133,10 +134,11 @@ class VolleyballGame:
             judged.fault_drone[out.diverged] = -1
             judged.reason[out.diverged] = REASON_CODE[Reason.PHYSICS_DIVERGED]
         records = judged.records()
+        final_qpos = self.sim.qpos(out.states[:, -1]).copy()
         if self.auto_reset and done.any():
             self.reset_games(np.flatnonzero(done))
         return GameStep(view=self._observe(), hits=judged.hits, crossed=judged.crossed, reset=done & self.auto_reset,
-                        done=done, judged=judged, records=records, diverged=out.diverged)
+                        done=done, judged=judged, records=records, diverged=out.diverged, final_qpos=final_qpos)
 
     def _observe(self) -> TeamView:
         ref = self.referee

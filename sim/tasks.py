@@ -331,7 +331,7 @@ class Serve(BallTask):
     ANCHOR = ((-5.5, -0.5), (-4.5, 0.5))
     default_weights = {
         "dist_to_ball": 0.16, "hit": 10.0, "near_net": -150.0, "altitude": -1.0, "tilt": -1.0,
-        "anchor": 16.0, "in_side": 10.0, "high_ball": 1.5, "ground": -0.1, "wrong_hit": -10.0,
+        "anchor": 16.0, "anchor_wide": 8.0, "in_side": 10.0, "high_ball": 1.5, "ground": -0.1, "wrong_hit": -10.0,
     }
 
     def setup(self) -> None:
@@ -383,6 +383,9 @@ class Serve(BallTask):
             "altitude": w["altitude"] * before * (np.maximum(state[:, 2] - 3.0, 0) + np.maximum(1.2 - state[:, 2], 0)),
             "tilt": w["tilt"] * before * (np.maximum(tilt - 0.5, 0) + np.maximum(yaw - 0.5, 0)),
             "anchor": w["anchor"] * self.hit * ~hit_now / (1.0 + (1.2 * d_anchor) ** 2),
+            # not in the paper: a wide term, so that a serve landing 10 m off still feels its gradient
+            # (the narrow term alone is flat there; SPEC section 13 saw the same in Receive)
+            "anchor_wide": w["anchor_wide"] * self.hit * ~hit_now / (1.0 + (0.25 * d_anchor) ** 2),
             "in_side": w["in_side"] * success,
             "high_ball": w["high_ball"] * (done & self.hit & (self.peak > 3.0)),
             "ground": w["ground"] * ground,

@@ -69,6 +69,9 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def register(add) -> None:
+    from workers import replay_commands
+
+    replay_commands.register(add)
     p = add("train", "skill", "train one Stage I skill with PPO (resumes from OUT/last.pt)")
     p.add_argument("name", help="goto, serve, serve_hover, ...")
     p.add_argument("--config", help="TOML overriding PPO values and reward weights")

@@ -1,0 +1,31 @@
+"""Registering MCAP replays in the league database, so that the API can list and serve them."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+from sqlalchemy import Engine
+
+from league.db import with_retry, write_session
+from league.models import Replay
+
+
+def register_replay(engine: Engine, path: str | Path, artifact_dir: str | Path, *, metadata: dict[str, str],
+                    duration_s: float, episodes: int = 1, run_id: int | None = None,
+                    job_id: int | None = None) -> int:
+    """Records a replay file that lies under `artifact_dir`; returns its id."""
+    path, artifact_dir = Path(path).resolve(), Path(artifact_dir).resolve()
+    relative = path.relative_to(artifact_dir)  # ValueError if the file is outside the artifacts
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+
+    def write() -> int:
+        with write_session(engine) as session:
+            row = Replay(run_id=run_id, job_id=job_id, path=str(relative), sha256=digest,
+                         size_bytes=path.stat().st_size, episodes=episodes, duration_s=duration_s,
+                         meta=dict(metadata))
+            session.add(row)
+            session.flush()
+            return row.id
+
+    return with_retry(write)

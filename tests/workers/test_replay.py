@@ -1,0 +1,134 @@
+"""MCAP replays: exact read-back, Foxglove schemas, bad files, plots, database registration."""
+
+import json
+
+import jsonschema
+import numpy as np
+import pytest
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from mcap.reader import make_reader
+
+from league.cli import main
+from league.db import open_database, read_session
+from league.models import Replay
+from league.replays import register_replay
+from sim.errors import UserError
+from sim.game import VolleyballGame
+from workers.replay import EpisodeRecorder
+from workers.replay_read import inspect_replay, plot_replay, read_replay
+
+
+@pytest.fixture(scope="module")
+def logged(tmp_path_factory):
+    """Four games logged in full, with the states and records the game produced."""
+    out = tmp_path_factory.mktemp("replays")
+    game = VolleyballGame(4, seed=3, nthread=1)
+    game.reset()
+    recorder = EpisodeRecorder(game, out, rate=1.0, metadata={"run": "r1", "job": "7"}, config_text="x = 1\n")
+    rng = np.random.default_rng(0)
+    truth = {b: [game.sim.qpos()[b].copy()] for b in range(4)}
+    records, files = {}, {}
+    while len(files) < 4:
+        actions = np.clip(0.242 + 0.05 * rng.standard_normal((4, 6, 4)), -1, 1)
+        step = game.step(actions)
+        for b in range(4):
+            if b not in files:
+                truth[b].append(step.final_qpos[b].copy())
+        for path, meta in recorder.step(step, actions):
+            files.setdefault(int(meta["world"]), path)  # the first episode of each world
+        for b, record in zip(np.flatnonzero(step.done), step.records, strict=True):
+            records.setdefault(int(b), record)
+    recorder.close()
+    game.close()
+    return out, files, truth, records
+
+
+def test_a_logged_episode_reads_back_to_the_game_states_and_outcome(logged):
+    _, files, truth, records = logged
+    for b, path in files.items():
+        replay = read_replay(path)
+        states = np.array(truth[b])
+        positions = states[:, :49].reshape(len(states), 7, 7)[..., :3]
+        assert replay.positions.shape == positions.shape
+        np.testing.assert_allclose(replay.positions, positions, atol=1e-6)
+        outcome = replay.outcome()
+        assert outcome["reason"] == str(records[b].reason) and outcome["winner"] == records[b].winner
+        assert replay.metadata["reason"] == str(records[b].reason) and replay.metadata["run"] == "r1"
+        assert replay.attachments == ["config.toml"]
+
+
+def test_messages_decode_with_the_published_foxglove_schemas(logged):
+    _, files, _, _ = logged
+    with open(files[0], "rb") as f:
+        reader = make_reader(f)
+        seen = set()
+        for schema, channel, message in reader.iter_messages():
+            if schema.encoding == "protobuf":
+                published = {"foxglove.SceneUpdate": SceneUpdate,
+                             "foxglove.FrameTransforms": FrameTransforms}[schema.name]
+                decoded = published()
+                decoded.ParseFromString(message.data)
+                # and with the schema the file itself carries
+                fds = descriptor_pb2.FileDescriptorSet.FromString(schema.data)
+                pool = descriptor_pool.DescriptorPool()
+                for fd in fds.file:
+                    pool.Add(fd)
+                cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+                assert cls.FromString(message.data).SerializeToString() == decoded.SerializeToString()
+                if schema.name == "foxglove.SceneUpdate":
+                    assert {e.id for e in decoded.entities} >= {"court", "net", "ball", "drone0", "drone5"}
+                else:
+                    assert [t.child_frame_id for t in decoded.transforms][-1] == "ball"
+            else:
+                assert schema.encoding == "jsonschema"
+                jsonschema.validate(json.loads(message.data), json.loads(schema.data))
+            seen.add(channel.topic)
+    assert {"/scene", "/tf", "/events", "/actions"} <= seen
+
+
+def test_truncated_or_corrupted_files_get_a_clear_error(logged, tmp_path, capsys):
+    _, files, _, _ = logged
+    data = files[0].read_bytes()
+    truncated = tmp_path / "truncated.mcap"
+    truncated.write_bytes(data[: len(data) // 2])
+    corrupted = tmp_path / "corrupted.mcap"
+    corrupted.write_bytes(b"\x00" * 100 + data[100:])
+    for bad in (truncated, corrupted):
+        with pytest.raises(UserError, match="not a readable hcsp MCAP replay"):
+            inspect_replay(bad)
+        assert main(["replay", "inspect", str(bad)]) == 2
+        assert "Traceback" not in capsys.readouterr().err
+    assert main(["replay", "inspect", str(tmp_path / "missing.mcap")]) == 2
+
+
+def test_inspect_json_gives_channels_counts_timeline_and_outcome(logged, capsys):
+    _, files, _, records = logged
+    assert main(["replay", "inspect", str(files[0]), "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["channels"]["/tf"]["messages"] == result["control_steps"]
+    assert result["channels"]["/scene"]["messages"] == 1
+    assert result["timeline"][-1]["type"] == "point"
+    assert result["outcome"]["reason"] == str(records[0].reason)
+
+
+def test_plot_writes_a_png_that_changes_with_the_replay(logged, tmp_path):
+    _, files, _, _ = logged
+    pngs = [plot_replay(files[b], tmp_path / f"{b}.png") for b in (0, 1)]
+    blobs = [p.read_bytes() for p in pngs]
+    assert all(b[:8] == b"\x89PNG\r\n\x1a\n" and len(b) > 10_000 for b in blobs)
+    assert blobs[0] != blobs[1]
+
+
+def test_replays_are_registered_under_the_artifact_dir(logged, tmp_path):
+    out, files, _, _ = logged
+    engine = open_database(f"sqlite:///{tmp_path / 'league.db'}")
+    replay = read_replay(files[0])
+    rid = register_replay(engine, files[0], out, metadata=replay.metadata, duration_s=replay.duration_s)
+    with read_session(engine) as session:
+        row = session.get(Replay, rid)
+        assert row.path == files[0].name and row.size_bytes == files[0].stat().st_size
+        assert row.meta["reason"] == replay.metadata["reason"]
+    with pytest.raises(ValueError):
+        register_replay(engine, files[0], tmp_path / "elsewhere", metadata={}, duration_s=1.0)

@@ -1,0 +1,63 @@
+"""`hcsp replay inspect`, `hcsp replay plot` and `hcsp bench replay`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def _inspect(args: argparse.Namespace) -> int:
+    from workers.replay_read import inspect_replay
+
+    result = inspect_replay(args.file)
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    print(f"{result['file']}: {result['control_steps']} control steps, {result['duration_s']:.2f} s")
+    for key, value in result["metadata"].items():
+        print(f"  {key}: {value}")
+    print("channels:")
+    for topic, info in result["channels"].items():
+        print(f"  {topic:14s} {info['schema']:26s} {info['encoding']:9s} {info['messages']} messages")
+    print("timeline:")
+    for event in result["timeline"]:
+        details = ", ".join(f"{k}={v}" for k, v in event.items() if k not in ("type", "time_s") and v is not None)
+        print(f"  {event['time_s']:7.3f} s  {event['type']:13s} {details}")
+    outcome = result["outcome"]
+    print(f"outcome: {outcome['reason']}, winner {outcome['winner']}" if outcome else "outcome: (not finished)")
+    return 0
+
+
+def _plot(args: argparse.Namespace) -> int:
+    from workers.replay_read import plot_replay
+
+    print(f"wrote {plot_replay(args.file, args.out)}")
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from workers.replay_bench import bench_replay
+
+    result = bench_replay(batch=args.batch, rate=args.rate, seconds=args.seconds)
+    print(json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items()))
+    return 0
+
+
+def register(add) -> None:
+    p = add("replay", "inspect",
+            "metadata, channels, message counts, duration, event timeline and outcome of an MCAP replay")
+    p.add_argument("file")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_inspect)
+
+    p = add("replay", "plot", "draw a rally: top and side views of ball and drone paths, hits and the fault")
+    p.add_argument("file")
+    p.add_argument("--out", required=True, help="PNG file to write")
+    p.set_defaults(func=_plot)
+
+    p = add("bench", "replay", "cost of MCAP logging at a sampling rate, and file size per simulated minute")
+    p.add_argument("--batch", type=int, default=256)
+    p.add_argument("--rate", type=float, default=None, help="episodes logged (default: the rollout default)")
+    p.add_argument("--seconds", type=float, default=6.0)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_bench)
