@@ -1,5 +1,6 @@
 """`hcsp bench api`: a seeded database, one uvicorn worker in a subprocess, and load from a
-second process against the win-rate matrix route and a list route."""
+second process against the win-rate matrix route and a list route; then the matrix route again
+while results are being recorded (each one invalidates the cached matrix)."""
 
 from __future__ import annotations
 
@@ -9,8 +10,10 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import urllib.request
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -21,17 +24,19 @@ from api.auth import TOKEN_ENV
 from league.db import open_database, write_session
 from league.models import MatchResult
 from league.registry import add_member, create_population, create_run, record_meta_strategy, register_policy
+from league.results import Side, record_result
 
 TARGET_RPS = 300
 TARGET_P99_MS = 50
 STARTUP_TIMEOUT_S = 60
 EPISODES_PER_RESULT = 20
 INSERT_CHUNK = 10_000
+RECORD_INTERVAL_S = 0.5
 
 
-def seed(url: str, policies: int, results: int, rng_seed: int = 0) -> int:
+def seed(url: str, policies: int, results: int, rng_seed: int = 0) -> tuple[int, list[int]]:
     """A run with ``policies`` high-level policies in one population and ``results`` random
-    policy-vs-policy results; returns the population id. The results are bulk-inserted (one
+    policy-vs-policy results; returns the population id and the policy ids. The results are bulk-inserted (one
     executemany per chunk) rather than recorded one transaction each: this is a load fixture."""
     engine = open_database(url)
     with write_session(engine) as session:
@@ -67,7 +72,20 @@ def seed(url: str, policies: int, results: int, rng_seed: int = 0) -> int:
         with write_session(engine) as session:
             session.execute(sa.insert(MatchResult), rows)
     engine.dispose()
-    return population_id
+    return population_id, ids
+
+
+def _record_while(url: str, policy_ids: list[int], stop: threading.Event) -> int:
+    """Record a result every ``RECORD_INTERVAL_S`` (as a training run does) until ``stop``;
+    each one invalidates the cached matrix. Returns how many were recorded."""
+    engine = open_database(url)
+    recorded = 0
+    while not stop.wait(RECORD_INTERVAL_S):
+        a, b = policy_ids[recorded % len(policy_ids)], policy_ids[(recorded + 1) % len(policy_ids)]
+        record_result(engine, Side(a), Side(b), seed=recorded, wins=3, draws=1, losses=2, key=f"bench-live:{recorded}")
+        recorded += 1
+    engine.dispose()
+    return recorded
 
 
 def _free_port() -> int:
@@ -111,7 +129,7 @@ def bench_api(policies: int, results: int, clients: int, seconds: float) -> dict
     with tempfile.TemporaryDirectory(prefix="hcsp-bench-api-") as tmp:
         url = f"sqlite:///{Path(tmp) / 'league.db'}"
         began = time.perf_counter()
-        population_id = seed(url, policies, results)
+        population_id, policy_ids = seed(url, policies, results)
         seed_s = time.perf_counter() - began
         port = _free_port()
         base_url = f"http://127.0.0.1:{port}"
@@ -127,6 +145,15 @@ def bench_api(policies: int, results: int, clients: int, seconds: float) -> dict
             first_ms = _timed_get(base_url + matrix_path)
             routes = {"matrix": matrix_path, "policies_list": "/policies?limit=50"}
             loads = {name: _load(base_url, path, clients, seconds) for name, path in routes.items()}
+            stop = threading.Event()
+            with ThreadPoolExecutor(1) as pool:
+                recording = pool.submit(_record_while, url, policy_ids, stop)
+                try:
+                    live = _load(base_url, matrix_path, clients, seconds)
+                finally:
+                    stop.set()
+            routes["matrix_while_recording"] = matrix_path
+            loads["matrix_while_recording"] = {**live, "results_recorded": recording.result()}
         finally:
             server.terminate()
             server.wait(timeout=30)

@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import itertools
 import threading
+import time
 from collections import OrderedDict
 from collections.abc import Callable, Hashable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import sqlalchemy as sa
@@ -22,6 +24,9 @@ from league.models import MatchResult, Policy, PopulationMember
 from league.registry import get_policies, get_population, member_ids
 
 CACHE_ENTRIES = 64
+# On PostgreSQL a result can commit after one with a larger id, which the version below would
+# not notice; so an entry is also re-derived once it is this old.
+MAX_AGE_S = 10.0
 DECIMALS = 6  # win rates and interval bounds to 1e-6: the counts alongside are exact
 
 DataVersion = tuple[int, int, int]
@@ -65,19 +70,29 @@ def matrix_json(counts: MatchCounts, names: Sequence[str], last_result_id: int) 
     return body.model_dump_json().encode()
 
 
+@dataclass(frozen=True)
+class _Entry:
+    version: DataVersion
+    read: int  # the order in which the version was read: a later read is newer data
+    rendered_at: float
+    body: bytes
+
+
 class MatrixCache:
-    """Rendered matrices by key, all dropped when the data version moves on (LRU within one).
-    One render runs at a time: requests that miss together wait for the first one's result
-    instead of each deriving the same matrix (rendering holds the GIL anyway)."""
+    """Rendered matrices by key, each valid while the data version it was derived from holds.
+
+    One render runs at a time. A request whose entry is out of date while another render runs
+    gets the previous body at once (counted ``stale``) rather than queueing behind it; with no
+    render running it derives the matrix itself, so a client that asks after a result was
+    recorded always sees it.
+    """
 
     def __init__(self, engine: Engine, metrics: Metrics, entries: int = CACHE_ENTRIES) -> None:
         self._engine = engine
         self._metrics = metrics
-        self._entries = entries
-        self._version: DataVersion | None = None
-        self._version_read = -1  # the read that established _version
+        self._capacity = entries
+        self._entries: OrderedDict[Hashable, _Entry] = OrderedDict()
         self._reads = itertools.count()
-        self._rendered: OrderedDict[Hashable, bytes] = OrderedDict()
         self._lock = threading.Lock()
         self._render_lock = threading.Lock()
 
@@ -85,34 +100,40 @@ class MatrixCache:
         read = next(self._reads)
         with self._engine.connect() as connection:
             version = data_version(connection)
-        cached = self._lookup(key, version, read)
-        if cached is not None:
-            return cached
-        with self._render_lock:
-            cached = self._lookup(key, version, read)
-            if cached is not None:
-                return cached
+        entry = self._current(key, version)
+        if entry is not None:
+            return entry.body
+        if not self._render_lock.acquire(blocking=False):
+            previous = self._entries.get(key)
+            if previous is not None and time.monotonic() - previous.rendered_at < MAX_AGE_S:
+                self._metrics.cache["stale"] += 1
+                return previous.body
+            self._render_lock.acquire()
+        try:
+            entry = self._current(key, version)  # rendered while this request waited
+            if entry is not None:
+                return entry.body
             self._metrics.cache["miss"] += 1
-            rendered = render()
+            body = render()
             with self._lock:
-                if version == self._version:
-                    self._rendered[key] = rendered
-                    while len(self._rendered) > self._entries:
-                        self._rendered.popitem(last=False)
-            return rendered
+                previous = self._entries.get(key)
+                if previous is None or previous.read < read:
+                    self._entries[key] = _Entry(version, read, time.monotonic(), body)
+                    self._entries.move_to_end(key)
+                    while len(self._entries) > self._capacity:
+                        self._entries.popitem(last=False)
+            return body
+        finally:
+            self._render_lock.release()
 
-    def _lookup(self, key: Hashable, version: DataVersion, read: int) -> bytes | None:
+    def _current(self, key: Hashable, version: DataVersion) -> _Entry | None:
         with self._lock:
-            if version != self._version and read > self._version_read:
-                self._rendered.clear()
-                self._version, self._version_read = version, read
-            # A read that began before the current version was seen does not roll it back: what
-            # is cached is at least as new as what that read saw.
-            cached = self._rendered.get(key)
-            if cached is not None:
-                self._rendered.move_to_end(key)
-                self._metrics.cache["hit"] += 1
-            return cached
+            entry = self._entries.get(key)
+            if entry is None or entry.version != version or time.monotonic() - entry.rendered_at >= MAX_AGE_S:
+                return None
+            self._entries.move_to_end(key)
+            self._metrics.cache["hit"] += 1
+            return entry
 
     def population(self, population_id: int, fmt: str) -> bytes:
         """The matrix over a population's members, in member order, as ``fmt`` (json or png)."""

@@ -34,7 +34,7 @@ class Metrics:
     def __init__(self) -> None:
         self.requests: dict[tuple[str, str, str], int] = defaultdict(int)
         self.latency: dict[tuple[str, str], Histogram] = defaultdict(Histogram)
-        self.cache: dict[str, int] = {"hit": 0, "miss": 0}
+        self.cache: dict[str, int] = {"hit": 0, "miss": 0, "stale": 0}
 
     def observe(self, method: str, route: str, status: int, seconds: float) -> None:
         self.requests[(method, route, str(status))] += 1
@@ -66,7 +66,8 @@ class Metrics:
             lines.append(_sample("hcsp_http_request_duration_seconds_sum", labels, hist.total_s))
             lines.append(_sample("hcsp_http_request_duration_seconds_count", labels, hist.count))
         lines += [
-            "# HELP hcsp_matrix_cache_total Win-rate matrix look-ups, by whether the derived matrix was cached.",
+            "# HELP hcsp_matrix_cache_total Win-rate matrix look-ups: cached (hit), derived (miss), or the previous "
+            "one while another was being derived (stale).",
             "# TYPE hcsp_matrix_cache_total counter",
         ]
         lines += [_sample("hcsp_matrix_cache_total", {"outcome": k}, v) for k, v in sorted(self.cache.items())]

@@ -144,3 +144,31 @@ def test_requests_that_miss_together_render_once(engine, league):
     assert record_result(engine, Side(league.hl[1]), Side(league.hl[2]), seed=51, wins=1, draws=0, losses=0, key="x")
     cache.get("key", render)
     assert len(renders) == 2
+
+
+def test_while_a_matrix_is_rederived_other_requests_get_the_previous_one(engine, league):
+    cache = MatrixCache(engine, Metrics())
+    assert cache.get("key", lambda: b"old") == b"old"
+    assert record_result(engine, Side(league.hl[1]), Side(league.hl[2]), seed=52, wins=1, draws=0, losses=0, key="y")
+    rendering, release = threading.Event(), threading.Event()
+
+    def slow_render() -> bytes:
+        rendering.set()
+        release.wait(10)
+        return b"new"
+
+    with ThreadPoolExecutor(1) as pool:
+        fresh = pool.submit(cache.get, "key", slow_render)
+        assert rendering.wait(10)
+        assert cache.get("key", lambda: b"not while another render runs") == b"old"
+        release.set()
+        assert fresh.result() == b"new"
+    assert cache.get("key", lambda: b"not again") == b"new"
+
+
+def test_an_entry_is_rederived_once_it_is_too_old(engine, league, monkeypatch):
+    cache = MatrixCache(engine, Metrics())
+    assert cache.get("key", lambda: b"first") == b"first"
+    assert cache.get("key", lambda: b"second") == b"first"
+    monkeypatch.setattr("api.matrices.MAX_AGE_S", 0.0)
+    assert cache.get("key", lambda: b"third") == b"third"
