@@ -77,7 +77,8 @@ def test_bench_api_prints_figures_per_route(capsys):
     assert main(argv) == 0
     report = json.loads(capsys.readouterr().out)
     assert (report["policies"], report["results"], report["workers"]) == (4, 300, 1)
-    for name in ("matrix", "policies_list"):
+    assert report["routes"]["matrix_while_recording"]["results_recorded"] >= 0
+    for name in ("matrix", "policies_list", "matrix_while_recording"):
         figures = report["routes"][name]
         assert figures["requests"] > 0 and figures["errors"] == 0
         assert 0 < figures["p50_ms"] <= figures["p99_ms"] <= figures["max_ms"]
