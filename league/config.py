@@ -1,0 +1,116 @@
+"""`hcsp league run` configuration: a TOML file validated by pydantic before anything starts.
+
+An unknown key or a bad value is a `UserError` naming the key (``section.key``) and the file.
+The run is the flat-policy league (SPEC section 10): train a population one policy at a time
+by PPO against the population's meta-strategy, evaluate every new matrix cell (least-played
+first, from the evaluation's own episode budget), solve the meta-game, and finish with a Nash
+average of the population.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from league.solvers import SOLVERS
+from sim.errors import UserError
+from workers.config import PPOConfig
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class RunSection(_Strict):
+    name: str = Field(min_length=1, max_length=200)
+    artifacts: str | None = None  # checkpoint folder; default runs/<name>/artifacts
+    seed: int = 0
+
+
+class WorkersSection(_Strict):
+    rollout_workers: int = Field(2, ge=1)
+    cpus_per_worker: int = Field(1, ge=1)  # each worker's MuJoCo threads
+    games_per_worker: int = Field(16, ge=1)  # one VolleyballGame batch per worker
+
+
+class PopulationSection(_Strict):
+    name: str = "flat"
+    solver: str = "psro_nash"
+    size: int = Field(3, ge=2)
+
+    @model_validator(mode="after")
+    def _known_solver(self) -> PopulationSection:
+        if self.solver not in SOLVERS:
+            raise ValueError(f"unknown solver {self.solver!r}; choose one of {', '.join(SOLVERS)}")
+        return self
+
+
+class TrainSection(_Strict):
+    iterations: int = Field(10, ge=1)  # PPO updates per trained policy
+    rollout_steps: int = Field(64, ge=1)  # control steps per worker per update
+    ppo: PPOConfig = PPOConfig()
+
+
+class EvaluationSection(_Strict):
+    episodes: int = Field(500, ge=4)  # per seed and matrix cell (SPEC section 11)
+    seeds: int = Field(3, ge=1)
+    budget_episodes: int = Field(100_000, ge=1)  # evaluation's own budget, apart from training
+    nash_average: bool = True
+
+
+class JobsSection(_Strict):
+    max_attempts: int = Field(3, ge=1)
+    heartbeat_s: float = Field(5.0, gt=0)
+
+
+class DatabaseSection(_Strict):
+    busy_timeout_s: float = Field(30.0, gt=0)  # how long a SQLite write waits for the lock per try
+
+
+class LeagueConfig(_Strict):
+    run: RunSection
+    workers: WorkersSection = WorkersSection()
+    population: PopulationSection = PopulationSection()
+    train: TrainSection = TrainSection()
+    evaluation: EvaluationSection = EvaluationSection()
+    jobs: JobsSection = JobsSection()
+    database: DatabaseSection = DatabaseSection()
+
+    @model_validator(mode="after")
+    def _budget_covers_matrix(self) -> LeagueConfig:
+        n = self.population.size
+        needed = n * (n - 1) // 2 * self.evaluation.episodes * self.evaluation.seeds
+        if self.evaluation.budget_episodes < needed:
+            raise ValueError(
+                f"evaluation.budget_episodes {self.evaluation.budget_episodes} is below the {needed} episodes that "
+                f"the {n * (n - 1) // 2} cells of a population of {n} need "
+                f"({self.evaluation.episodes} episodes x {self.evaluation.seeds} seeds each)")
+        return self
+
+    def artifact_dir(self) -> Path:
+        return Path(self.run.artifacts or f"runs/{self.run.name}/artifacts")
+
+
+def parse_config(data: dict[str, Any], source: str) -> LeagueConfig:
+    try:
+        return LeagueConfig.model_validate(data)
+    except ValidationError as exc:
+        problems = "; ".join(
+            f"{'.'.join(str(p) for p in e['loc']) or 'config'}: "
+            + ("unknown key" if e["type"] == "extra_forbidden" else e["msg"])
+            for e in exc.errors())
+        raise UserError(f"{source}: {problems}") from None
+
+
+def load_config(path: str | Path) -> LeagueConfig:
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise UserError(f"config file not found: {path}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise UserError(f"{path}: not valid TOML: {exc}") from None
+    return parse_config(data, str(path))

@@ -1,0 +1,412 @@
+"""The Coordinator: one named Ray actor per run that keeps the league in the database.
+
+Its constructor rebuilds everything from the database (a restarted actor only re-runs
+``__init__``): the run and its population, and the jobs a dead incarnation left running, which
+go back to the queue. Each ``step`` then plans the next stage when no job of the run is open,
+claims queued jobs for idle workers, and records what finished: a matchup's counts in one
+idempotent transaction (`league.results.record_result`, keyed by job and seed), a trained
+policy as a content-addressed checkpoint registered with its population membership.
+
+The stages (one flat-policy league, SPEC section 10): train policy k by PPO against the
+population's meta-strategy (self-play for the first); evaluate every cell of the matrix that has
+fewer than ``episodes x seeds`` episodes, least-played first, from the evaluation's own budget;
+solve the meta-game with the population's solver; repeat to the population size; Nash-average.
+
+A worker process that dies fails its task; the job goes back to the queue (`league.jobs.fail`,
+its attempt counted) and the worker, restarted by Ray, takes jobs again. Database errors are
+retried with backoff (`league.db.with_retry`); one that outlasts the retries is raised from
+``step`` as `DatabaseUnavailable`, and the job it concerned stays open in the database, to be
+redone by the next Coordinator.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import ray
+import sqlalchemy as sa
+from ray.exceptions import RayError
+
+from league import jobs, registry
+from league.config import LeagueConfig
+from league.db import database_url, make_engine, read_session, upgrade, with_retry, write_session
+from league.matrix import load_counts
+from league.models import Job, MatchResult, NashEvaluation, Policy, Run
+from league.nash_averaging import evaluate
+from league.results import Side, record_result
+from league.solvers import solve
+from sim.errors import UserError
+from workers import flat
+from workers.learner import remote_learner
+from workers.rollout import remote_worker
+
+NAMESPACE = "hcsp"
+KINDS = ("train_flat", "matchup", "nash_average")
+
+
+def coordinator_name(run_name: str) -> str:
+    return f"coordinator:{run_name}"
+
+
+def open_engine(url: str | None, busy_timeout_s: float) -> sa.Engine:
+    """`league.db.open_database` with the configured SQLite lock wait."""
+    engine = make_engine(database_url(url), busy_timeout_ms=int(busy_timeout_s * 1000))
+    with_retry(lambda: upgrade(engine))
+    return engine
+
+
+@dataclass
+class Training:
+    """A `train_flat` job in flight: the learner and the iteration's collect tasks."""
+
+    job_id: int
+    generation: int
+    learner: Any
+    opponents: Any  # ObjectRef of the opponents' PolicyStates
+    weights: list[float]
+    iteration: int = 0
+    collecting: set[Any] = field(default_factory=set)
+    collected: list[Any] = field(default_factory=list)
+
+
+class Coordinator:
+    def __init__(self, config: dict[str, Any], db_url: str | None) -> None:
+        self.config = LeagueConfig.model_validate(config)
+        self.engine = open_engine(db_url, self.config.database.busy_timeout_s)
+        self.name = coordinator_name(self.config.run.name)
+        self.artifacts = self.config.artifact_dir().resolve()
+        self.run_id, self.population_id = self._run_and_population()
+        self.requeued = self._requeue_orphans()
+        w = self.config.workers
+        worker_class = remote_worker(w.cpus_per_worker)
+        self.workers = [worker_class.remote(w.games_per_worker, nthread=w.cpus_per_worker)
+                        for _ in range(w.rollout_workers)]
+        self.idle = set(range(len(self.workers)))
+        self.pending: dict[Any, tuple[str, int | None, int | None]] = {}  # ref -> (what, worker, job id)
+        self.matchups: dict[int, dict[str, Any]] = {}  # job id -> payload
+        self.training: Training | None = None
+        self.states: dict[int, Any] = {}  # policy id -> ObjectRef of [its PolicyState]
+        self.started = time.monotonic()
+        self.env_steps = 0
+        self.episodes = 0
+        self.completed = 0  # jobs this incarnation finished
+        self.last_heartbeat = 0.0
+        self.stage = "train"
+        self.finished = False
+        self.error: str | None = None
+
+    # ------------------------------------------------------------------------ state from the DB
+    def _run_and_population(self) -> tuple[int, int]:
+        def attempt() -> tuple[int, int]:
+            with write_session(self.engine) as s:
+                run = s.scalars(sa.select(Run).where(Run.name == self.config.run.name)).first()
+                if run is None:
+                    run = registry.create_run(s, self.config.run.name, self.config.model_dump(mode="json"))
+                    p = self.config.population
+                    registry.create_population(s, run.id, p.name, p.solver)
+                run.status = "running" if run.status != "done" else run.status
+                population = next((p for p in run.populations if p.name == self.config.population.name), None)
+                if population is None:
+                    raise UserError(f"run {run.name!r} has no population {self.config.population.name!r}; "
+                                    f"it has {[p.name for p in run.populations]}")
+                return run.id, population.id
+
+        return with_retry(attempt)
+
+    def _requeue_orphans(self) -> list[int]:
+        """Jobs of this run left running by a previous Coordinator (only one lives per run)."""
+        with read_session(self.engine) as s:
+            running = s.execute(sa.select(Job.id, Job.worker).where(Job.run_id == self.run_id,
+                                                                   Job.state == "running")).all()
+        for job_id, worker in running:
+            jobs.fail(self.engine, job_id, worker, "its Coordinator stopped while it ran")
+        return [job_id for job_id, _ in running]
+
+    # ------------------------------------------------------------------------------- the loop
+    def step(self, timeout_s: float = 1.0) -> dict[str, Any]:
+        """Plan, hand out jobs, wait up to ``timeout_s`` for results and record them; returns
+        the progress."""
+        if not self.finished:
+            self._heartbeat()
+            if not self.pending and self.training is None and not self._open_jobs():
+                self._plan()
+            self._dispatch()
+            self._collect_ready(timeout_s)
+        return self.progress()
+
+    def pid(self) -> int:
+        return os.getpid()
+
+    def worker_nodes(self) -> list[dict[str, Any]]:
+        return ray.get([w.node.remote() for w in self.workers])
+
+    def _open_jobs(self) -> int:
+        with read_session(self.engine) as s:
+            return s.scalar(sa.select(sa.func.count()).select_from(Job).where(
+                Job.run_id == self.run_id, Job.state.in_(("queued", "running")))) or 0
+
+    def _heartbeat(self) -> None:
+        if time.monotonic() - self.last_heartbeat < self.config.jobs.heartbeat_s:
+            return
+        self.last_heartbeat = time.monotonic()
+        live = list(self.matchups) + ([self.training.job_id] if self.training else [])
+        for job_id in live:
+            jobs.heartbeat(self.engine, job_id, self.name)
+
+    def _plan(self) -> None:
+        """Decide the next stage from the database alone and enqueue its jobs (one transaction)."""
+        c = self.config
+
+        def attempt() -> str:
+            with write_session(self.engine) as s:
+                failed = s.execute(sa.select(Job.id, Job.kind, Job.error).where(
+                    Job.run_id == self.run_id, Job.state == "failed")).all()
+                if failed:
+                    registry.get_run(s, self.run_id).status = "failed"
+                    self.error = "; ".join(f"job {i} ({kind}) failed for good: {error}" for i, kind, error in failed)
+                    return "failed"
+                members = registry.member_ids(s, self.population_id)
+                counts = load_counts(s, members)
+                target = c.evaluation.episodes * c.evaluation.seeds
+                short = [(int(counts.episodes[i, j]), members[i], members[j])
+                         for i in range(len(members)) for j in range(i + 1, len(members))
+                         if counts.episodes[i, j] < target]
+                if short:
+                    spent = s.scalar(sa.select(sa.func.coalesce(sa.func.sum(MatchResult.episodes), 0))
+                                     .where(MatchResult.run_id == self.run_id))
+                    for played, a, b in sorted(short):  # the least-played cells first
+                        for k in range(played // c.evaluation.episodes, c.evaluation.seeds):
+                            if spent + c.evaluation.episodes > c.evaluation.budget_episodes:
+                                break
+                            spent += c.evaluation.episodes
+                            jobs.enqueue(s, "matchup", {"a": a, "b": b, "episodes": c.evaluation.episodes,
+                                                        "seed": c.run.seed + k}, run_id=self.run_id,
+                                         priority=-played, max_attempts=c.jobs.max_attempts)
+                    return "evaluate"
+                strategy = registry.latest_meta_strategy(s, self.population_id)
+                if members and (strategy is None or strategy.policy_ids != members):
+                    weights = solve(c.population.solver, counts.payoff()) if len(members) > 1 else [1.0]
+                    registry.record_meta_strategy(s, self.population_id, len(members), c.population.solver,
+                                                  list(weights))
+                    return "solved"
+                if len(members) < c.population.size:
+                    jobs.enqueue(s, "train_flat", {"generation": len(members)}, run_id=self.run_id,
+                                 max_attempts=c.jobs.max_attempts)
+                    return "train"
+                done = s.scalar(sa.select(NashEvaluation.id).where(NashEvaluation.run_id == self.run_id))
+                if c.evaluation.nash_average and done is None:
+                    jobs.enqueue(s, "nash_average", {"population_id": self.population_id}, run_id=self.run_id,
+                                 max_attempts=c.jobs.max_attempts)
+                    return "nash_average"
+                registry.get_run(s, self.run_id).status = "done"
+                return "done"
+
+        stage = with_retry(attempt)
+        if stage == "solved":
+            stage = with_retry(attempt)
+        self.stage = stage
+        self.finished = stage in ("done", "failed")
+
+    def _dispatch(self) -> None:
+        while self.idle and self.training is None:
+            everyone_idle = len(self.idle) == len(self.workers)
+            kinds = KINDS if everyone_idle else ("matchup", "nash_average")
+            job = jobs.claim(self.engine, self.name, kinds)
+            if job is None:
+                return
+            if job.run_id != self.run_id:
+                raise UserError(f"job {job.id} of run {job.run_id} was claimed by run {self.run_id}'s Coordinator: "
+                                f"run one league at a time per database")
+            if job.kind == "matchup":
+                self._start_matchup(job)
+            elif job.kind == "train_flat":
+                self._start_training(job)
+            else:
+                self._nash_average(job)
+
+    def _collect_ready(self, timeout_s: float) -> None:
+        if not self.pending:
+            return
+        ready, _ = ray.wait(list(self.pending), num_returns=1, timeout=timeout_s)
+        if ready:
+            ready, _ = ray.wait(list(self.pending), num_returns=len(self.pending), timeout=0)
+        for ref in ready:
+            what, worker, job_id = self.pending.pop(ref)
+            try:
+                value = ray.get(ref)
+            except RayError as exc:
+                self._failed(what, worker, job_id, exc)
+                continue
+            if what == "matchup":
+                self._matchup_done(worker, job_id, value)
+            else:
+                self._training_step(what, ref, value)
+
+    # ---------------------------------------------------------------------------- matchups
+    def _side(self, policy_id: int) -> Any:
+        """An ObjectRef of the one-policy side [PolicyState] (a top-level argument, which Ray
+        resolves before the task runs), loaded from the registered checkpoint once."""
+        if policy_id not in self.states:
+            with read_session(self.engine) as s:
+                policy = registry.get_policy(s, policy_id)
+                path, sha = policy.checkpoint_path, policy.checkpoint_sha256
+            self.states[policy_id] = ray.put([flat.load(path, sha)])
+        return self.states[policy_id]
+
+    def _start_matchup(self, job: Job) -> None:
+        k = self.idle.pop()
+        p = job.payload
+        ref = self.workers[k].play.remote(self._side(p["a"]), [1.0], self._side(p["b"]), [1.0],
+                                          p["episodes"], p["seed"])
+        self.pending[ref] = ("matchup", k, job.id)
+        self.matchups[job.id] = p
+
+    def _matchup_done(self, worker: int, job_id: int, out: dict[str, Any]) -> None:
+        p = self.matchups.pop(job_id)
+        self.idle.add(worker)
+        record_result(self.engine, Side(p["a"]), Side(p["b"]), seed=p["seed"], wins=out["wins"], draws=out["draws"],
+                      losses=out["losses"], fault_counts=out["fault_counts"], job_id=job_id, run_id=self.run_id)
+        jobs.finish(self.engine, job_id, self.name, {k: out[k] for k in ("wins", "draws", "losses", "env_steps")})
+        self.env_steps += out["env_steps"]
+        self.episodes += out["episodes"]
+        self.completed += 1
+
+    def _failed(self, what: str, worker: int | None, job_id: int | None, exc: Exception) -> None:
+        cause = getattr(exc, "cause", None) or exc
+        error = f"{type(cause).__name__}: {cause}"
+        if what == "matchup":
+            self.matchups.pop(job_id, None)
+            self.idle.add(worker)
+            jobs.fail(self.engine, job_id, self.name, error)
+            return
+        training = self.training
+        if training is None:  # the training already failed through another of its tasks
+            return
+        self.training = None
+        for ref in [r for r, (kind, _, _) in self.pending.items() if kind != "matchup"]:
+            self.pending.pop(ref)
+        ray.kill(training.learner, no_restart=True)
+        self.idle = set(range(len(self.workers))) - {w for _, w, _ in self.pending.values() if w is not None}
+        jobs.fail(self.engine, training.job_id, self.name, error)
+
+    # ---------------------------------------------------------------------------- training
+    def _start_training(self, job: Job) -> None:
+        generation = int(job.payload["generation"])
+        with read_session(self.engine) as s:
+            members = registry.member_ids(s, self.population_id)
+            strategy = registry.latest_meta_strategy(s, self.population_id)
+        weights = list(strategy.weights) if strategy and strategy.policy_ids == members else []
+        opponents = ray.put([ray.get(self._side(pid))[0] for pid in members] if weights else [])
+        learner = remote_learner().remote(self.config.train.ppo.model_dump(), seed=self.config.run.seed + generation)
+        self.training = Training(job.id, generation, learner, opponents, weights)
+        self._collect(reset=True)
+
+    def _collect(self, reset: bool) -> None:
+        t = self.training
+        state = t.learner.state.remote()
+        self.idle.clear()
+        for k, worker in enumerate(self.workers):
+            seed = self.config.run.seed + 1000 * t.generation + k
+            ref = worker.collect.remote(state, t.opponents, t.weights, self.config.train.rollout_steps, seed, reset)
+            self.pending[ref] = ("collect", k, t.job_id)
+            t.collecting.add(ref)
+        t.collected = []
+
+    def _training_step(self, what: str, ref: Any, value: dict[str, Any]) -> None:
+        t = self.training
+        if what == "collect":
+            t.collecting.discard(ref)
+            t.collected.append(ref)
+            self.env_steps += value["env_steps"]
+            if not t.collecting:
+                self.pending[t.learner.update.remote(*t.collected)] = ("update", None, t.job_id)
+            return
+        t.iteration += 1
+        if t.iteration < self.config.train.iterations:
+            self._collect(reset=False)
+            return
+        self._finish_training(t, value)
+
+    def _finish_training(self, t: Training, stats: dict[str, Any]) -> None:
+        state = ray.get(t.learner.state.remote())
+        ray.kill(t.learner, no_restart=True)
+        path, sha = flat.save(state, self.artifacts, {"run": self.config.run.name, "generation": t.generation,
+                                                      "env_steps": stats["env_steps"]})
+        name = f"{self.config.population.name}-{t.generation}-job{t.job_id}"
+
+        def attempt() -> int:
+            with write_session(self.engine) as s:
+                policy = s.scalars(sa.select(Policy).where(Policy.run_id == self.run_id, Policy.name == name)).first()
+                if policy is None:  # a redone job finds the policy its first attempt registered
+                    policy = registry.register_policy(
+                        s, self.run_id, name, "flat", stage=0, checkpoint_path=str(path), checkpoint_sha256=sha,
+                        meta={"generation": t.generation, "env_steps": stats["env_steps"], "job_id": t.job_id,
+                              "updates": stats["updates"]})
+                if policy.id not in registry.member_ids(s, self.population_id):
+                    registry.add_member(s, self.population_id, policy.id)
+                return policy.id
+
+        policy_id = with_retry(attempt)
+        jobs.finish(self.engine, t.job_id, self.name, {"policy_id": policy_id, "checkpoint": str(path),
+                                                       "env_steps": stats["env_steps"]})
+        self.training = None
+        self.idle = set(range(len(self.workers)))
+        self.completed += 1
+
+    # ------------------------------------------------------------------------- Nash average
+    def _nash_average(self, job: Job) -> None:
+        with read_session(self.engine) as s:
+            members = registry.member_ids(s, self.population_id)
+        try:
+            result = evaluate(self.engine, members, [self.population_id], run_id=self.run_id, job_id=job.id)
+        except UserError as exc:
+            jobs.fail(self.engine, job.id, self.name, str(exc))
+            return
+        jobs.finish(self.engine, job.id, self.name, {"nash_evaluation_id": result.id, "weights": result.weights})
+        self.completed += 1
+
+    # ----------------------------------------------------------------------------- progress
+    def progress(self) -> dict[str, Any]:
+        with read_session(self.engine) as s:
+            by_state = dict(s.execute(sa.select(Job.state, sa.func.count()).where(Job.run_id == self.run_id)
+                                      .group_by(Job.state)).all())
+            members = len(registry.member_ids(s, self.population_id))
+        elapsed = time.monotonic() - self.started
+        n, seeds = self.config.population.size, self.config.evaluation.seeds
+        open_jobs = by_state.get("queued", 0) + by_state.get("running", 0)
+        # jobs still to come: per missing member a training and its new cells' matchups, then the Nash average
+        future = sum(1 + g * seeds for g in range(members + (self.stage == "train"), n))
+        future += int(self.config.evaluation.nash_average and self.stage != "done" and self.stage != "nash_average")
+        rate = self.episodes / elapsed if elapsed > 0 else 0.0
+        per_job = elapsed / self.completed if self.completed else None
+        eta = None if per_job is None else round(per_job * (open_jobs + future), 1)
+        return {"run": self.config.run.name, "run_id": self.run_id, "stage": self.stage, "done": self.finished,
+                "error": self.error,
+                "members": members, "population_size": n,
+                "jobs": {state: by_state.get(state, 0) for state in ("queued", "running", "done", "failed")},
+                "episodes": self.episodes, "env_steps": self.env_steps, "episodes_per_s": round(rate, 2),
+                "env_steps_per_s": round(self.env_steps / elapsed, 1) if elapsed > 0 else 0.0,
+                "eta_s": 0.0 if self.finished else eta, "elapsed_s": round(elapsed, 1),
+                "requeued_at_start": self.requeued}
+
+
+def start(config: LeagueConfig, db_url: str) -> Any:
+    """The run's Coordinator actor (named; restarted when its process dies, and calls to it are
+    retried on the new one). It takes no CPU: the workers get the cores."""
+    actor = ray.remote(num_cpus=0, max_restarts=-1, max_task_retries=-1)(Coordinator)
+    return actor.options(name=coordinator_name(config.run.name), namespace=NAMESPACE).remote(
+        config.model_dump(mode="json"), db_url)
+
+
+def absolute_url(url: str | None) -> str:
+    """The database URL with a SQLite path made absolute, so actors in other folders (a Ray job's
+    working directory) open the same file."""
+    resolved = database_url(url)
+    parsed = sa.engine.make_url(resolved)
+    if parsed.get_backend_name() == "sqlite" and parsed.database and parsed.database != ":memory:":
+        return parsed.set(database=str(Path(parsed.database).resolve())).render_as_string(hide_password=False)
+    return resolved

@@ -1,0 +1,54 @@
+"""The Learner: PPO updates of one flat policy from the trajectories of many RolloutWorkers.
+
+Trajectories (from `Rollouts.collect`) are joined along the environment axis. Workers act with
+a copy of the policy and do not keep its observation statistics; the Learner takes them in from
+the raw observations after each update, so the next weights it sends carry them.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+from workers.config import PPOConfig
+from workers.flat import PolicyState, from_state, new_policy, state_of
+from workers.ppo import PPO, Rollout
+
+
+class Learner:
+    def __init__(self, ppo: dict[str, Any], seed: int, start: PolicyState | None = None,
+                 torch_threads: int = 1) -> None:
+        torch.set_num_threads(torch_threads)
+        self.config = PPOConfig.model_validate(ppo)
+        self.policy = from_state(start).train() if start is not None else new_policy(seed, self.config)
+        self.ppo = PPO(self.policy, self.config, seed=seed)
+        self.updates = 0
+        self.env_steps = 0
+
+    def state(self) -> PolicyState:
+        return state_of(self.policy, self.config)
+
+    def update(self, *trajectories: dict[str, Any]) -> dict[str, float]:
+        def join(key: str) -> np.ndarray:
+            return np.concatenate([t[key] for t in trajectories], axis=1)
+
+        rollout = Rollout(obs=join("obs"), actions=join("actions"), logp=join("logp"), values=join("values"),
+                          rewards=join("rewards"), dones=join("dones"))
+        last_value = np.concatenate([t["last_value"] for t in trajectories])
+        stats = self.ppo.update(rollout, last_value)
+        self.policy.obs_norm.update(torch.as_tensor(join("raw_obs")))
+        self.updates += 1
+        self.env_steps += sum(int(t["env_steps"]) for t in trajectories)
+        return {**stats, "updates": self.updates, "env_steps": self.env_steps}
+
+
+def remote_learner(num_cpus: float = 0):
+    """`Learner` as a Ray actor. By default it takes no CPU of its own: it runs between
+    rollouts, never beside them, so the RolloutWorkers keep every core. It restarts when its
+    process dies; its running task fails (no task retries) and the Coordinator re-queues the
+    training job from the database."""
+    import ray
+
+    return ray.remote(num_cpus=num_cpus, max_restarts=-1, max_task_retries=0)(Learner)

@@ -1,0 +1,198 @@
+"""Playing the 3v3 game with flat policies: matchups (outcome counts) and PPO trajectories.
+
+`Rollouts` owns one `VolleyballGame` batch and is usable on its own; `RolloutWorker` is the same
+class as a Ray actor whose MuJoCo threads are its CPU share. Policies arrive as `PolicyState`s
+(through the object store when remote); each side of a matchup is a list of policies with a
+sampling distribution, and every episode draws one policy per side.
+
+A matchup of N episodes is played as a schedule: episode i puts side A in seat (team) i % 2 and
+lets side A serve first when (i // 2) % 2 == 0, so each side serves first in half the episodes
+and sits in each seat in half (exactly when N is a multiple of 4). Everything is drawn from the
+job's seed, so a redone job gives the same counts.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections import Counter
+from typing import Any
+
+import numpy as np
+import torch
+
+from sim.game import VolleyballGame
+from sim.referee import EpisodeRecord
+from workers.flat import ACT_DIM, OBS_DIM, TEAM, PolicyState, drone_obs, from_state
+from workers.policy import SkillPolicy
+
+HOVER = 0.242  # PRT thrust that holds a drone in the air (PPOConfig.action_offset)
+
+
+def schedule(episodes: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per episode: the seat of side A (0 or 1) and whether side A serves first."""
+    i = np.arange(episodes)
+    return i % 2, (i // 2) % 2 == 0
+
+
+def fault_key(record: EpisodeRecord, a_team: int) -> str:
+    """The reason as the league counts it: prefixed by the side at fault ("a:" / "b:"), or bare
+    for a draw (time limit, simultaneous faults, diverged physics)."""
+    if record.team is None:
+        return str(record.reason)
+    return f"{'a' if record.team == a_team else 'b'}:{record.reason}"
+
+
+class Rollouts:
+    def __init__(self, batch: int, nthread: int = 1, torch_threads: int = 1) -> None:
+        torch.set_num_threads(torch_threads)
+        self.batch = batch
+        self.game = VolleyballGame(batch, seed=0, nthread=nthread)
+        self.busy_s = 0.0  # time inside play/collect, for the waiting fraction
+        self.steps = 0
+        self._train: dict[str, Any] | None = None
+
+    def load(self) -> dict[str, float | int]:
+        return {"busy_s": self.busy_s, "steps": self.steps}
+
+    def _act(self, policies: list[SkillPolicy], keys: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        """Actions (B, 6, 4) where team t of game g is played by policies[keys[g, t]]."""
+        actions = np.full((self.batch, 2, TEAM, ACT_DIM), HOVER)
+        for k in np.unique(keys):
+            rows = keys == k
+            act = policies[k].act(obs[rows].reshape(-1, OBS_DIM))[0]
+            actions[rows] = act.reshape(-1, TEAM, ACT_DIM)
+        return np.clip(actions, -1.0, 1.0).reshape(self.batch, 2 * TEAM, ACT_DIM)
+
+    def play(self, side_a: list[PolicyState], weights_a: list[float], side_b: list[PolicyState],
+             weights_b: list[float], episodes: int, seed: int) -> dict[str, Any]:
+        """Play ``episodes`` episodes; counts from side A's point of view."""
+        start = time.perf_counter()
+        rng = np.random.default_rng(seed)
+        torch.manual_seed(seed)
+        policies = [from_state(s) for s in (*side_a, *side_b)]
+        pa, pb = np.asarray(weights_a, float), np.asarray(weights_b, float)
+        seats, a_serves = schedule(episodes)
+        game, batch = self.game, self.batch
+        game.reset(seed=seed)
+        a_team = np.zeros(batch, dtype=np.int64)
+        pick = np.zeros((batch, 2), dtype=np.int64)  # policy index per game and team
+        episode = np.full(batch, -1)  # the scheduled episode each game plays (-1: none left)
+        next_episode = 0
+
+        def assign(games: np.ndarray) -> None:
+            nonlocal next_episode
+            games = games[: max(0, episodes - next_episode)]
+            if games.size == 0:
+                return
+            ids = np.arange(next_episode, next_episode + games.size)
+            next_episode += games.size
+            episode[games], a_team[games] = ids, seats[ids]
+            a_choice = rng.choice(len(side_a), size=games.size, p=pa)
+            b_choice = len(side_a) + rng.choice(len(side_b), size=games.size, p=pb)
+            pick[games, a_team[games]] = a_choice
+            pick[games, 1 - a_team[games]] = b_choice
+            game.reset_games(games, serving=np.where(a_serves[ids], a_team[games], 1 - a_team[games]))
+
+        assign(np.arange(batch))
+        view = game._observe()  # the views of the points just set (VolleyballGame has no public re-observe)
+        counts: Counter[str] = Counter()
+        faults: Counter[str] = Counter()
+        by_schedule: Counter[str] = Counter()
+        finished, steps = 0, 0
+        while finished < episodes:
+            step = game.step(self._act(policies, pick, drone_obs(view)))
+            steps += batch
+            view = step.view
+            ended = np.flatnonzero(step.done)
+            replay = []
+            for g, record in zip(ended, step.records, strict=True):
+                if episode[g] < 0:
+                    continue
+                outcome = "draws" if record.winner is None else "wins" if record.winner == a_team[g] else "losses"
+                counts[outcome] += 1
+                faults[fault_key(record, int(a_team[g]))] += 1
+                seat_serve = f"seat{a_team[g]}_{'serve' if a_serves[episode[g]] else 'receive'}"
+                by_schedule[f"{seat_serve}_{outcome}"] += 1
+                finished += 1
+                episode[g] = -1
+                replay.append(g)
+            if replay:
+                assign(np.asarray(replay))
+                view = game._observe()
+        busy = time.perf_counter() - start
+        self.busy_s += busy
+        self.steps += steps
+        return {"wins": counts["wins"], "draws": counts["draws"], "losses": counts["losses"],
+                "fault_counts": dict(sorted(faults.items())), "by_schedule": dict(sorted(by_schedule.items())),
+                "episodes": episodes, "seed": seed, "env_steps": steps, "wall_s": busy}
+
+    def collect(self, learner: PolicyState, opponents: list[PolicyState], weights: list[float], steps: int,
+                seed: int, reset: bool) -> dict[str, Any]:
+        """``steps`` control steps of PPO data for the learner's three drones in every game (the
+        learner sits in seat g % 2 of game g); the opponent is drawn per episode from
+        ``opponents`` with ``weights``, or is the learner itself when there are none. Rewards:
+        +1 to each learner drone when its team wins the point, -1 when it loses."""
+        start = time.perf_counter()
+        game, batch = self.game, self.batch
+        policy = from_state(learner)
+        others = [from_state(s) for s in opponents] or [policy]
+        probs = np.asarray(weights, float) if opponents else np.ones(1)
+        if reset or self._train is None:
+            rng = np.random.default_rng(seed)
+            torch.manual_seed(seed)
+            view = game.reset(seed=seed)
+            self._train = {"rng": rng, "view": view, "opponent": rng.choice(len(others), size=batch, p=probs)}
+        rng, view, opponent = self._train["rng"], self._train["view"], self._train["opponent"]
+        seat = np.arange(batch) % 2
+        envs = batch * TEAM
+        raw = np.zeros((steps, envs, OBS_DIM), np.float32)
+        feats = np.zeros((steps, envs, OBS_DIM), np.float32)
+        actions = np.zeros((steps, envs, ACT_DIM))
+        logp, values, rewards, dones = (np.zeros((steps, envs)) for _ in range(4))
+        rows = np.arange(batch)
+        for t in range(steps):
+            obs = drone_obs(view)  # (B, 2, 3, 103)
+            own = obs[rows, seat].reshape(envs, OBS_DIM)
+            x, act, lp, value = policy.sample(own)
+            full = np.full((batch, 2, TEAM, ACT_DIM), HOVER)
+            full[rows, seat] = act.reshape(batch, TEAM, ACT_DIM)
+            for k in np.unique(opponent):
+                games = np.flatnonzero(opponent == k)
+                full[games, 1 - seat[games]] = others[k].act(
+                    obs[games, 1 - seat[games]].reshape(-1, OBS_DIM))[0].reshape(-1, TEAM, ACT_DIM)
+            step = game.step(np.clip(full, -1.0, 1.0).reshape(batch, 2 * TEAM, ACT_DIM))
+            reward = np.zeros(batch)
+            ended = np.flatnonzero(step.done)
+            for g, record in zip(ended, step.records, strict=True):
+                if record.winner is not None:
+                    reward[g] = 1.0 if record.winner == seat[g] else -1.0
+            if ended.size:
+                opponent[ended] = rng.choice(len(others), size=ended.size, p=probs)
+            raw[t], feats[t], actions[t], logp[t], values[t] = own, x, act, lp, value
+            rewards[t] = np.repeat(reward, TEAM)
+            dones[t] = np.repeat(step.done.astype(float), TEAM)
+            view = step.view
+        last = drone_obs(view)[rows, seat].reshape(envs, OBS_DIM)
+        self._train["view"] = view
+        busy = time.perf_counter() - start
+        self.busy_s += busy
+        self.steps += steps * batch
+        return {"raw_obs": raw, "obs": feats, "actions": actions, "logp": logp, "values": values,
+                "rewards": rewards, "dones": dones, "last_value": policy.values(last),
+                "env_steps": steps * batch, "episodes": int(dones.sum() // TEAM), "wall_s": busy}
+
+    def node(self) -> dict[str, Any]:
+        """Where this worker runs (node id and process id), for tests and diagnostics."""
+        import ray
+
+        return {"node_id": ray.get_runtime_context().get_node_id(), "pid": os.getpid()}
+
+
+def remote_worker(num_cpus: int = 1):
+    """`Rollouts` as a Ray actor class with ``num_cpus`` CPUs (its MuJoCo threads). It restarts
+    when its process dies; a task it was running fails (no task retries) so that the
+    Coordinator re-queues that job through the database, where the attempt is counted."""
+    import ray
+
+    return ray.remote(num_cpus=num_cpus, max_restarts=-1, max_task_retries=0)(Rollouts)
