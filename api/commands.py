@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import ipaddress
 import json
+from pathlib import Path
 
 from sim.errors import UserError
 
@@ -18,6 +19,12 @@ def register(add) -> None:
     serve.add_argument("--db", metavar="URL", help="database URL (default: $HCSP_DATABASE_URL, else runs/league.db)")
     serve.add_argument("--host", default=DEFAULT_HOST, help=f"address to bind (default {DEFAULT_HOST}, loopback only)")
     serve.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"TCP port (default {DEFAULT_PORT}; 0 picks one)")
+    serve.add_argument(
+        "--artifacts",
+        metavar="DIR",
+        type=Path,
+        help="where replay files lie (default: each run's artifact directory, from the current directory)",
+    )
     serve.add_argument(
         "--log-level", default="info", choices=LOG_LEVELS, help="uvicorn's log level (info logs each request)"
     )
@@ -54,7 +61,9 @@ def run_serve(args: argparse.Namespace) -> int:
 
     check_bind(args.host, args.port)
     engine = open_database(args.db)
-    app = create_app(engine)
+    if args.artifacts is not None and not args.artifacts.is_dir():
+        raise UserError(f"--artifacts {str(args.artifacts)!r} is not a directory")
+    app = create_app(engine, artifacts=args.artifacts)
     writes = "enabled" if app.state.token else "disabled (set HCSP_API_TOKEN to enable them)"
     print(f"hcsp api: serving {engine.url.render_as_string(hide_password=True)}; write routes {writes}", flush=True)
     uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level)

@@ -200,6 +200,20 @@ class MatrixOut(BaseModel):
     )
 
 
+class ReplayOut(BaseModel):
+    id: int
+    run_id: int | None
+    job_id: int | None
+    name: str = Field(description="the MCAP file's name")
+    sha256: str
+    size_bytes: int
+    episodes: int
+    duration_s: float
+    meta: dict[str, Any]
+    created_at: Timestamp
+    download_url: str
+
+
 class Health(BaseModel):
     status: Literal["ok"]
     database: str

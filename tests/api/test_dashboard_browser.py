@@ -12,10 +12,11 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+import sqlalchemy as sa
 import uvicorn
 
 from api.app import create_app
-from league.db import write_session
+from league.db import open_database, write_session
 from league.jobs import enqueue
 from league.results import Side, record_result
 
@@ -42,6 +43,14 @@ def chromium_or_skip() -> str:
     if os.environ.get(REQUIRE_ENV):
         pytest.fail(f"{REQUIRE_ENV} is set and the browser test cannot run: {message}")
     pytest.skip(message)
+
+
+@pytest.fixture
+def engine(sqlite_url) -> Iterator[sa.Engine]:
+    """SQLite only: the page reads the same routes the other tests check on both databases."""
+    engine = open_database(sqlite_url)
+    yield engine
+    engine.dispose()
 
 
 @pytest.fixture

@@ -29,7 +29,7 @@ def api_schema(tmp_path_factory):
 def test_the_fuzzer_sees_every_operation(api_schema):
     labels = {result.ok().label for result in api_schema.get_all_operations()}
     assert {"GET /populations/{population_id}/matrix", "POST /matchups", "POST /nash-evaluations"} <= labels
-    assert len(labels) == 21
+    assert len(labels) == 24
 
 
 @pytest.mark.parametrize("mode", list(schemathesis.GenerationMode), ids=lambda mode: mode.value)
