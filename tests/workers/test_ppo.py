@@ -54,6 +54,7 @@ class Reach:
 
 
 def test_ppo_learns_a_tiny_problem():
+    torch.set_num_threads(1)  # small networks: more threads only fight over the cores
     torch.manual_seed(0)
     config = PPOConfig(hidden=[32, 32], rollout_steps=16, minibatches=4, epochs=4, actor_lr=3e-3, critic_lr=3e-3,
                        clip=0.2, action_offset=0.0, init_std=0.5, entropy=0.0)
