@@ -38,6 +38,10 @@ def register(add: AddCommand) -> None:
     bench.add_argument("--seed", type=int, default=0)
     bench.set_defaults(func=bench_command)
 
+    from league import run_commands
+
+    run_commands.register(add)
+
 
 def solve_command(args: argparse.Namespace) -> int:
     from league.matrix import check_win_rates, payoff_from_win_rates

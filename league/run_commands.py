@@ -1,0 +1,171 @@
+"""`hcsp league run CONFIG` (a league on local Ray or a cluster) and `hcsp eval matchup A B`.
+
+Both show progress in a terminal (one line redrawn in place) and write the same as JSON lines
+on stderr when not attached to one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Callable
+from typing import Any
+
+from sim.errors import UserError
+
+AddCommand = Callable[[str | None, str, str], argparse.ArgumentParser]
+PROGRESS_EVERY_S = 2.0  # structured progress lines when not a terminal
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
+    return value
+
+
+def register(add: AddCommand) -> None:
+    run = add("league", "run", "start or resume the league run a TOML config names (local Ray, or a cluster)")
+    run.add_argument("config", help="TOML file (see presets/smoke.toml)")
+    run.add_argument("--db", help="database URL (default: $HCSP_DATABASE_URL, else runs/league.db); on a cluster "
+                                  "it must be reachable from the head node")
+    run.add_argument("--address", help="Ray address (auto: the cluster this machine belongs to); default: "
+                                       "$RAY_ADDRESS inside `ray job submit`, else a local Ray on 127.0.0.1")
+    run.add_argument("--cpus", type=_positive_int, help="CPUs of a local Ray (default: the machine's)")
+    run.set_defaults(func=run_command)
+
+    matchup = add("eval", "matchup", "head-to-head: wins, draws, losses with 95%% intervals per seed and averaged")
+    matchup.add_argument("a", help="policy id, population name, or flat checkpoint path")
+    matchup.add_argument("b", help="policy id, population name, or flat checkpoint path")
+    matchup.add_argument("--episodes", type=_positive_int, default=500, help="episodes per seed (default 500)")
+    matchup.add_argument("--seeds", type=_positive_int, default=3, help="seeds (default 3)")
+    matchup.add_argument("--seed", type=int, default=0, help="first seed")
+    matchup.add_argument("--games", type=_positive_int, default=32, help="games stepped together")
+    matchup.add_argument("--db", help="database URL for policy ids and population names")
+    matchup.add_argument("--json", action="store_true", help="print one JSON object")
+    matchup.set_defaults(func=matchup_command)
+
+
+class Progress:
+    """A redrawn line on a terminal; JSON lines (at most every PROGRESS_EVERY_S) otherwise."""
+
+    def __init__(self) -> None:
+        self.tty = sys.stderr.isatty()
+        self.last = 0.0
+        self.last_stage: str | None = None
+
+    def show(self, report: dict[str, Any], text: str, force: bool = False) -> None:
+        if self.tty:
+            print(f"\r\033[K{text}", end="", file=sys.stderr, flush=True)
+            return
+        changed = report.get("stage") != self.last_stage
+        if force or changed or time.monotonic() - self.last >= PROGRESS_EVERY_S:
+            print(json.dumps({"progress": report}), file=sys.stderr, flush=True)
+            self.last, self.last_stage = time.monotonic(), report.get("stage")
+
+    def close(self) -> None:
+        if self.tty:
+            print(file=sys.stderr)
+
+
+def _line(p: dict[str, Any]) -> str:
+    j = p["jobs"]
+    eta = "?" if p["eta_s"] is None else f"{p['eta_s']:.0f}s"
+    return (f"{p['run']}: {p['stage']:<12} members {p['members']}/{p['population_size']}  jobs queued {j['queued']} "
+            f"running {j['running']} done {j['done']} failed {j['failed']}  {p['episodes_per_s']:.1f} episodes/s  "
+            f"{p['env_steps_per_s']:.0f} steps/s  ETA {eta}")
+
+
+def run_command(args: argparse.Namespace) -> int:
+    from league.config import load_config
+    from league.db import database_url
+    from league.errors import DatabaseUnavailable
+    from workers.raylocal import connect
+
+    config = load_config(args.config)  # a bad config or database URL is an error before Ray starts
+    database_url(args.db)
+    where = connect(args.address, args.cpus)  # before anything imports ray (it reads its settings then)
+    import ray
+
+    from league.coordinator import absolute_url, coordinator_name, start
+
+    url = absolute_url(args.db)
+
+    progress = Progress()
+    print(json.dumps({"run": config.run.name, "ray": where, "database": _shown(url)}), file=sys.stderr, flush=True)
+    try:
+        coordinator = start(config, url)
+    except ValueError as exc:
+        raise UserError(f"run {config.run.name!r} already has a Coordinator ({coordinator_name(config.run.name)}) "
+                        f"on this cluster: {exc}") from None
+    try:
+        while True:
+            report = ray.get(coordinator.step.remote())
+            progress.show(report, _line(report), force=report["done"])
+            if report["done"]:
+                break
+    except DatabaseUnavailable as exc:
+        raise UserError(f"{exc}; nothing recorded is lost: `hcsp league run {args.config}` resumes the run") from None
+    finally:
+        progress.close()
+        ray.kill(coordinator)
+    if report["error"]:
+        raise UserError(f"run {config.run.name!r} stopped: {report['error']}")
+    print(json.dumps({k: report[k] for k in ("run", "run_id", "stage", "members", "jobs", "episodes", "env_steps",
+                                             "elapsed_s")}))
+    return 0
+
+
+def _shown(url: str) -> str:
+    import sqlalchemy as sa
+
+    return sa.engine.make_url(url).render_as_string(hide_password=True)
+
+
+def matchup_command(args: argparse.Namespace) -> int:
+    from league.db import open_database
+    from league.matchup import play_matchup, resolve
+
+    engines = []
+
+    def engine():
+        if not engines:
+            engines.append(open_database(args.db))
+        return engines[0]
+
+    a, b = resolve(args.a, engine), resolve(args.b, engine)
+    progress = Progress()
+
+    def on_seed(row: dict[str, Any]) -> None:
+        r = row["a"]
+        progress.show({"stage": f"seed {row['seed']}", **row},
+                      f"seed {row['seed']}: A {r['wins']}/{r['draws']}/{r['losses']} (w/d/l), "
+                      f"win rate {r['win_rate']:.3f} [{r['ci95'][0]:.3f}, {r['ci95'][1]:.3f}]", force=True)
+
+    try:
+        report = play_matchup(a, b, args.episodes, args.seeds, args.seed, args.games, on_seed)
+    finally:
+        progress.close()
+    if args.json:
+        print(json.dumps(report))
+        return 0
+    print(f"A: {report['a']}\nB: {report['b']}\n{args.episodes} episodes per seed, {args.seeds} seeds")
+    for row in report["seeds"]:
+        print(f"  seed {row['seed']}:  A {_counts(row['a'])}   B {_counts(row['b'])}")
+    avg = report["average"]
+    print(f"  all:     A {_counts(avg['a'])}   B {_counts(avg['b'])}")
+    print(f"  A's win rate over seeds {avg['a_win_rate_mean']:.3f} +- {avg['a_win_rate_std']:.3f}")
+    print("fault reasons (a: side A at fault, b: side B, bare: a draw):")
+    for reason, count in report["fault_counts"].items():
+        print(f"  {reason}: {count}")
+    return 0
+
+
+def _counts(side: dict[str, Any]) -> str:
+    return (f"{side['wins']}/{side['draws']}/{side['losses']} w/d/l, win rate {side['win_rate']:.3f} "
+            f"[{side['ci95'][0]:.3f}, {side['ci95'][1]:.3f}]")
