@@ -5,10 +5,9 @@ from __future__ import annotations
 from datetime import UTC, datetime
 from typing import Annotated, Any, Generic, Literal, TypeVar
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
 from league.models import JOB_STATES, POLICY_KINDS, RUN_STATES
-from league.solvers import SOLVERS
 
 ID_MAX = 2**31 - 1  # ids are 32-bit integers on PostgreSQL
 MAX_MATRIX_POLICIES = 200
@@ -16,7 +15,6 @@ MAX_MATRIX_POLICIES = 200
 PolicyKind = Literal[POLICY_KINDS]  # type: ignore[valid-type]
 JobState = Literal[JOB_STATES]  # type: ignore[valid-type]
 RunStatus = Literal[RUN_STATES]  # type: ignore[valid-type]
-SolverName = Literal[tuple(SOLVERS)]  # type: ignore[valid-type]
 IdInt = Annotated[int, Field(ge=1, le=ID_MAX)]
 
 
@@ -221,44 +219,24 @@ class Health(BaseModel):
     schema_head: str
 
 
-class SideIn(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-    policy_id: IdInt | None = None
-    population_id: IdInt | None = None
-
-    @model_validator(mode="after")
-    def exactly_one(self) -> SideIn:
-        if (self.policy_id is None) == (self.population_id is None):
-            raise ValueError("a side names exactly one of policy_id and population_id")
-        return self
-
-
 class MatchupRequest(BaseModel):
+    """Games of policy ``a`` against policy ``b`` (of one run), played from both seatings."""
+
     model_config = ConfigDict(extra="forbid")
 
-    side_a: SideIn
-    side_b: SideIn
+    a: IdInt
+    b: IdInt
     episodes: int = Field(ge=1, le=100_000)
-    run_id: IdInt | None = None
+    seed: int = Field(default=0, ge=0, le=ID_MAX)
 
 
 class NashEvaluationRequest(BaseModel):
+    """A Nash averaging of the population's members (the max-entropy Nash mixture) and the
+    population's result against that mixture."""
+
     model_config = ConfigDict(extra="forbid")
 
-    policy_ids: list[IdInt] = Field(min_length=2, max_length=MAX_MATRIX_POLICIES)
-    population_ids: list[IdInt] = Field(default_factory=list, max_length=MAX_MATRIX_POLICIES)
-    episodes_per_pair: int = Field(default=100, ge=1, le=100_000)
-    solver: SolverName = "maxent_nash"
-    run_id: IdInt | None = None
-
-    @model_validator(mode="after")
-    def ids_unique(self) -> NashEvaluationRequest:
-        for name in ("policy_ids", "population_ids"):
-            ids = getattr(self, name)
-            if len(set(ids)) != len(ids):
-                raise ValueError(f"{name} repeat an id: {ids}")
-        return self
+    population_id: IdInt
 
 
 class JobAccepted(BaseModel):

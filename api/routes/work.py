@@ -23,13 +23,12 @@ from api.schemas import (
     NashEvaluationOut,
     NashEvaluationRequest,
     Page,
-    SideIn,
     SideOut,
 )
 from league.db import read_session, with_retry, write_session
 from league.errors import UnknownId
 from league.models import Job, MatchResult, NashEvaluation, Policy, Population
-from league.requests import SideRequest, request_matchup, request_nash_evaluation
+from league.requests import request_matchup, request_nash_average
 
 router = APIRouter()
 
@@ -152,10 +151,6 @@ def _accepted(job: Job, response: Response) -> JobAccepted:
     return JobAccepted(job_id=job.id, kind=job.kind, state=job.state, url=url)
 
 
-def _side(side: SideIn) -> SideRequest:
-    return SideRequest(policy_id=side.policy_id, population_id=side.population_id)
-
-
 @router.post(
     "/nash-evaluations",
     status_code=202,
@@ -164,20 +159,12 @@ def _side(side: SideIn) -> SideRequest:
     tags=["nash averaging"],
 )
 def request_nash(engine: EngineDep, request: NashEvaluationRequest, response: Response) -> JobAccepted:
-    """Queue a Nash averaging over ``policy_ids`` (the Coordinator plays the pairs it lacks) and
-    each listed population's result against the mixture; answers with the job to watch."""
+    """Queue a Nash averaging of the population (a ``nash_average`` job of its run, played by the
+    run's Coordinator); answers with the job to watch."""
 
     def attempt() -> JobAccepted:
         with write_session(engine) as session:
-            job = request_nash_evaluation(
-                session,
-                request.policy_ids,
-                request.population_ids,
-                episodes_per_pair=request.episodes_per_pair,
-                solver=request.solver,
-                run_id=request.run_id,
-            )
-            return _accepted(job, response)
+            return _accepted(request_nash_average(session, request.population_id), response)
 
     return with_retry(attempt)
 
@@ -186,13 +173,12 @@ def request_nash(engine: EngineDep, request: NashEvaluationRequest, response: Re
     "/matchups", status_code=202, response_model=JobAccepted, dependencies=[Depends(require_token)], tags=["jobs"]
 )
 def request_match(engine: EngineDep, request: MatchupRequest, response: Response) -> JobAccepted:
-    """Queue a matchup evaluation: ``episodes`` games of side A against side B."""
+    """Queue a matchup evaluation: ``episodes`` games of policy ``a`` against policy ``b`` (a
+    ``matchup`` job of their run); answers with the job to watch."""
 
     def attempt() -> JobAccepted:
         with write_session(engine) as session:
-            job = request_matchup(
-                session, _side(request.side_a), _side(request.side_b), request.episodes, run_id=request.run_id
-            )
+            job = request_matchup(session, request.a, request.b, request.episodes, request.seed)
             return _accepted(job, response)
 
     return with_retry(attempt)

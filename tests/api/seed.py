@@ -65,7 +65,7 @@ def seed_league(engine: sa.Engine) -> League:
         first_option = PoolOption("FirstPass", 0, "serve", serve_v1.id)
         add_skill_pool_version(session, run.id, [first_option])
         add_skill_pool_version(session, run.id, [first_option, PoolOption("FirstPass", 1, "serve", serve_v2.id)])
-        running = enqueue(session, "play_matchup", {"side_a": hl0.id, "side_b": hl2.id}, run_id=run.id)
+        running = enqueue(session, "matchup", {"a": hl0.id, "b": hl2.id, "episodes": 10, "seed": 0}, run_id=run.id)
         queued = enqueue(session, "train_best_response", {"population": stage2.id}, run_id=run.id)
         evaluation = NashEvaluation(
             run_id=run.id,
@@ -87,7 +87,7 @@ def seed_league(engine: sa.Engine) -> League:
             queued.id,
             evaluation.id,
         )
-    assert claim(engine, "worker-1", kinds=["play_matchup"]).id == ids.running_job
+    assert claim(engine, "worker-1", kinds=["matchup"]).id == ids.running_job
     heartbeat(engine, ids.running_job, "worker-1", progress=0.4)
     hl0_id, hl1_id, hl2_id = ids.hl
     for seed, (a, b, (w, d, l)) in enumerate(

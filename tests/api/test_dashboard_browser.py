@@ -98,7 +98,7 @@ def test_dashboard_shows_the_league(page, league, tmp_path):
     ]
     assert page.locator(".population", has_text="FSP baseline").count() == 1
     jobs = page.locator("#jobs tbody").inner_text()
-    assert "play_matchup" in jobs and "40%" in jobs and "worker-1" in jobs and "train_best_response" in jobs
+    assert "matchup" in jobs and "40%" in jobs and "worker-1" in jobs and "train_best_response" in jobs
     results = page.locator("#results tbody").inner_text()
     assert "7 / 1 / 2" in results and "FSP baseline" in results
     heatmap = page.wait_for_function(

@@ -66,7 +66,7 @@ def test_skill_pool_versions(client, league):
 def test_jobs_by_state_with_progress(client, league):
     running = client.get("/jobs", params={"state": "running"}).json()["items"]
     assert [(j["id"], j["kind"], j["progress"], j["worker"]) for j in running] == [
-        (league.running_job, "play_matchup", 0.4, "worker-1")
+        (league.running_job, "matchup", 0.4, "worker-1")
     ]
     both = client.get("/jobs", params=[("state", "running"), ("state", "queued")]).json()["items"]
     assert [j["id"] for j in both] == [league.queued_job, league.running_job]
