@@ -25,7 +25,10 @@ function fillTable(id, rows) {
 }
 
 function when(iso) {
-  return iso ? new Date(iso).toLocaleString() : "";
+  if (!iso) return "";
+  const moment = new Date(iso);
+  const today = moment.toDateString() === new Date().toDateString();
+  return today ? moment.toLocaleTimeString() : moment.toLocaleString();
 }
 
 function weightCell(weight) {
@@ -91,18 +94,40 @@ function progressCell(progress) {
   return td;
 }
 
+function drawNash(evaluation, populations) {
+  const title = document.getElementById("nash-title");
+  if (!evaluation) {
+    title.textContent = "no evaluation yet";
+    fillTable("nash-weights", []);
+    fillTable("nash-results", []);
+    return;
+  }
+  const policyNames = new Map(populations.flatMap((p) => p.members.map((m) => [m.policy_id, m.policy_name])));
+  const populationNames = new Map(populations.map((p) => [String(p.id), p.name]));
+  title.textContent = `evaluation ${evaluation.id} (${evaluation.solver}), ${when(evaluation.created_at)}`;
+  fillTable("nash-weights", evaluation.policy_ids.map((id, k) => [
+    policyNames.get(id) || `policy ${id}`, weightCell(evaluation.weights[k]),
+  ]));
+  fillTable("nash-results", Object.entries(evaluation.results).map(([id, result]) => [
+    populationNames.get(id) || `population ${id}`,
+    typeof result.win_rate === "number" ? result.win_rate.toFixed(3) : "",
+  ]));
+}
+
 async function refresh() {
   const status = document.getElementById("status");
   try {
-    const [runs, populations, jobs, results] = await Promise.all([
+    const [runs, populations, jobs, results, nash] = await Promise.all([
       getJson("/runs?limit=10"),
       getJson("/populations?limit=20"),
       getJson("/jobs?state=running&state=queued&limit=20"),
       getJson("/results?limit=10"),
+      getJson("/nash-evaluations?limit=1"),
     ]);
     fillTable("runs", runs.items.map((r) => [r.id, r.name, r.status, when(r.created_at)]));
     drawPopulations(populations.items);
     drawHeatmap();
+    drawNash(nash.items[0], populations.items);
     fillTable("jobs", jobs.items.map((j) => [j.id, j.kind, j.state, progressCell(j.progress), j.worker || ""]));
     fillTable("results", results.items.map((r) => [
       r.id, r.side_a.name, r.side_b.name, `${r.wins} / ${r.draws} / ${r.losses}`, when(r.created_at),

@@ -97,6 +97,11 @@ def test_dashboard_shows_the_league(page, league, tmp_path):
         ("hl-2", "0.500"),
     ]
     assert page.locator(".population", has_text="FSP baseline").count() == 1
+    assert f"evaluation {league.nash_evaluation} (maxent_nash)" in page.locator("#nash-title").inner_text()
+    nash = [r.split("\t") for r in page.locator("#nash-weights tbody").inner_text().splitlines()]
+    assert [(name, weight.strip()) for name, weight in nash] == [("hl-0", "1.000"), ("hl-1", "0.000")]
+    against = page.locator("#nash-results tbody").inner_text()
+    assert "Stage II PSRO\t0.610" in against and "FSP baseline\t0.520" in against
     jobs = page.locator("#jobs tbody").inner_text()
     assert "matchup" in jobs and "40%" in jobs and "worker-1" in jobs and "train_best_response" in jobs
     results = page.locator("#results tbody").inner_text()
