@@ -141,6 +141,14 @@ class Coordinator:
     def pid(self) -> int:
         return os.getpid()
 
+    def close(self) -> None:
+        """Stop this Coordinator's actors (they die with it anyway when it runs as an actor)."""
+        if self.training is not None:
+            ray.kill(self.training.learner, no_restart=True)
+        for worker in self.workers:
+            ray.kill(worker, no_restart=True)
+        self.engine.dispose()
+
     def worker_nodes(self) -> list[dict[str, Any]]:
         return ray.get([w.node.remote() for w in self.workers])
 

@@ -11,6 +11,7 @@ import json
 import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from sim.errors import UserError
@@ -37,6 +38,8 @@ def register(add: AddCommand) -> None:
     run.add_argument("--address", help="Ray address (auto: the cluster this machine belongs to); default: "
                                        "$RAY_ADDRESS inside `ray job submit`, else a local Ray on 127.0.0.1")
     run.add_argument("--cpus", type=_positive_int, help="CPUs of a local Ray (default: the machine's)")
+    run.add_argument("--artifacts", help="checkpoint folder (default: the config's run.artifacts, else "
+                                         "runs/NAME/artifacts); shared storage on a multi-node cluster")
     run.set_defaults(func=run_command)
 
     matchup = add("eval", "matchup", "head-to-head: wins, draws, losses with 95%% intervals per seed and averaged")
@@ -88,6 +91,7 @@ def run_command(args: argparse.Namespace) -> int:
     from workers.raylocal import connect
 
     config = load_config(args.config)  # a bad config or database URL is an error before Ray starts
+    config.run.artifacts = str(Path(args.artifacts or config.artifact_dir()).resolve())
     database_url(args.db)
     where = connect(args.address, args.cpus)  # before anything imports ray (it reads its settings then)
     import ray

@@ -68,6 +68,14 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_rollout(args: argparse.Namespace) -> int:
+    from workers.bench_rollout import bench_rollout
+
+    result = bench_rollout(games=args.games, steps=args.steps, rounds=args.rounds)
+    print(json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items()))
+    return 0
+
+
 def register(add) -> None:
     from workers import replay_commands
 
@@ -97,3 +105,10 @@ def register(add) -> None:
     p.add_argument("--updates", type=_positive_int, default=3)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_bench)
+
+    p = add("bench", "rollout", "env steps/s with 1 and 2 RolloutWorkers (one MuJoCo thread each), speedup, waiting")
+    p.add_argument("--games", type=_positive_int, default=16, help="games per worker")
+    p.add_argument("--steps", type=_positive_int, default=64, help="control steps per call")
+    p.add_argument("--rounds", type=_positive_int, default=4, help="calls per worker")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_bench_rollout)
