@@ -37,19 +37,22 @@ def _eval(args: argparse.Namespace) -> int:
     from workers.skills import evaluate_skill
 
     config = load_config(args.name, args.config)
-    result = evaluate_skill(args.name, args.checkpoint, args.episodes, args.seed, config)
-    if args.ship:
-        _, manifest, _ = checkpoint.load(args.checkpoint, skill=args.name)
+    path = Path(args.checkpoint)
+    if args.ship:  # copy first, then evaluate the copy: the figures are those of the shipped file
         target = checkpoint.SHIPPED / f"{args.name}.pt"
         target.parent.mkdir(parents=True, exist_ok=True)
-        if Path(args.checkpoint).resolve() != target.resolve():
-            shutil.copyfile(args.checkpoint, target)
-        checkpoint.record_shipped(args.name, target, {
+        if path.resolve() != target.resolve():
+            shutil.copyfile(path, target)
+        path = target
+    result = evaluate_skill(args.name, path, args.episodes, args.seed, config)
+    if args.ship:
+        _, manifest, _ = checkpoint.load(path, skill=args.name)
+        checkpoint.record_shipped(args.name, path, {
             "steps": manifest["steps"], "wall_time_s": round(manifest["wall_time_s"], 1),
             "success_rate": result["success_rate"], "median_target_error_m": result["median_target_error_m"],
             "eval_episodes": args.episodes, "eval_seed": args.seed, "chained_with": result["chained_with"],
         })
-        result["shipped"] = str(target)
+        result["shipped"] = str(path)
     if args.json:
         print(json.dumps(result))
     else:
