@@ -332,6 +332,7 @@ class Serve(BallTask):
     default_weights = {
         "dist_to_ball": 0.16, "hit": 10.0, "near_net": -150.0, "altitude": -1.0, "tilt": -1.0,
         "anchor": 16.0, "anchor_wide": 8.0, "in_side": 10.0, "high_ball": 1.5, "ground": -0.1, "wrong_hit": -10.0,
+        "drone_fault": -50.0,
     }
 
     def setup(self) -> None:
@@ -376,6 +377,10 @@ class Serve(BallTask):
         success = landed_there & (judged.touches[:, 0] == 1)
         wrong = done & (reason == _code(Reason.WRONG_HIT))
         ground = done & (reason == _code(Reason.DRONE_LOW))
+        # not in the paper: the serve episode runs on until the ball lands, and a drone that flew
+        # after its own serve across the net (or into the ground) must lose more than it gained
+        drone_fault = done & (judged.fault_team == 0) & (
+            (reason == _code(Reason.DRONE_CROSSED_NET)) | (reason == _code(Reason.DRONE_LOW)))
         terms = {
             "dist_to_ball": w["dist_to_ball"] * before / (1.0 + d_ball**2),
             "hit": w["hit"] * hit_now,
@@ -390,6 +395,7 @@ class Serve(BallTask):
             "high_ball": w["high_ball"] * (done & self.hit & (self.peak > 3.0)),
             "ground": w["ground"] * ground,
             "wrong_hit": w["wrong_hit"] * wrong,
+            "drone_fault": w["drone_fault"] * drone_fault,
         }
         self.outcome = np.where(done, reason, self.outcome)
         self.fault_team = np.where(done, judged.fault_team, self.fault_team)

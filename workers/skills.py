@@ -7,7 +7,9 @@ TensorBoard scalars and a checkpoint every few minutes, and resumes from its las
 from __future__ import annotations
 
 import json
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -62,6 +64,25 @@ class EpisodeStats:
         return {"mean_return": float(np.mean(self.returns)), "success_rate": float(np.mean(self.success))}
 
 
+class _StopOnSignal:
+    """SIGTERM (and SIGINT, which background jobs ignore) ends training after the current update,
+    with a checkpoint, instead of losing the work since the last periodic save."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._previous = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                self._previous[sig] = signal.signal(sig, self._handle)
+
+    def _handle(self, signum, frame) -> None:
+        self.requested = True
+
+    def restore(self) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+
 def train_skill(name: str, config: SkillTrainConfig, steps: int, out: Path, log=print) -> dict:
     task_cls = task_class(name)
     _threads(config)
@@ -98,10 +119,11 @@ def train_skill(name: str, config: SkillTrainConfig, steps: int, out: Path, log=
                                trainer={"optimizer": ppo.optimizer.state_dict(), "updates": updates})
 
     first_step = done_steps
+    stop = _StopOnSignal()
     bar = tqdm(total=steps, initial=min(done_steps, steps), unit="step", unit_scale=True, dynamic_ncols=True,
                disable=not sys.stderr.isatty(), desc=name)
     try:
-        while done_steps < steps:
+        while done_steps < steps and not stop.requested:
             for t in range(c.rollout_steps):
                 x, action, logp, value = policy.sample(obs)
                 step = task.step(action)
@@ -135,10 +157,13 @@ def train_skill(name: str, config: SkillTrainConfig, steps: int, out: Path, log=
                 save(last)
                 last_save = time.perf_counter()
     finally:
+        stop.restore()
         bar.close()
         writer.close()
         manifest = save(last)
         task.close()
+    if stop.requested:
+        log(f"{name}: stopped by signal at {done_steps} steps; saved {last}")
     session = done_steps - first_step
     return {"skill": name, "checkpoint": str(last), **manifest, **stats.summary(),
             "session_steps_per_s": session / max(time.perf_counter() - start, 1e-9)}

@@ -1,0 +1,72 @@
+"""Skill training end to end at a tiny size: checkpoints, resume after a stop, eval, config errors."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from league.cli import main
+from sim.errors import UserError
+from workers import checkpoint
+from workers.config import load_config
+from workers.skills import train_skill
+
+
+def tiny_config(tmp_path, text=""):
+    path = tmp_path / "tiny.toml"
+    path.write_text("envs = 8\nthreads = 1\n[ppo]\nrollout_steps = 8\nminibatches = 2\nepochs = 1\n" + text)
+    return load_config("goto", path)
+
+
+def test_training_writes_checkpoints_and_resumes_where_it_stopped(tmp_path):
+    config = tiny_config(tmp_path)
+    per_update = 8 * 8
+    logs = []
+    first = train_skill("goto", config, per_update, tmp_path / "out", log=logs.append)
+    assert first["steps"] == per_update
+    second = train_skill("goto", config, 3 * per_update, tmp_path / "out", log=logs.append)
+    assert second["steps"] == 3 * per_update
+    assert any("resuming goto" in line for line in logs)
+    lines = (tmp_path / "out" / "progress.jsonl").read_text().splitlines()
+    assert [json.loads(line)["steps"] for line in lines] == [64, 128, 192]
+    assert list((tmp_path / "out" / "tb").iterdir())  # TensorBoard event files
+    _, manifest, trainer = checkpoint.load(tmp_path / "out" / "last.pt", skill="goto")
+    assert manifest["config"]["envs"] == 8 and trainer["updates"] == 3
+
+
+def test_sigterm_stops_after_the_update_with_a_checkpoint(tmp_path):
+    config = tmp_path / "c.toml"
+    config.write_text("envs = 8\nthreads = 1\n[ppo]\nrollout_steps = 8\nminibatches = 2\nepochs = 1\n")
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "league.cli", "train", "skill", "goto", "--config", str(config),
+                             "--steps", "100000000", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    deadline = time.time() + 120
+    while not (out / "progress.jsonl").exists() and time.time() < deadline:
+        time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)
+    stdout, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 0
+    _, manifest, _ = checkpoint.load(out / "last.pt")
+    assert manifest["steps"] >= 64 and json.loads(stdout.splitlines()[-1])["steps"] == manifest["steps"]
+
+
+def test_bad_config_keys_and_skills_are_named(tmp_path):
+    with pytest.raises(UserError, match="ppo.clipp"):
+        tiny_config(tmp_path, "clipp = 0.2\n")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("envs = -1\n")
+    with pytest.raises(UserError, match="envs"):
+        load_config("goto", bad)
+    assert main(["train", "skill", "juggle", "--steps", "10"]) == 2
+
+
+def test_eval_skill_json_reports_success_error_and_failures(capsys):
+    shipped = checkpoint.REPO / "checkpoints" / "skills" / "goto.pt"
+    assert main(["eval", "skill", "goto", "--checkpoint", str(shipped), "--episodes", "20", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert set(result) >= {"skill", "episodes", "success_rate", "median_target_error_m", "failures"}
+    assert result["episodes"] == 20 and sum(result["failures"].values()) == 20
