@@ -11,6 +11,8 @@ folder (`ARTIFACT/flat/<sha256>.pt`), registered in the league database by that 
 
 from __future__ import annotations
 
+import hashlib
+import io
 import json
 import os
 import pickle
@@ -71,14 +73,17 @@ def save(state: PolicyState, artifact_dir: str | Path, meta: dict[str, Any] | No
     manifest = {"format": FORMAT, "kind": KIND, "obs_dim": OBS_DIM, "act_dim": ACT_DIM, "ppo": state["ppo"],
                 "weights_sha256": weights_sha256(state["weights"]), "code_version": code_version(),
                 "meta": meta or {}}
+    buffer = io.BytesIO()  # in memory: torch.save into a file writes its name into the archive
+    torch.save({"manifest_json": json.dumps(manifest, sort_keys=True), "weights": state["weights"]}, buffer)
+    data = buffer.getvalue()
+    sha = hashlib.sha256(data).hexdigest()
     folder = Path(artifact_dir) / KIND
     folder.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
-    os.close(fd)
-    torch.save({"manifest_json": json.dumps(manifest, sort_keys=True), "weights": state["weights"]}, tmp)
-    sha = file_sha256(tmp)
     path = folder / f"{sha}.pt"
-    os.replace(tmp, path)
+    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+    os.replace(tmp, path)  # atomic: a reader never sees half a checkpoint
     return path, sha
 
 

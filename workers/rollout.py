@@ -99,6 +99,7 @@ class Rollouts:
         counts: Counter[str] = Counter()
         faults: Counter[str] = Counter()
         by_schedule: Counter[str] = Counter()
+        picks = np.zeros(len(policies), dtype=np.int64)  # episodes each policy played
         finished, steps = 0, 0
         while finished < episodes:
             step = game.step(self._act(policies, pick, drone_obs(view)))
@@ -114,6 +115,7 @@ class Rollouts:
                 faults[fault_key(record, int(a_team[g]))] += 1
                 seat_serve = f"seat{a_team[g]}_{'serve' if a_serves[episode[g]] else 'receive'}"
                 by_schedule[f"{seat_serve}_{outcome}"] += 1
+                picks[pick[g]] += 1
                 finished += 1
                 episode[g] = -1
                 replay.append(g)
@@ -125,6 +127,7 @@ class Rollouts:
         self.steps += steps
         return {"wins": counts["wins"], "draws": counts["draws"], "losses": counts["losses"],
                 "fault_counts": dict(sorted(faults.items())), "by_schedule": dict(sorted(by_schedule.items())),
+                "a_picks": picks[: len(side_a)].tolist(), "b_picks": picks[len(side_a):].tolist(),
                 "episodes": episodes, "seed": seed, "env_steps": steps, "wall_s": busy}
 
     def collect(self, learner: PolicyState, opponents: list[PolicyState], weights: list[float], steps: int,

@@ -1,0 +1,260 @@
+"""The Coordinator on a real local Ray (the session's cluster) and a real database: a run goes
+to the end with every result counted once, and survives a killed worker, a killed Coordinator,
+a removed node and a locked database with exactly the counts an undisturbed run gives.
+
+"Exactly": a matchup job is a pure function of its policies and seed (`workers.rollout`), so
+each recorded result must equal the job replayed here, and no job may be recorded twice.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sqlite3
+import threading
+import uuid
+from typing import Any
+
+import pytest
+import sqlalchemy as sa
+
+from league.config import LeagueConfig
+from league.db import open_database, read_session
+from league.errors import DatabaseUnavailable
+from league.models import Job, MatchResult, NashEvaluation, Policy
+from league.registry import latest_meta_strategy, member_ids
+from workers import flat
+from workers.rollout import Rollouts
+
+pytestmark = pytest.mark.usefixtures("ray_cluster")
+
+
+def league_config(tmp_path, *, size: int = 2, episodes: int = 8, seeds: int = 1, workers: int = 2,
+                  games: int = 4, busy_timeout_s: float = 30.0) -> LeagueConfig:
+    return LeagueConfig.model_validate({
+        "run": {"name": f"test-{uuid.uuid4().hex[:8]}", "artifacts": str(tmp_path / "artifacts")},
+        "workers": {"rollout_workers": workers, "games_per_worker": games},
+        "population": {"name": "flat", "solver": "psro_nash", "size": size},
+        "train": {"iterations": 1, "rollout_steps": 8, "ppo": {"hidden": [32, 32], "minibatches": 2, "epochs": 1}},
+        "evaluation": {"episodes": episodes, "seeds": seeds, "budget_episodes": 10_000},
+        "jobs": {"max_attempts": 5, "heartbeat_s": 0.5},
+        "database": {"busy_timeout_s": busy_timeout_s},
+    })
+
+
+def step(coordinator: Any, timeout_s: float = 0.5) -> dict[str, Any]:
+    import ray
+
+    return ray.get(coordinator.step.remote(timeout_s))
+
+
+def drive(coordinator: Any, until=lambda p: p["done"], max_steps: int = 2000) -> dict[str, Any]:
+    for _ in range(max_steps):
+        progress = step(coordinator)
+        if until(progress) or progress["done"]:
+            return progress
+    raise AssertionError(f"no end after {max_steps} steps: {progress}")
+
+
+def running_jobs(engine: sa.Engine, run_id: int, kind: str | None = None) -> list[int]:
+    with read_session(engine) as s:
+        query = sa.select(Job.id).where(Job.run_id == run_id, Job.state == "running")
+        if kind:
+            query = query.where(Job.kind == kind)
+        return list(s.scalars(query))
+
+
+def check_exact(engine: sa.Engine, run_id: int, config: LeagueConfig) -> dict[str, Any]:
+    """Every job done; one result per matchup job, equal to the job replayed; every cell of the
+    matrix has exactly episodes x seeds episodes; one policy per population slot."""
+    with read_session(engine) as s:
+        jobs = s.scalars(sa.select(Job).where(Job.run_id == run_id).order_by(Job.id)).all()
+        results = s.scalars(sa.select(MatchResult).where(MatchResult.run_id == run_id)).all()
+        policies = s.scalars(sa.select(Policy).where(Policy.run_id == run_id)).all()
+        population_id = policies[0].run.populations[0].id
+        members = member_ids(s, population_id)
+        strategy = latest_meta_strategy(s, population_id)
+        nash = s.scalars(sa.select(NashEvaluation).where(NashEvaluation.run_id == run_id)).all()
+    assert {j.state for j in jobs} == {"done"}, [(j.id, j.kind, j.state, j.error) for j in jobs]
+    matchups = [j for j in jobs if j.kind == "matchup"]
+    n = config.population.size
+    assert len(policies) == n and len(members) == n
+    assert len(matchups) == n * (n - 1) // 2 * config.evaluation.seeds
+    assert sorted(r.job_id for r in results) == sorted(j.id for j in matchups)
+    paths = {p.id: (p.checkpoint_path, p.checkpoint_sha256) for p in policies}
+    replay = Rollouts(config.workers.games_per_worker)
+    by_job = {r.job_id: r for r in results}
+    for job in matchups:
+        a, b, p = paths[job.payload["a"]], paths[job.payload["b"]], job.payload
+        out = replay.play([flat.load(*a)], [1.0], [flat.load(*b)], [1.0], p["episodes"], p["seed"])
+        r = by_job[job.id]
+        assert (r.wins, r.draws, r.losses, r.fault_counts) == (out["wins"], out["draws"], out["losses"],
+                                                               out["fault_counts"]), f"job {job.id}"
+    cells: dict[tuple[int, int], int] = {}
+    for r in results:
+        key = tuple(sorted((r.side_a_policy_id, r.side_b_policy_id)))
+        cells[key] = cells.get(key, 0) + r.episodes
+    assert len(cells) == n * (n - 1) // 2
+    assert set(cells.values()) == {config.evaluation.episodes * config.evaluation.seeds}
+    assert strategy is not None and strategy.policy_ids == members
+    assert len(nash) == 1
+    return {"jobs": jobs, "results": results}
+
+
+def start(config: LeagueConfig, url: str) -> Any:
+    from league.coordinator import start as start_coordinator
+
+    return start_coordinator(config, url)
+
+
+def stop(coordinator: Any) -> None:
+    import ray
+
+    ray.kill(coordinator, no_restart=True)
+
+
+@pytest.mark.parametrize("db", ["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
+def test_a_run_goes_to_the_end_with_every_result_counted_once(request, tmp_path, db):
+    url = request.getfixturevalue(f"{db}_url")
+    config = league_config(tmp_path, size=3)
+    coordinator = start(config, url)
+    try:
+        progress = drive(coordinator)
+        assert progress["stage"] == "done" and progress["error"] is None
+        again = step(coordinator)  # a finished run plans nothing more
+        assert again["jobs"] == progress["jobs"]
+    finally:
+        stop(coordinator)
+    engine = open_database(url)
+    check_exact(engine, progress["run_id"], config)
+    # started again, the run is already done: nothing is redone
+    coordinator = start(config, url)
+    try:
+        assert drive(coordinator)["jobs"] == progress["jobs"]
+    finally:
+        stop(coordinator)
+    engine.dispose()
+
+
+def test_a_worker_killed_mid_job_has_its_job_redone_and_counted_once(tmp_path, sqlite_url):
+    import ray
+
+    config = league_config(tmp_path, episodes=120)
+    engine = open_database(sqlite_url)
+    coordinator = start(config, sqlite_url)
+    try:
+        pids = [w["pid"] for w in ray.get(coordinator.worker_nodes.remote())]
+        progress = drive(coordinator, until=lambda p: bool(running_jobs(engine, p["run_id"], "matchup")))
+        [job_id] = running_jobs(engine, progress["run_id"], "matchup")
+        for pid in pids:
+            os.kill(pid, signal.SIGKILL)
+        progress = drive(coordinator)
+        assert progress["stage"] == "done"
+    finally:
+        stop(coordinator)
+    jobs = {j.id: j for j in check_exact(engine, progress["run_id"], config)["jobs"]}
+    # redone (more than once when it was handed to the other killed worker before Ray saw it die)
+    assert jobs[job_id].attempts >= 2 and "died" in jobs[job_id].error.lower()
+    engine.dispose()
+
+
+def test_a_killed_coordinator_comes_back_and_resumes_from_the_database(tmp_path, sqlite_url):
+    import ray
+
+    config = league_config(tmp_path, size=3)
+    engine = open_database(sqlite_url)
+    coordinator = start(config, sqlite_url)
+    try:
+        first_pid = ray.get(coordinator.pid.remote())
+        progress = drive(coordinator, until=lambda p: p["members"] >= 1 and bool(running_jobs(engine, p["run_id"])))
+        [orphan] = running_jobs(engine, progress["run_id"])
+        os.kill(first_pid, signal.SIGKILL)
+        progress = step(coordinator)  # retried on the restarted actor, which rebuilt itself from the database
+        assert ray.get(coordinator.pid.remote()) != first_pid
+        assert progress["requeued_at_start"] == [orphan]
+        progress = drive(coordinator)
+        assert progress["stage"] == "done"
+    finally:
+        stop(coordinator)
+    check_exact(engine, progress["run_id"], config)
+    engine.dispose()
+
+
+def test_a_node_removed_while_its_workers_play_is_survived(tmp_path, sqlite_url, ray_cluster):
+    import ray
+
+    from tests.ray_fixtures import free_port
+
+    node = ray_cluster.add_node(num_cpus=2, dashboard_agent_listen_port=free_port())
+    ray_cluster.wait_for_nodes()
+    config = league_config(tmp_path, workers=4, seeds=4, episodes=40)
+    engine = open_database(sqlite_url)
+    coordinator = start(config, sqlite_url)
+    replacement = None
+    try:
+        placed = ray.get(coordinator.worker_nodes.remote())
+        assert node.node_id in {w["node_id"] for w in placed}  # 4 one-CPU workers fill both nodes
+        progress = drive(coordinator, until=lambda p: len(running_jobs(engine, p["run_id"], "matchup")) >= 2)
+        ray_cluster.remove_node(node, allow_graceful=False)
+        replacement = ray_cluster.add_node(num_cpus=2, dashboard_agent_listen_port=free_port())
+        progress = drive(coordinator)
+        assert progress["stage"] == "done"
+        assert node.node_id not in {w["node_id"] for w in ray.get(coordinator.worker_nodes.remote())}
+    finally:
+        stop(coordinator)
+        if replacement is not None:
+            ray_cluster.remove_node(replacement)
+    check_exact(engine, progress["run_id"], config)
+    engine.dispose()
+
+
+def test_a_locked_database_is_retried_then_a_clear_error_and_nothing_is_lost(tmp_path, sqlite_url):
+    import ray
+
+    from league.coordinator import Coordinator
+
+    config = league_config(tmp_path, seeds=4, busy_timeout_s=0.1)  # 4 matchup jobs, on 2 workers
+    path = sa.engine.make_url(sqlite_url).database
+    coordinator = Coordinator(config.model_dump(mode="json"), sqlite_url)
+    lock = sqlite3.connect(path, check_same_thread=False, isolation_level=None)
+    engine = open_database(sqlite_url)
+
+    def recorded() -> int:
+        with read_session(engine) as s:
+            return s.scalar(sa.select(sa.func.count()).select_from(MatchResult))
+
+    def matchups_finished_in_flight() -> None:
+        while not any(what == "matchup" for what, _, _ in coordinator.pending.values()):
+            assert not coordinator.step(0.2)["done"]
+        ray.wait(list(coordinator.pending), num_returns=len(coordinator.pending))
+
+    try:
+        # briefly locked: the result's write waits and retries with backoff, then goes through
+        matchups_finished_in_flight()
+        before = recorded()
+        lock.execute("BEGIN IMMEDIATE")
+        release = threading.Timer(1.0, lambda: lock.execute("ROLLBACK"))
+        release.start()
+        coordinator.step(0.2)
+        release.join()
+        assert recorded() > before
+        # locked for longer than every retry: a clear error; the job stays open in the database
+        matchups_finished_in_flight()
+        before = recorded()
+        lock.execute("BEGIN IMMEDIATE")
+        with pytest.raises(DatabaseUnavailable, match="database is locked"):
+            coordinator.step(0.2)
+        lock.execute("ROLLBACK")
+        assert recorded() == before
+    finally:
+        lock.close()
+        coordinator.close()
+    resumed = Coordinator(config.model_dump(mode="json"), sqlite_url)
+    try:
+        assert resumed.requeued  # what the failed Coordinator had running goes back to the queue
+        while not resumed.step(0.2)["done"]:
+            pass
+    finally:
+        resumed.close()
+    check_exact(engine, resumed.run_id, config)
+    engine.dispose()
