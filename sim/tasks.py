@@ -20,6 +20,7 @@ from typing import ClassVar
 import numpy as np
 
 from sim.batch import BatchSim
+from sim.control import PositionController
 from sim.errors import UserError
 from sim.frames import euler_to_quat
 from sim.game import ANGLE_NOISE, BALL_START, SERVER_START, VELOCITY_NOISE
@@ -331,13 +332,30 @@ class Serve(BallTask):
     ANCHOR = ((-5.5, -0.5), (-4.5, 0.5))
     default_weights = {
         "dist_to_ball": 0.16, "hit": 10.0, "near_net": -150.0, "altitude": -1.0, "tilt": -1.0,
-        "anchor": 16.0, "anchor_wide": 8.0, "in_side": 10.0, "high_ball": 1.5, "ground": -0.1, "wrong_hit": -10.0,
+        "anchor": 16.0, "anchor_wide": 8.0, "in_side": 10.0, "high_ball": 1.5, "ground": -0.1,
+        "wrong_hit": -10.0,
         "drone_fault": -50.0,
     }
 
     def setup(self) -> None:
         super().setup()
         self.anchor = np.zeros((self.batch, 2))
+        self.autopilot = PositionController(self.spec.drone)
+
+    def actions_for(self, action: np.ndarray) -> np.ndarray:
+        """The skill ends at its hit (SPEC section 7): after it, while the ball flies on to be
+        judged, a position controller holds the drone where it is (in a game Serve-hover takes
+        over), so the serve policy is judged by the ball alone and cannot fly after it."""
+        full = super().actions_for(action)
+        done_serving = np.flatnonzero(self.hit)
+        if done_serving.size:
+            state = self.drone_state()[done_serving]
+            target = state[:, :3].copy()
+            target[:, 0] = np.maximum(target[:, 0], 1.0)
+            q = self.sim.qpos()[done_serving, 3:7]
+            omega = self.sim.qvel()[done_serving, 3:6]
+            full[done_serving, self.trained] = self.autopilot(state[:, :3], q, state[:, 7:10], omega, target)
+        return full
 
     def start(self, worlds):
         count = worlds.size
