@@ -106,3 +106,12 @@ def test_gymnasium_env_check(skill):
     env = SkillEnv(skill, partners={"serve": hover_policy})
     check_env(env, skip_render_check=True)
     env.close()
+
+
+def test_serve_policy_stops_acting_at_its_hit():
+    task = Serve(2, seed=0, nthread=1)
+    task.hit[:] = [True, False]
+    full = task.actions_for(np.full((2, 4), -1.0))
+    assert (full[1, 0] == -1.0).all()  # before its hit the policy flies the drone
+    assert (full[0, 0] > -0.5).all()  # after it a position controller holds it up
+    task.close()
