@@ -113,5 +113,5 @@ def test_serve_policy_stops_acting_at_its_hit():
     task.hit[:] = [True, False]
     full = task.actions_for(np.full((2, 4), -1.0))
     assert (full[1, 0] == -1.0).all()  # before its hit the policy flies the drone
-    assert (full[0, 0] > -0.5).all()  # after it a position controller holds it up
+    assert full[0, 0].mean() > 0.0  # after it a position controller holds it up (hover is +0.242)
     task.close()
