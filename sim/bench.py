@@ -50,13 +50,14 @@ class BareRollout:
 
 
 def compare(bare: Callable[[], None], wrapped: Callable[[], None], seconds: float,
-            rounds: int = 6) -> tuple[float, float]:
-    """Calls per second of each, interleaved in rounds so that machine noise falls on both alike."""
+            rounds: int = 8) -> tuple[float, float]:
+    """Calls per second of each: interleaved short rounds, the best round of each, so that other
+    work on a shared machine (which only ever slows a round down) falls on both alike."""
     raw, ours = [], []
     for _ in range(rounds):
         raw.append(_rate(bare, seconds / (2 * rounds)))
         ours.append(_rate(wrapped, seconds / (2 * rounds)))
-    return float(np.median(raw)), float(np.median(ours))
+    return float(np.max(raw)), float(np.max(ours))
 
 
 def bench_sim(batch: int = 256, nthread: int | None = None, seconds: float = 3.0,
