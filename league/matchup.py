@@ -80,7 +80,8 @@ def play_matchup(a: Contender, b: Contender, episodes: int, seeds: int, seed: in
         total.update({"w": w, "d": d, "l": l})
         faults.update(out["fault_counts"])
         row = {"seed": seed + k, "a": side_summary(w, d, l), "b": side_summary(l, d, w),
-               "by_schedule": out["by_schedule"], "env_steps": out["env_steps"], "wall_s": round(out["wall_s"], 2)}
+               "by_schedule": out["by_schedule"], "a_picks": out["a_picks"], "b_picks": out["b_picks"],
+               "env_steps": out["env_steps"], "wall_s": round(out["wall_s"], 2)}
         per_seed.append(row)
         on_seed(row)
     rates = [r["a"]["win_rate"] for r in per_seed]

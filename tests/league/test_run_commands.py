@@ -1,0 +1,107 @@
+"""`hcsp league run` config errors (before Ray starts) and `hcsp eval matchup` (no Ray)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from league.cli import main
+from league.config import load_config
+from league.db import open_database, write_session
+from league.registry import add_member, create_population, create_run, record_meta_strategy, register_policy
+from workers import flat
+from workers.config import PPOConfig
+
+SMALL = PPOConfig(hidden=[32, 32])
+
+
+def write(tmp_path, text: str):
+    path = tmp_path / "league.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ('[run]\nname = "x"\n[train]\nbogus = 1\n', "train.bogus: unknown key"),
+    ('[run]\nname = "x"\nspeed = 2\n', "speed: unknown key"),
+    ('[run]\nname = "x"\n[population]\nsolver = "best"\n', "unknown solver 'best'"),
+    ('[run]\nname = "x"\n[workers]\nrollout_workers = 0\n', "workers.rollout_workers: Input should be greater"),
+    ('[workers]\nrollout_workers = 1\n', "run: Field required"),
+    ('[run]\nname = "x"\n[evaluation]\nepisodes = 10\nseeds = 1\nbudget_episodes = 20\n',
+     "evaluation.budget_episodes 20 is below the 30 episodes"),
+    ('[run\nname = "x"\n', "not valid TOML"),
+])
+def test_a_bad_config_is_an_error_naming_the_key_before_anything_starts(tmp_path, capsys, text, message):
+    path = write(tmp_path, text)
+    assert main(["league", "run", str(path), "--db", f"sqlite:///{tmp_path / 'db.sqlite'}"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("hcsp: error: ") and message in err and str(path) in err
+    assert not (tmp_path / "db.sqlite").exists()  # nothing was started, not even the database
+
+
+def test_the_smoke_preset_is_valid_and_small():
+    config = load_config("presets/smoke.toml")
+    assert config.population.size == 3 and config.evaluation.nash_average
+    assert config.workers.rollout_workers * config.workers.cpus_per_worker <= 2
+
+
+def checkpoint(tmp_path, seed: int) -> tuple[str, str]:
+    path, sha = flat.save(flat.state_of(flat.new_policy(seed, SMALL), SMALL), tmp_path)
+    return str(path), sha
+
+
+def matchup(capsys, *argv: str) -> dict:
+    assert main(["eval", "matchup", *argv, "--json"]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_eval_matchup_between_checkpoints_reports_both_sides_per_seed_and_averaged(tmp_path, capsys):
+    a, _ = checkpoint(tmp_path, 1)
+    b, _ = checkpoint(tmp_path, 2)
+    report = matchup(capsys, a, b, "--episodes", "8", "--seeds", "2", "--games", "4")
+    assert [row["seed"] for row in report["seeds"]] == [0, 1]
+    for row in report["seeds"]:
+        sa, sb = row["a"], row["b"]
+        assert sa["wins"] + sa["draws"] + sa["losses"] == 8
+        assert (sa["wins"], sa["draws"], sa["losses"]) == (sb["losses"], sb["draws"], sb["wins"])
+        assert sa["ci95"][0] <= sa["win_rate"] <= sa["ci95"][1]
+        assert sa["win_rate"] + sb["win_rate"] == pytest.approx(1.0)
+        assert sum(v for k, v in row["by_schedule"].items() if k.startswith("seat0_serve")) == 2
+    total = report["average"]["a"]
+    assert total["wins"] == sum(row["a"]["wins"] for row in report["seeds"])
+    assert sum(report["fault_counts"].values()) == 16
+    assert report["average"]["a_win_rate_mean"] == pytest.approx(
+        sum(row["a"]["win_rate"] for row in report["seeds"]) / 2)
+
+
+def test_eval_matchup_takes_policy_ids_and_population_names(tmp_path, capsys):
+    url = f"sqlite:///{tmp_path / 'league.db'}"
+    engine = open_database(url)
+    paths = [checkpoint(tmp_path, seed) for seed in (1, 2)]
+    with write_session(engine) as s:
+        run = create_run(s, "r")
+        ids = [register_policy(s, run.id, f"p{k}", "flat", checkpoint_path=p, checkpoint_sha256=h).id
+               for k, (p, h) in enumerate(paths)]
+        population = create_population(s, run.id, "league-pop", "psro_nash")
+        for pid in ids:
+            add_member(s, population.id, pid)
+        record_meta_strategy(s, population.id, 2, "psro_nash", [0.0, 1.0])
+    engine.dispose()
+    by_id = matchup(capsys, str(ids[0]), str(ids[1]), "--db", url, "--episodes", "4", "--seeds", "1", "--games", "2")
+    assert by_id["a"] == "policy 1 (p0)" and by_id["seeds"][0]["b_picks"] == [4]
+    by_population = matchup(capsys, str(ids[0]), "league-pop", "--db", url, "--episodes", "4", "--seeds", "1",
+                            "--games", "2")
+    assert by_population["b"].startswith("population league-pop")
+    # the population's meta-strategy puts all weight on its second member
+    assert by_population["seeds"][0]["b_picks"] == [0, 4]
+
+
+@pytest.mark.parametrize(("ref", "message"), [
+    ("12345", "unknown policy id 12345"),
+    ("nobody", "'nobody' is neither a checkpoint file, a policy id, nor a population name"),
+])
+def test_eval_matchup_names_a_side_it_cannot_find(tmp_path, capsys, ref, message):
+    a, _ = checkpoint(tmp_path, 1)
+    assert main(["eval", "matchup", a, ref, "--db", f"sqlite:///{tmp_path / 'league.db'}"]) == 2
+    assert message in capsys.readouterr().err
