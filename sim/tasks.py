@@ -24,7 +24,7 @@ from sim.control import PositionController
 from sim.errors import UserError
 from sim.frames import euler_to_quat
 from sim.game import ANGLE_NOISE, BALL_START, SERVER_START, VELOCITY_NOISE
-from sim.observations import HOVER, SERVE, drone_states
+from sim.observations import BALL_SKILL, HOVER, SERVE, drone_states
 from sim.referee import Reason, Referee
 from sim.spec import WorldSpec
 
@@ -36,10 +36,17 @@ PARK_BALL = (-3.0, 0.0, 0.1)  # where tasks without a ball leave it, at rest on 
 
 def predicted_landing(pos: np.ndarray, vel: np.ndarray, radius: float) -> np.ndarray:
     """Where a ballistic ball (..., 3) at pos with vel first comes down to z = radius: (..., 2)."""
-    height = np.maximum(pos[..., 2] - radius, 0.0)
+    return predicted_crossing(pos, vel, radius)[0]
+
+
+def predicted_crossing(pos: np.ndarray, vel: np.ndarray, height: float) -> tuple[np.ndarray, np.ndarray]:
+    """Where a ballistic ball comes down through `height`: xy (..., 2), and whether it reaches it
+    at all (..., bool). A ball whose apex stays below `height` is placed at its apex."""
     vz = vel[..., 2]
-    t = (vz + np.sqrt(vz**2 + 2.0 * GRAVITY * height)) / GRAVITY
-    return pos[..., :2] + vel[..., :2] * t[..., None]
+    disc = vz**2 + 2.0 * GRAVITY * (pos[..., 2] - height)
+    reaches = disc >= 0.0
+    t = np.where(reaches, (vz + np.sqrt(np.maximum(disc, 0.0))) / GRAVITY, np.maximum(vz, 0.0) / GRAVITY)
+    return pos[..., :2] + vel[..., :2] * t[..., None], reaches
 
 
 def hover_reward(distance: np.ndarray, up_z: np.ndarray, spin_z: np.ndarray, scale: float) -> np.ndarray:
@@ -316,11 +323,36 @@ class BallTask(SkillTask):
         self.outcome = np.full(self.batch, -1, dtype=np.int64)  # referee reason code at the end
         self.fault_team = np.full(self.batch, -1, dtype=np.int64)
         self.peak = np.zeros(self.batch)
+        self.autopilot = PositionController(self.spec.drone)
 
     def reset_worlds(self, worlds: np.ndarray) -> None:
         super().reset_worlds(worlds)
         self.hit[worlds] = False
         self.peak[worlds] = 0.0
+
+    def actions_for(self, action: np.ndarray) -> np.ndarray:
+        """A ball skill ends at its hit (SPEC section 7): after it, while the ball flies on to be
+        judged, a position controller holds the drone where it is (in a game its hover takes
+        over), so the policy is judged by the ball alone and cannot fly after it."""
+        full = super().actions_for(action)
+        done_serving = np.flatnonzero(self.hit)
+        if done_serving.size:
+            state = self.drone_state()[done_serving]
+            target = state[:, :3].copy()
+            target[:, 0] = np.maximum(target[:, 0], 1.0)
+            q = self.sim.qpos()[done_serving, 3:7]
+            omega = self.sim.qvel()[done_serving, 3:6]
+            full[done_serving, self.trained] = self.autopilot(state[:, :3], q, state[:, 7:10], omega, target)
+        return full
+
+    def ball_obs(self, extra: np.ndarray | None = None) -> np.ndarray:
+        """(B, 34 + extra): the ball-skill observation of the trained drone (sim.observations)."""
+        state = self.drone_state()
+        ball, vel = self.ball()
+        may_hit = ~self.hit
+        parts = [state, ball, ball - state[:, :3], vel, np.stack([may_hit, ~may_hit], -1).astype(float)]
+        return np.concatenate(parts if extra is None else [*parts, extra], -1)
+
 
 
 class Serve(BallTask):
@@ -340,22 +372,6 @@ class Serve(BallTask):
     def setup(self) -> None:
         super().setup()
         self.anchor = np.zeros((self.batch, 2))
-        self.autopilot = PositionController(self.spec.drone)
-
-    def actions_for(self, action: np.ndarray) -> np.ndarray:
-        """The skill ends at its hit (SPEC section 7): after it, while the ball flies on to be
-        judged, a position controller holds the drone where it is (in a game Serve-hover takes
-        over), so the serve policy is judged by the ball alone and cannot fly after it."""
-        full = super().actions_for(action)
-        done_serving = np.flatnonzero(self.hit)
-        if done_serving.size:
-            state = self.drone_state()[done_serving]
-            target = state[:, :3].copy()
-            target[:, 0] = np.maximum(target[:, 0], 1.0)
-            q = self.sim.qpos()[done_serving, 3:7]
-            omega = self.sim.qvel()[done_serving, 3:6]
-            full[done_serving, self.trained] = self.autopilot(state[:, :3], q, state[:, 7:10], omega, target)
-        return full
 
     def start(self, worlds):
         count = worlds.size
@@ -368,12 +384,8 @@ class Serve(BallTask):
         return rows
 
     def observe(self):
-        state = self.drone_state()
-        ball, vel = self.ball()
-        may_hit = ~self.hit
         target = np.concatenate([self.anchor, np.zeros((self.batch, 1))], axis=1)
-        return np.concatenate([state, ball, ball - state[:, :3], vel,
-                               np.stack([may_hit, ~may_hit], -1).astype(float), ball - target], -1)
+        return self.ball_obs(self.ball()[0] - target)
 
     def judge(self, states, sensors):
         judged = self.referee.step(states, sensors)
@@ -436,6 +448,117 @@ class Serve(BallTask):
         return error, names
 
 
+class Set(BallTask):
+    """Set: the ball arrives as from a pass (a Gaussian around one); send it up so that it comes
+    down through 3.6 m near the attack zone (1.5, 1.5), apex near 4.5 m (SPEC section 7)."""
+
+    name = "set"
+    obs_dim = BALL_SKILL
+    teams = (0,)
+    episode_s = 4.0
+    DRONE_START = ((1.8, -2.2, 1.6), (2.2, -1.8, 2.0))  # around its post (2, -2, 1.8)
+    PASS_ZONE, PASS_HEIGHT, PASS_SPREAD = (1.5, -1.5), 2.2, 0.3
+    TARGET, TARGET_HEIGHT, SUCCESS_RADIUS, APEX = (1.5, 1.5), 3.6, 1.0, 4.5
+    default_weights = {
+        "dist_to_ball": 2.0, "hit": 40.0, "altitude": -1.0, "tilt": -1.0,
+        "anchor": 10.0, "anchor_wide": 10.0, "apex": 400.0, "success": 20.0,
+        "ground": -10.0, "wrong_hit": -10.0, "drone_fault": -50.0,
+    }
+
+    def setup(self) -> None:
+        super().setup()
+        self.apex_paid = np.zeros(self.batch, dtype=bool)
+        self.error = np.full(self.batch, np.nan)
+
+    def start(self, worlds):
+        count = worlds.size
+        qpos, qvel, act = self.blank(count)
+        self.noisy_drone(qpos, qvel, 0, self.uniform(*self.DRONE_START, count))
+        # the pass: it comes down through 2.2 m near the setter zone, 0.5 s after the start,
+        # from an apex near 3.5 m, travelling from the first passer's side (+x, around y = 0)
+        cross = np.asarray(self.PASS_ZONE) + self.PASS_SPREAD * self.rng.standard_normal((count, 2))
+        apex = 3.5 + 0.2 * self.rng.standard_normal(count)
+        v_cross = -np.sqrt(2 * GRAVITY * (apex - self.PASS_HEIGHT))
+        tau = 0.5
+        direction = np.array([-0.89, -0.45]) + 0.1 * self.rng.standard_normal((count, 2))
+        v_h = 2.0 * direction / np.linalg.norm(direction, axis=1, keepdims=True)
+        qpos[:, 7:9] = cross - v_h * tau
+        qpos[:, 9] = self.PASS_HEIGHT - v_cross * tau - 0.5 * GRAVITY * tau**2
+        qvel[:, 6:8] = v_h
+        qvel[:, 8] = v_cross + GRAVITY * tau
+        self.referee.start(worlds, np.zeros(count, dtype=np.int64), ball_x=qpos[:, 7])
+        self.referee.in_serve[worlds] = False
+        self.apex_paid[worlds] = False
+        return self.sim.make_states(qpos, qvel, act)
+
+    def observe(self):
+        return self.ball_obs()
+
+    def judge(self, states, sensors):
+        judged = self.referee.step(states, sensors)
+        w = self.weights
+        state = self.drone_state()
+        ball, vel = self.ball()
+        hit_now = (judged.legal_hits[:, 0] > 0) & ~self.hit
+        before = ~self.hit & ~hit_now
+        self.hit |= hit_now
+        self.peak = np.where(self.hit, np.maximum(self.peak, ball[:, 2]), 0.0)
+        after = self.hit & ~hit_now
+        d_ball = np.linalg.norm(ball - state[:, :3], axis=1)
+        tilt = np.arccos(np.clip(state[:, 18], -1, 1))
+        yaw = np.abs(np.arctan2(state[:, 14], state[:, 13]))
+        crossing, reaches = predicted_crossing(ball, vel, self.TARGET_HEIGHT)
+        d_target = np.where(reaches, np.linalg.norm(crossing - self.TARGET, axis=1),
+                            np.linalg.norm(crossing - self.TARGET, axis=1) + self.TARGET_HEIGHT - ball[:, 2])
+        # the ball came down through the target height after the hit, in this step
+        prev_z = states[:, 0, self.sim.offsets["qpos"].start + 9]
+        came_down = after & (vel[:, 2] < 0) & (ball[:, 2] <= self.TARGET_HEIGHT) & (self.peak >= self.TARGET_HEIGHT)
+        came_down &= prev_z > self.TARGET_HEIGHT - 0.25  # (it crossed now, not long ago)
+        miss = np.linalg.norm(ball[:, :2] - self.TARGET, axis=1)
+        apex_now = after & (vel[:, 2] < 0) & ~self.apex_paid
+        self.apex_paid |= apex_now
+        referee_done = judged.done
+        reason = judged.reason
+        success = came_down & (miss <= self.SUCCESS_RADIUS) & (judged.touches[:, 0] == 1) & ~referee_done
+        done = referee_done | came_down
+        drone_fault = referee_done & (judged.fault_team == 0) & (
+            (reason == _code(Reason.DRONE_CROSSED_NET)) | (reason == _code(Reason.DRONE_LOW)))
+        terms = {
+            "dist_to_ball": w["dist_to_ball"] * before / (1.0 + d_ball**2),
+            "hit": w["hit"] * hit_now,
+            "altitude": w["altitude"] * before * (np.maximum(state[:, 2] - 3.0, 0) + np.maximum(1.0 - state[:, 2], 0)),
+            "tilt": w["tilt"] * before * (np.maximum(tilt - 0.6, 0) + np.maximum(yaw - 0.5, 0)),
+            "anchor": w["anchor"] * after / (1.0 + (1.2 * d_target) ** 2),
+            "anchor_wide": w["anchor_wide"] * after / (1.0 + (0.25 * d_target) ** 2),
+            "apex": w["apex"] * apex_now / (1.0 + 2.0 * np.abs(self.peak - self.APEX)),
+            "success": w["success"] * success,
+            "ground": w["ground"] * (referee_done & (reason == _code(Reason.DRONE_LOW))),
+            "wrong_hit": w["wrong_hit"] * (referee_done & (reason == _code(Reason.WRONG_HIT))),
+            "drone_fault": w["drone_fault"] * drone_fault,
+        }
+        self.outcome = np.where(referee_done, reason, np.where(came_down, -2, self.outcome))
+        self.fault_team = np.where(referee_done, judged.fault_team, self.fault_team)
+        self.error = np.where(came_down, miss, np.nan)
+        return terms, done, success
+
+    def finish(self, worlds, success):
+        names = []
+        for s, code, hit in zip(success, self.outcome[worlds], self.hit[worlds], strict=True):
+            if s:
+                names.append("success")
+            elif code == -2:
+                names.append("off_target")
+            elif code < 0:
+                names.append("time_limit" if hit else "no_hit")
+            else:
+                names.append(_REASONS[code].value)
+        return self.error[worlds], names
+
+    def reset_worlds(self, worlds: np.ndarray) -> None:
+        super().reset_worlds(worlds)
+        self.outcome[worlds] = -1
+
+
 _REASONS = tuple(Reason)
 
 
@@ -469,7 +592,7 @@ def record_hit_bank(task_cls: type[SkillTask], policy: Policy, size: int, seed: 
 SERVE_HOVER = HoverAfter("serve_hover", "serve", (4.5, 0.0, 2.0))
 ServeHover = hover_task(SERVE_HOVER, Serve)
 
-TASKS: dict[str, type[SkillTask]] = {t.name: t for t in (GoTo, Serve, ServeHover)}
+TASKS: dict[str, type[SkillTask]] = {t.name: t for t in (GoTo, Serve, ServeHover, Set)}
 
 
 def task_class(name: str) -> type[SkillTask]:

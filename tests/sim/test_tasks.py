@@ -115,3 +115,47 @@ def test_serve_policy_stops_acting_at_its_hit():
     assert (full[1, 0] == -1.0).all()  # before its hit the policy flies the drone
     assert full[0, 0].mean() > 0.0  # after it a position controller holds it up (hover is +0.242)
     task.close()
+
+
+def test_predicted_crossing_on_the_way_down_and_short_of_the_height():
+    from sim.tasks import predicted_crossing
+
+    pos, vel = np.array([[0.0, 0.0, 2.0], [0.0, 0.0, 2.0]]), np.array([[1.0, 0.0, 5.0], [1.0, 0.0, 1.0]])
+    xy, reaches = predicted_crossing(pos, vel, 3.0)
+    t = (5.0 + np.sqrt(25.0 - 2 * 9.81 * 1.0)) / 9.81  # the later root: on the way down
+    assert reaches.tolist() == [True, False]
+    assert xy[0, 0] == pytest.approx(t) and xy[1, 0] == pytest.approx(1.0 / 9.81)  # apex of the short one
+
+
+def test_set_starts_from_a_pass_that_comes_down_near_the_setter_zone():
+    from sim.tasks import Set
+
+    task = Set(400, seed=2, nthread=1)
+    ball, vel = task.ball()
+    from sim.tasks import predicted_crossing
+
+    xy, reaches = predicted_crossing(ball, vel, Set.PASS_HEIGHT)
+    assert reaches.all()
+    assert np.abs(np.median(xy, axis=0) - Set.PASS_ZONE).max() < 0.1
+    assert 0.2 < np.std(xy[:, 0]) < 0.4  # the Gaussian spread of 0.3 m
+    task.close()
+
+
+def test_set_after_hit_terms_measure_the_descent_through_3_6_m():
+    from sim.tasks import Set
+
+    task = Set(2, seed=0, nthread=1)
+    q, v = task.sim.qpos(), task.sim.qvel()
+    # both balls rise from (1.5, -1.5, 2.5) at 7 m/s; one drifts toward the attack zone
+    t_up = (7.0 + np.sqrt(49.0 - 2 * 9.81 * (3.6 - 2.5))) / 9.81
+    q[:, 7:10] = [1.5, -1.5, 2.5]
+    v[:, 6:9] = [[0.0, 3.0 / t_up, 7.0], [0.0, -3.0 / t_up, 7.0]]
+    task.hit[:] = True
+    task.peak[:] = 2.5
+    states = np.repeat(task.sim.state[:, None], task.sim.substeps, axis=1)
+    sensors = np.zeros((2, task.sim.substeps, task.sim.model.nsensordata))
+    terms, done, success = task.judge(states, sensors)
+    assert terms["anchor"][0] == pytest.approx(10.0, rel=1e-6) and terms["anchor"][1] < 0.5
+    assert terms["anchor_wide"][0] == pytest.approx(10.0, rel=1e-6)
+    assert not done.any()
+    task.close()
