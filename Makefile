@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 run: install
-	$(BIN)/hcsp demo
+	$(BIN)/hcsp league run presets/smoke.toml
 
 test: install
 	$(BIN)/ruff check .

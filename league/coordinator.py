@@ -367,10 +367,12 @@ class Coordinator:
 
     # ------------------------------------------------------------------------- Nash average
     def _nash_average(self, job: Job) -> None:
-        with read_session(self.engine) as s:
-            members = registry.member_ids(s, self.population_id)
+        """Nash-average a population's members (the payload's, as `league.requests` queues it)."""
+        population_id = int(job.payload.get("population_id", self.population_id))
         try:
-            result = evaluate(self.engine, members, [self.population_id], run_id=self.run_id, job_id=job.id)
+            with read_session(self.engine) as s:
+                members = registry.member_ids(s, registry.get_population(s, population_id).id)
+            result = evaluate(self.engine, members, [population_id], run_id=self.run_id, job_id=job.id)
         except UserError as exc:
             jobs.fail(self.engine, job.id, self.name, str(exc))
             return
