@@ -147,6 +147,11 @@ class BatchSim:
         if self.rate_pid is not None:
             self.rate_pid.reset(worlds)
 
+    @property
+    def last_sensors(self) -> np.ndarray:
+        """(B, substeps, nsensor): the contact sensors of the last control step."""
+        return self._sensors
+
     def qpos(self, states: np.ndarray | None = None) -> np.ndarray:
         return (self.state if states is None else states)[..., self.offsets["qpos"]]
 

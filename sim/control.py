@@ -38,9 +38,11 @@ class PositionController:
     """Geometric (SE(3)) position controller: target positions to PRT actions, batched."""
 
     def __init__(self, drone: Drone | None = None, kp: float = 4.0, kd: float = 3.0,
-                 att_freq: float = 12.0, att_damping: float = 0.9, max_tilt_acc: float = 6.0) -> None:
+                 att_freq: float = 12.0, att_damping: float = 0.9, max_tilt_acc: float = 6.0,
+                 max_yaw_torque: float = 0.02) -> None:
         self.drone = drone or Drone()
         self.kp, self.kd, self.max_tilt_acc = kp, kd, max_tilt_acc
+        self.max_yaw_torque = max_yaw_torque
         inertia = np.asarray(self.drone.inertia)
         self.k_rot = inertia * att_freq**2
         self.k_rate = inertia * 2.0 * att_damping * att_freq
@@ -64,6 +66,9 @@ class PositionController:
         err = 0.5 * _vee(np.swapaxes(rot_des, -1, -2) @ rot - np.swapaxes(rot, -1, -2) @ rot_des)
         thrust = self.drone.mass * np.einsum("...i,...i->...", acc, rot[..., :, 2])
         torque = -self.k_rot * err - self.k_rate * omega
+        # Yaw authority is small (k_m / k_f = 0.016 m): an unbounded yaw demand saturates the
+        # rotors and costs roll and pitch control, so yaw gets what is left (SPEC section 2).
+        torque[..., 2] = np.clip(torque[..., 2], -self.max_yaw_torque, self.max_yaw_torque)
         wrench = np.concatenate([thrust[..., None], torque], -1)
         return fraction_to_prt(mixer(wrench, self.drone))
 

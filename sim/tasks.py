@@ -22,7 +22,7 @@ import numpy as np
 from sim.batch import BatchSim
 from sim.control import PositionController
 from sim.errors import UserError
-from sim.frames import euler_to_quat
+from sim.frames import TEAM_SIGN, euler_to_quat, mirror_quat
 from sim.game import ANGLE_NOISE, BALL_START, SERVER_START, VELOCITY_NOISE
 from sim.observations import BALL_SKILL, HOVER, SERVE, drone_states
 from sim.referee import Reason, Referee
@@ -337,13 +337,21 @@ class BallTask(SkillTask):
         full = super().actions_for(action)
         done_serving = np.flatnonzero(self.hit)
         if done_serving.size:
-            state = self.drone_state()[done_serving]
-            target = state[:, :3].copy()
-            target[:, 0] = np.maximum(target[:, 0], 1.0)
-            q = self.sim.qpos()[done_serving, 3:7]
-            omega = self.sim.qvel()[done_serving, 3:6]
-            full[done_serving, self.trained] = self.autopilot(state[:, :3], q, state[:, 7:10], omega, target)
+            full[done_serving, self.trained] = self.hold_drone(self.trained, done_serving)
         return full
+
+    def hold_drone(self, drone: int, worlds: np.ndarray, target: np.ndarray | None = None) -> np.ndarray:
+        """PRT actions (N, 4) of the position controller holding `drone` of `worlds` at `target`
+        (default: where it is, kept at least 1 m from the net)."""
+        state = drone_states(self.sim.qpos(), self.sim.qvel(), self.sim.act(), self.n)[worlds, drone]
+        if target is None:
+            target = state[:, :3].copy()
+            side = 1.0 if self.teams[drone] == 0 else -1.0
+            target[:, 0] = side * np.maximum(side * target[:, 0], 1.0)
+        quat = self.sim.qpos()[worlds, 7 * drone + 3 : 7 * drone + 7]
+        omega = self.sim.qvel()[worlds, 6 * drone + 3 : 6 * drone + 6]
+        yaw = np.arctan2(state[:, 14], state[:, 13])  # keep its heading: only the position is held
+        return self.autopilot(state[:, :3], quat, state[:, 7:10], omega, target, yaw=yaw)
 
     def ball_obs(self, extra: np.ndarray | None = None) -> np.ndarray:
         """(B, 34 + extra): the ball-skill observation of the trained drone (sim.observations)."""
@@ -448,20 +456,24 @@ class Serve(BallTask):
         return error, names
 
 
-class Set(BallTask):
-    """Set: the ball arrives as from a pass (a Gaussian around one); send it up so that it comes
-    down through 3.6 m near the attack zone (1.5, 1.5), apex near 4.5 m (SPEC section 7)."""
+class SendBall(BallTask):
+    """A skill that sends the ball to a zone: success when, after its one legal hit, the ball
+    comes down through TARGET_HEIGHT within SUCCESS_RADIUS of TARGET (in the team frame).
 
-    name = "set"
+    After-hit terms measure the predicted descent point (ballistic, so it is fixed at the hit):
+    `anchor*` pay it on every step of the flight, `quality*` once at the hit (no reward for
+    keeping the ball up longer); `apex` pays the apex height against APEX once, as it turns.
+    """
+
     obs_dim = BALL_SKILL
-    teams = (0,)
     episode_s = 4.0
-    DRONE_START = ((1.8, -2.2, 1.6), (2.2, -1.8, 2.0))  # around its post (2, -2, 1.8)
-    PASS_ZONE, PASS_HEIGHT, PASS_SPREAD = (1.5, -1.5), 2.2, 0.3
-    TARGET, TARGET_HEIGHT, SUCCESS_RADIUS, APEX = (1.5, 1.5), 3.6, 1.0, 4.5
+    TARGET: ClassVar[tuple[float, float]]
+    TARGET_HEIGHT: ClassVar[float]
+    APEX: ClassVar[float]
+    SUCCESS_RADIUS: ClassVar[float] = 1.0
     default_weights = {
         "dist_to_ball": 2.0, "hit": 40.0, "altitude": -1.0, "tilt": -1.0,
-        "anchor": 10.0, "anchor_wide": 10.0, "apex": 400.0, "success": 20.0,
+        "anchor": 0.0, "anchor_wide": 0.0, "quality": 0.0, "quality_wide": 0.0, "apex": 0.0, "success": 20.0,
         "ground": -10.0, "wrong_hit": -10.0, "drone_fault": -50.0,
     }
 
@@ -469,27 +481,7 @@ class Set(BallTask):
         super().setup()
         self.apex_paid = np.zeros(self.batch, dtype=bool)
         self.error = np.full(self.batch, np.nan)
-
-    def start(self, worlds):
-        count = worlds.size
-        qpos, qvel, act = self.blank(count)
-        self.noisy_drone(qpos, qvel, 0, self.uniform(*self.DRONE_START, count))
-        # the pass: it comes down through 2.2 m near the setter zone, 0.5 s after the start,
-        # from an apex near 3.5 m, travelling from the first passer's side (+x, around y = 0)
-        cross = np.asarray(self.PASS_ZONE) + self.PASS_SPREAD * self.rng.standard_normal((count, 2))
-        apex = 3.5 + 0.2 * self.rng.standard_normal(count)
-        v_cross = -np.sqrt(2 * GRAVITY * (apex - self.PASS_HEIGHT))
-        tau = 0.5
-        direction = np.array([-0.89, -0.45]) + 0.1 * self.rng.standard_normal((count, 2))
-        v_h = 2.0 * direction / np.linalg.norm(direction, axis=1, keepdims=True)
-        qpos[:, 7:9] = cross - v_h * tau
-        qpos[:, 9] = self.PASS_HEIGHT - v_cross * tau - 0.5 * GRAVITY * tau**2
-        qvel[:, 6:8] = v_h
-        qvel[:, 8] = v_cross + GRAVITY * tau
-        self.referee.start(worlds, np.zeros(count, dtype=np.int64), ball_x=qpos[:, 7])
-        self.referee.in_serve[worlds] = False
-        self.apex_paid[worlds] = False
-        return self.sim.make_states(qpos, qvel, act)
+        self._first_after = np.zeros(self.batch, dtype=bool)
 
     def observe(self):
         return self.ball_obs()
@@ -497,9 +489,10 @@ class Set(BallTask):
     def judge(self, states, sensors):
         judged = self.referee.step(states, sensors)
         w = self.weights
+        me, team = self.trained, self.teams[self.trained]
         state = self.drone_state()
         ball, vel = self.ball()
-        hit_now = (judged.legal_hits[:, 0] > 0) & ~self.hit
+        hit_now = (judged.legal_hits[:, me] > 0) & ~self.hit
         before = ~self.hit & ~hit_now
         self.hit |= hit_now
         self.peak = np.where(self.hit, np.maximum(self.peak, ball[:, 2]), 0.0)
@@ -508,34 +501,38 @@ class Set(BallTask):
         tilt = np.arccos(np.clip(state[:, 18], -1, 1))
         yaw = np.abs(np.arctan2(state[:, 14], state[:, 13]))
         crossing, reaches = predicted_crossing(ball, vel, self.TARGET_HEIGHT)
-        d_target = np.where(reaches, np.linalg.norm(crossing - self.TARGET, axis=1),
-                            np.linalg.norm(crossing - self.TARGET, axis=1) + self.TARGET_HEIGHT - ball[:, 2])
-        # the ball came down through the target height after the hit, in this step
-        prev_z = states[:, 0, self.sim.offsets["qpos"].start + 9]
+        d_target = np.linalg.norm(crossing - self.TARGET, axis=1)
+        d_target = np.where(reaches, d_target, d_target + self.TARGET_HEIGHT - ball[:, 2])
+        ball_z = self.sim.offsets["qpos"].start + 7 * self.n + 2
+        prev_z = states[:, 0, ball_z]
         came_down = after & (vel[:, 2] < 0) & (ball[:, 2] <= self.TARGET_HEIGHT) & (self.peak >= self.TARGET_HEIGHT)
-        came_down &= prev_z > self.TARGET_HEIGHT - 0.25  # (it crossed now, not long ago)
+        came_down &= prev_z > self.TARGET_HEIGHT - 0.25  # it crossed in this step
         miss = np.linalg.norm(ball[:, :2] - self.TARGET, axis=1)
         apex_now = after & (vel[:, 2] < 0) & ~self.apex_paid
         self.apex_paid |= apex_now
-        referee_done = judged.done
-        reason = judged.reason
-        success = came_down & (miss <= self.SUCCESS_RADIUS) & (judged.touches[:, 0] == 1) & ~referee_done
+        referee_done, reason = judged.done, judged.reason
+        success = came_down & (miss <= self.SUCCESS_RADIUS) & (judged.touches[:, team] == 1) & ~referee_done
         done = referee_done | came_down
-        drone_fault = referee_done & (judged.fault_team == 0) & (
-            (reason == _code(Reason.DRONE_CROSSED_NET)) | (reason == _code(Reason.DRONE_LOW)))
+        own_fault = referee_done & (judged.fault_team == team)
+        drone_fault = own_fault & ((reason == _code(Reason.DRONE_CROSSED_NET)) | (reason == _code(Reason.DRONE_LOW)))
+        narrow, wide = 1.0 / (1.0 + (1.2 * d_target) ** 2), 1.0 / (1.0 + (0.25 * d_target) ** 2)
         terms = {
             "dist_to_ball": w["dist_to_ball"] * before / (1.0 + d_ball**2),
             "hit": w["hit"] * hit_now,
-            "altitude": w["altitude"] * before * (np.maximum(state[:, 2] - 3.0, 0) + np.maximum(1.0 - state[:, 2], 0)),
+            "altitude": w["altitude"] * before * (np.maximum(state[:, 2] - 3.0, 0) + np.maximum(0.8 - state[:, 2], 0)),
             "tilt": w["tilt"] * before * (np.maximum(tilt - 0.6, 0) + np.maximum(yaw - 0.5, 0)),
-            "anchor": w["anchor"] * after / (1.0 + (1.2 * d_target) ** 2),
-            "anchor_wide": w["anchor_wide"] * after / (1.0 + (0.25 * d_target) ** 2),
+            "anchor": w["anchor"] * after * narrow,
+            "anchor_wide": w["anchor_wide"] * after * wide,
+            # one step after the hit the ball is in free flight: its descent point is known
+            "quality": w["quality"] * (after & self._first_after) * narrow,
+            "quality_wide": w["quality_wide"] * (after & self._first_after) * wide,
             "apex": w["apex"] * apex_now / (1.0 + 2.0 * np.abs(self.peak - self.APEX)),
             "success": w["success"] * success,
-            "ground": w["ground"] * (referee_done & (reason == _code(Reason.DRONE_LOW))),
-            "wrong_hit": w["wrong_hit"] * (referee_done & (reason == _code(Reason.WRONG_HIT))),
+            "ground": w["ground"] * (own_fault & (reason == _code(Reason.DRONE_LOW))),
+            "wrong_hit": w["wrong_hit"] * (own_fault & (reason == _code(Reason.WRONG_HIT))),
             "drone_fault": w["drone_fault"] * drone_fault,
         }
+        self._first_after = hit_now.copy()
         self.outcome = np.where(referee_done, reason, np.where(came_down, -2, self.outcome))
         self.fault_team = np.where(referee_done, judged.fault_team, self.fault_team)
         self.error = np.where(came_down, miss, np.nan)
@@ -557,6 +554,97 @@ class Set(BallTask):
     def reset_worlds(self, worlds: np.ndarray) -> None:
         super().reset_worlds(worlds)
         self.outcome[worlds] = -1
+        self.apex_paid[worlds] = False
+        self._first_after[worlds] = False
+
+
+class Set(SendBall):
+    """Set: the ball arrives as from a pass (a Gaussian around one); send it up so that it comes
+    down through 3.6 m near the attack zone (1.5, 1.5), apex near 4.5 m (SPEC section 7)."""
+
+    name = "set"
+    DRONE_START = ((1.8, -2.2, 1.6), (2.2, -1.8, 2.0))  # around its post (2, -2, 1.8)
+    PASS_ZONE, PASS_HEIGHT, PASS_SPREAD = (1.5, -1.5), 2.2, 0.3
+    TARGET, TARGET_HEIGHT, APEX = (1.5, 1.5), 3.6, 4.5
+    default_weights = {**SendBall.default_weights, "anchor": 10.0, "anchor_wide": 10.0, "apex": 400.0}
+
+    def start(self, worlds):
+        count = worlds.size
+        qpos, qvel, act = self.blank(count)
+        self.noisy_drone(qpos, qvel, 0, self.uniform(*self.DRONE_START, count))
+        # the pass: it comes down through 2.2 m near the setter zone, 0.5 s after the start,
+        # from an apex near 3.5 m, travelling from the first passer's side (+x, around y = 0)
+        cross = np.asarray(self.PASS_ZONE) + self.PASS_SPREAD * self.rng.standard_normal((count, 2))
+        apex = 3.5 + 0.2 * self.rng.standard_normal(count)
+        v_cross = -np.sqrt(2 * GRAVITY * (apex - self.PASS_HEIGHT))
+        tau = 0.5
+        direction = np.array([-0.89, -0.45]) + 0.1 * self.rng.standard_normal((count, 2))
+        v_h = 2.0 * direction / np.linalg.norm(direction, axis=1, keepdims=True)
+        qpos[:, 7:9] = cross - v_h * tau
+        qpos[:, 9] = self.PASS_HEIGHT - v_cross * tau - 0.5 * GRAVITY * tau**2
+        qvel[:, 6:8] = v_h
+        qvel[:, 8] = v_cross + GRAVITY * tau
+        self.referee.start(worlds, np.zeros(count, dtype=np.int64), ball_x=qpos[:, 7])
+        self.referee.in_serve[worlds] = False
+        return self.sim.make_states(qpos, qvel, act)
+
+
+class Receive(SendBall):
+    """Receive the other team's frozen serve and send it to the setter zone: down through 2.2 m
+    near (1.5, -1.5), apex near 3.5 m. The world holds the server (drone 0, team 1) and the
+    receiver (drone 1, team 0); episodes start at the serve's hit, from a bank recorded with the
+    frozen Serve (mirrored to team 1's side); the server is then held where it is."""
+
+    name = "receive"
+    teams = (1, 0)
+    trained = 1
+    chained = ("serve",)
+    episode_s = 4.0
+    RECEIVER_START = ((3.8, -0.2, 0.9), (4.2, 0.2, 1.1))  # around (4, 0, 1): SPEC section 5
+    TARGET, TARGET_HEIGHT, APEX = (1.5, -1.5), 2.2, 3.5
+    default_weights = {**SendBall.default_weights, "hit": 150.0, "dist_to_ball": 10.0, "quality": 100.0,
+                       "quality_wide": 100.0, "apex": 50.0, "ground": -100.0}
+
+    def setup(self) -> None:
+        super().setup()
+        serve_states = record_hit_bank(Serve, self.partners["serve"], self.bank_size,
+                                       seed=int(self.rng.integers(1 << 31)), clear_of_racket=True)
+        self.bank = self._serve_bank_to_this_world(serve_states)
+
+    def _serve_bank_to_this_world(self, rows: np.ndarray) -> np.ndarray:
+        """Serve-world states (server on team 0's side) as this world's: server mirrored to team 1."""
+        one = BatchSim(1, WorldSpec(teams=(0,)), nthread=1)
+        q, v, a = one.qpos(rows), one.qvel(rows), one.act(rows)
+        one.close()
+        count = rows.shape[0]
+        qpos, qvel, act = self.blank(count)
+        qpos[:, 0:3] = q[:, 0:3] * TEAM_SIGN[1]
+        qpos[:, 3:7] = mirror_quat(q[:, 3:7])
+        qvel[:, 0:3] = v[:, 0:3] * TEAM_SIGN[1]
+        qvel[:, 3:6] = v[:, 3:6]  # body-frame rates do not change
+        qpos[:, 14:17] = q[:, 7:10] * TEAM_SIGN[1]
+        qpos[:, 17:21] = q[:, 10:14]
+        qvel[:, 12:15] = v[:, 6:9] * TEAM_SIGN[1]
+        qvel[:, 15:18] = v[:, 9:12]
+        act[:, 0:4] = a[:, 0:4]
+        return self.sim.make_states(qpos, qvel, act)
+
+    def start(self, worlds):
+        count = worlds.size
+        rows = self.bank[self.rng.integers(0, len(self.bank), size=count)].copy()
+        qpos, qvel = self.sim.qpos(rows), self.sim.qvel(rows)
+        self.noisy_drone(qpos, qvel, 1, self.uniform(*self.RECEIVER_START, count))
+        self.referee.start(worlds, np.ones(count, dtype=np.int64), ball_x=qpos[:, 14])
+        self.referee.last_team[worlds] = 1
+        self.referee.touched[worlds, 0] = True  # the server has touched it: its serve
+        self.hold = getattr(self, "hold", np.zeros((self.batch, 3)))
+        self.hold[worlds] = qpos[:, 0:3]
+        return rows
+
+    def actions_for(self, action: np.ndarray) -> np.ndarray:
+        full = super().actions_for(action)
+        full[:, 0] = self.hold_drone(0, np.arange(self.batch), self.hold)  # the server, after its serve
+        return full
 
 
 _REASONS = tuple(Reason)
@@ -567,20 +655,32 @@ def _code(reason: Reason) -> int:
 
 
 def record_hit_bank(task_cls: type[SkillTask], policy: Policy, size: int, seed: int = 0,
-                    batch: int = 256, max_steps: int = 400) -> np.ndarray:
+                    batch: int = 256, max_steps: int = 400, clear_of_racket: bool = False) -> np.ndarray:
     """Full-physics states (size, nstate) at the moment `policy` (frozen, deterministic) hits the
-    ball in `task_cls`'s episodes: the starts of the hover (or next skill) trained after it."""
+    ball in `task_cls`'s episodes: the starts of the hover (or next skill) trained after it.
+
+    With `clear_of_racket` a state is taken at the first step after the hit in which the ball no
+    longer touches the racket (for a skill played against the ball in flight: otherwise the
+    ongoing contact would count as a second touch)."""
     task = task_cls(batch, seed=seed, nthread=None)
     rows: list[np.ndarray] = []
     obs = task.reset()
     steps = 0
+    waiting = np.zeros(batch, dtype=bool)  # hit, still on the racket
+    racket = task.sim.layout.ball_racket.start + task.trained
     while sum(len(r) for r in rows) < size and steps < max_steps * 50:
         before = task.hit.copy()
         out = task.step(policy(obs))
         obs = out.obs
         steps += 1
-        # worlds whose hit happened in this step and whose episode did not end with it
-        new = np.flatnonzero(task.hit & ~before & ~out.done)
+        hit_now = task.hit & ~before & ~out.done
+        if clear_of_racket:
+            waiting = (waiting | hit_now) & ~out.done
+            clear = waiting & (task.sim.last_sensors[:, :, racket] == 0).all(axis=1)
+            waiting &= ~clear
+            new = np.flatnonzero(clear & ~hit_now)
+        else:
+            new = np.flatnonzero(hit_now)
         if new.size:
             rows.append(task.sim.state[new].copy())
     task.close()
@@ -592,7 +692,7 @@ def record_hit_bank(task_cls: type[SkillTask], policy: Policy, size: int, seed: 
 SERVE_HOVER = HoverAfter("serve_hover", "serve", (4.5, 0.0, 2.0))
 ServeHover = hover_task(SERVE_HOVER, Serve)
 
-TASKS: dict[str, type[SkillTask]] = {t.name: t for t in (GoTo, Serve, ServeHover, Set)}
+TASKS: dict[str, type[SkillTask]] = {t.name: t for t in (GoTo, Serve, ServeHover, Set, Receive)}
 
 
 def task_class(name: str) -> type[SkillTask]:

@@ -159,3 +159,24 @@ def test_set_after_hit_terms_measure_the_descent_through_3_6_m():
     assert terms["anchor_wide"][0] == pytest.approx(10.0, rel=1e-6)
     assert not done.any()
     task.close()
+
+
+def test_receive_world_mirrors_the_frozen_serve_to_the_other_side_and_holds_the_server():
+    from sim.tasks import Receive
+
+    task = Receive(4, seed=0, nthread=1, partners={"serve": hover_policy}, bank_size=8)
+    q = task.sim.qpos()
+    assert (q[:, 0] < -5.5).all() and (q[:, 14] < -5.0).all()  # server and ball on team 1's side
+    assert (q[:, 7] > 3.5).all()  # the receiver at its start, team 0's side
+    assert task.referee.turn.tolist() == [1] * 4 and task.referee.touched[:, 0].all()
+    # the ball is clear of the server's racket: nothing counts as a second touch
+    start = task.sim.qpos()[:, 0:3].copy()
+    running = np.ones(4, dtype=bool)
+    for _ in range(25):
+        step = task.step(np.full((4, 4), task.hover))
+        assert "out_of_turn" not in step.failure
+        running &= ~step.done
+    assert running.any()
+    drift = np.abs(task.sim.qpos()[running, 0:3] - start[running]).max()
+    assert drift < 0.3  # held where it served
+    task.close()
