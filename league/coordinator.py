@@ -46,6 +46,7 @@ from workers.rollout import remote_worker
 
 NAMESPACE = "hcsp"
 KINDS = ("train_flat", "matchup", "nash_average")
+PROBE_EVERY_S = 1.0  # how often to ask a failed worker whether it is back
 
 
 def coordinator_name(run_name: str) -> str:
@@ -87,6 +88,7 @@ class Coordinator:
                         for _ in range(w.rollout_workers)]
         self.idle = set(range(len(self.workers)))
         self.pending: dict[Any, tuple[str, int | None, int | None]] = {}  # ref -> (what, worker, job id)
+        self.reprobe: dict[int, float] = {}  # worker -> when to ask again whether it is back
         self.matchups: dict[int, dict[str, Any]] = {}  # job id -> payload
         self.training: Training | None = None
         self.states: dict[int, Any] = {}  # policy id -> ObjectRef of [its PolicyState]
@@ -132,7 +134,8 @@ class Coordinator:
         the progress."""
         if not self.finished:
             self._heartbeat()
-            if not self.pending and self.training is None and not self._open_jobs():
+            self._probe_due()
+            if not self.pending and not self.reprobe and self.training is None and not self._open_jobs():
                 self._plan()
             self._dispatch()
             self._collect_ready(timeout_s)
@@ -148,6 +151,10 @@ class Coordinator:
         for worker in self.workers:
             ray.kill(worker, no_restart=True)
         self.engine.dispose()
+
+    def assignments(self) -> dict[int, int]:
+        """Matchup jobs in flight: job id -> the index of the worker playing it."""
+        return {job_id: worker for what, worker, job_id in self.pending.values() if what == "matchup"}
 
     def worker_nodes(self) -> list[dict[str, Any]]:
         return ray.get([w.node.remote() for w in self.workers])
@@ -251,8 +258,21 @@ class Coordinator:
                 continue
             if what == "matchup":
                 self._matchup_done(worker, job_id, value)
+            elif what == "probe":
+                self.idle.add(worker)
             else:
                 self._training_step(what, ref, value)
+
+    def _probe(self, worker: int) -> None:
+        """Take a worker back once it answers: after a failure it may be restarting, and a job
+        handed to it meanwhile would fail again and spend an attempt for nothing."""
+        self.pending[self.workers[worker].load.remote()] = ("probe", worker, None)
+
+    def _probe_due(self) -> None:
+        for worker, when in list(self.reprobe.items()):
+            if time.monotonic() >= when:
+                del self.reprobe[worker]
+                self._probe(worker)
 
     # ---------------------------------------------------------------------------- matchups
     def _side(self, policy_id: int) -> Any:
@@ -286,19 +306,23 @@ class Coordinator:
     def _failed(self, what: str, worker: int | None, job_id: int | None, exc: Exception) -> None:
         cause = getattr(exc, "cause", None) or exc
         error = f"{type(cause).__name__}: {cause}"
+        if what == "probe":
+            self.reprobe[worker] = time.monotonic() + PROBE_EVERY_S
+            return
         if what == "matchup":
             self.matchups.pop(job_id, None)
-            self.idle.add(worker)
+            self._probe(worker)
             jobs.fail(self.engine, job_id, self.name, error)
             return
         training = self.training
         if training is None:  # the training already failed through another of its tasks
             return
         self.training = None
-        for ref in [r for r, (kind, _, _) in self.pending.items() if kind != "matchup"]:
+        for ref in [r for r, (kind, _, _) in self.pending.items() if kind in ("collect", "update")]:
             self.pending.pop(ref)
         ray.kill(training.learner, no_restart=True)
-        self.idle = set(range(len(self.workers))) - {w for _, w, _ in self.pending.values() if w is not None}
+        for worker in range(len(self.workers)):  # each comes back when it answers (after its last collect)
+            self._probe(worker)
         jobs.fail(self.engine, training.job_id, self.name, error)
 
     # ---------------------------------------------------------------------------- training

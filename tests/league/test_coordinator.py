@@ -145,16 +145,14 @@ def test_a_worker_killed_mid_job_has_its_job_redone_and_counted_once(tmp_path, s
     try:
         pids = [w["pid"] for w in ray.get(coordinator.worker_nodes.remote())]
         progress = drive(coordinator, until=lambda p: bool(running_jobs(engine, p["run_id"], "matchup")))
-        [job_id] = running_jobs(engine, progress["run_id"], "matchup")
-        for pid in pids:
-            os.kill(pid, signal.SIGKILL)
+        [(job_id, worker)] = ray.get(coordinator.assignments.remote()).items()
+        os.kill(pids[worker], signal.SIGKILL)
         progress = drive(coordinator)
         assert progress["stage"] == "done"
     finally:
         stop(coordinator)
     jobs = {j.id: j for j in check_exact(engine, progress["run_id"], config)["jobs"]}
-    # redone (more than once when it was handed to the other killed worker before Ray saw it die)
-    assert jobs[job_id].attempts >= 2 and "died" in jobs[job_id].error.lower()
+    assert jobs[job_id].attempts == 2 and jobs[job_id].error.startswith(("ActorDiedError", "ActorUnavailableError"))
     engine.dispose()
 
 
