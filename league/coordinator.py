@@ -91,6 +91,7 @@ class Coordinator:
         self.reprobe: dict[int, float] = {}  # worker -> when to ask again whether it is back
         self.matchups: dict[int, dict[str, Any]] = {}  # job id -> payload
         self.training: Training | None = None
+        self.learner: Any = None
         self.states: dict[int, Any] = {}  # policy id -> ObjectRef of [its PolicyState]
         self.started = time.monotonic()
         self.env_steps = 0
@@ -146,8 +147,8 @@ class Coordinator:
 
     def close(self) -> None:
         """Stop this Coordinator's actors (they die with it anyway when it runs as an actor)."""
-        if self.training is not None:
-            ray.kill(self.training.learner, no_restart=True)
+        if self.learner is not None:
+            ray.kill(self.learner, no_restart=True)
         for worker in self.workers:
             ray.kill(worker, no_restart=True)
         self.engine.dispose()
@@ -193,15 +194,22 @@ class Coordinator:
                 if short:
                     spent = s.scalar(sa.select(sa.func.coalesce(sa.func.sum(MatchResult.episodes), 0))
                                      .where(MatchResult.run_id == self.run_id))
+                    queued = 0
                     for played, a, b in sorted(short):  # the least-played cells first
                         for k in range(played // c.evaluation.episodes, c.evaluation.seeds):
                             if spent + c.evaluation.episodes > c.evaluation.budget_episodes:
                                 break
                             spent += c.evaluation.episodes
+                            queued += 1
                             jobs.enqueue(s, "matchup", {"a": a, "b": b, "episodes": c.evaluation.episodes,
                                                         "seed": c.run.seed + k}, run_id=self.run_id,
                                          priority=-played, max_attempts=c.jobs.max_attempts)
-                    return "evaluate"
+                    if queued:
+                        return "evaluate"
+                    registry.get_run(s, self.run_id).status = "failed"
+                    self.error = (f"evaluation.budget_episodes {c.evaluation.budget_episodes} is spent ({spent} "
+                                  f"episodes played) with {len(short)} matrix cells short of {target} episodes")
+                    return "failed"
                 strategy = registry.latest_meta_strategy(s, self.population_id)
                 if members and (strategy is None or strategy.policy_ids != members):
                     weights = solve(c.population.solver, counts.payoff()) if len(members) > 1 else [1.0]
@@ -320,7 +328,8 @@ class Coordinator:
         self.training = None
         for ref in [r for r, (kind, _, _) in self.pending.items() if kind in ("collect", "update")]:
             self.pending.pop(ref)
-        ray.kill(training.learner, no_restart=True)
+        ray.kill(training.learner, no_restart=True)  # whatever state it is in: the next job gets a fresh one
+        self.learner = None
         for worker in range(len(self.workers)):  # each comes back when it answers (after its last collect)
             self._probe(worker)
         jobs.fail(self.engine, training.job_id, self.name, error)
@@ -333,8 +342,10 @@ class Coordinator:
             strategy = registry.latest_meta_strategy(s, self.population_id)
         weights = list(strategy.weights) if strategy and strategy.policy_ids == members else []
         opponents = ray.put([ray.get(self._side(pid))[0] for pid in members] if weights else [])
-        learner = remote_learner().remote(self.config.train.ppo.model_dump(), seed=self.config.run.seed + generation)
-        self.training = Training(job.id, generation, learner, opponents, weights)
+        if self.learner is None:  # one learner process for every training job: starting one costs seconds
+            self.learner = remote_learner().remote()
+        self.learner.reset.remote(self.config.train.ppo.model_dump(), seed=self.config.run.seed + generation)
+        self.training = Training(job.id, generation, self.learner, opponents, weights)
         self._collect(reset=True)
 
     def _collect(self, reset: bool) -> None:
@@ -365,7 +376,6 @@ class Coordinator:
 
     def _finish_training(self, t: Training, stats: dict[str, Any]) -> None:
         state = ray.get(t.learner.state.remote())
-        ray.kill(t.learner, no_restart=True)
         path, sha = flat.save(state, self.artifacts, {"run": self.config.run.name, "generation": t.generation,
                                                       "env_steps": stats["env_steps"]})
         name = f"{self.config.population.name}-{t.generation}-job{t.job_id}"

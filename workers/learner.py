@@ -18,9 +18,14 @@ from workers.ppo import PPO, Rollout
 
 
 class Learner:
-    def __init__(self, ppo: dict[str, Any], seed: int, start: PolicyState | None = None,
-                 torch_threads: int = 1) -> None:
+    """Trains one policy at a time; `reset` starts the next one in the same process."""
+
+    def __init__(self, torch_threads: int = 1) -> None:
         torch.set_num_threads(torch_threads)
+        self.ppo: PPO | None = None
+
+    def reset(self, ppo: dict[str, Any], seed: int, start: PolicyState | None = None) -> None:
+        """A new policy (``start``'s weights, else random from ``seed``) and optimiser."""
         self.config = PPOConfig.model_validate(ppo)
         self.policy = from_state(start).train() if start is not None else new_policy(seed, self.config)
         self.ppo = PPO(self.policy, self.config, seed=seed)

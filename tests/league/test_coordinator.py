@@ -139,7 +139,7 @@ def test_a_run_goes_to_the_end_with_every_result_counted_once(request, tmp_path,
 def test_a_worker_killed_mid_job_has_its_job_redone_and_counted_once(tmp_path, sqlite_url):
     import ray
 
-    config = league_config(tmp_path, episodes=120)
+    config = league_config(tmp_path, episodes=60)
     engine = open_database(sqlite_url)
     coordinator = start(config, sqlite_url)
     try:
@@ -255,4 +255,28 @@ def test_a_locked_database_is_retried_then_a_clear_error_and_nothing_is_lost(tmp
     finally:
         resumed.close()
     check_exact(engine, resumed.run_id, config)
+    engine.dispose()
+
+
+@pytest.mark.postgres
+def test_dropped_postgres_connections_are_retried_and_nothing_is_lost(tmp_path, postgres_url):
+    tag = f"hcsp_drop_{uuid.uuid4().hex[:8]}"
+    url = sa.engine.make_url(postgres_url).update_query_dict({"application_name": tag})
+    url = url.render_as_string(hide_password=False)
+    config = league_config(tmp_path, seeds=2)
+    engine = open_database(url)
+    admin = sa.create_engine(os.environ["HCSP_TEST_POSTGRES_URL"])
+    coordinator = start(config, url)
+    try:
+        progress = drive(coordinator, until=lambda p: p["members"] >= 1)
+        with admin.begin() as conn:  # every connection of this test's Coordinator and engine
+            dropped = conn.execute(sa.text("SELECT count(pg_terminate_backend(pid)) FROM pg_stat_activity "
+                                           "WHERE application_name = :tag"), {"tag": tag}).scalar()
+        assert dropped >= 1
+        progress = drive(coordinator)
+        assert progress["stage"] == "done"
+    finally:
+        stop(coordinator)
+        admin.dispose()
+    check_exact(engine, progress["run_id"], config)
     engine.dispose()

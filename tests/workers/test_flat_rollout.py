@@ -90,7 +90,8 @@ def test_each_episode_draws_a_policy_per_side_from_its_distribution():
 
 
 def test_learner_updates_from_collected_trajectories():
-    learner = Learner(SMALL.model_dump(), seed=0)
+    learner = Learner()
+    learner.reset(SMALL.model_dump(), seed=0)
     before = {k: v.clone() for k, v in learner.state()["weights"].items()}
     rollouts = Rollouts(4)
     first = rollouts.collect(learner.state(), [], [], 20, seed=0, reset=True)
