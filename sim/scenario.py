@@ -24,7 +24,6 @@ rules state (whose turn, who touched last, the touched flags, serve or rally) an
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -37,6 +36,7 @@ from sim.frames import TEAM_SIGN, mirror_quat
 from sim.game import GameOptions, VolleyballGame
 from sim.referee import EpisodeRecord, Reason
 from sim.spec import N_DRONES
+from sim.tomlfiles import problems, read_toml
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 Vec3 = tuple[float, float, float]
@@ -108,24 +108,14 @@ def parked_drone(i: int) -> DroneSetup:
 
 
 def load_scenario(path: str | Path) -> Scenario:
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise UserError(f"scenario file not found: {path}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise UserError(f"{path}: not valid TOML: {exc}") from None
-    return parse_scenario(data, source=str(path))
+    return parse_scenario(read_toml(path, "scenario"), source=str(path))
 
 
 def parse_scenario(data: dict, source: str = "scenario") -> Scenario:
     try:
         return Scenario.model_validate(data)
     except ValidationError as exc:
-        problems = "; ".join(
-            f"{'.'.join(str(p) for p in err['loc']) or '(top)'}: {err['msg']}" for err in exc.errors()
-        )
-        raise UserError(f"{source}: {problems}") from None
+        raise UserError(f"{source}: {problems(exc)}") from None
 
 
 def mirror_scenario(scenario: Scenario) -> Scenario:

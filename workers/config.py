@@ -6,12 +6,12 @@ unknown key or a bad value is an error naming the key before anything starts.
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from sim.errors import UserError
+from sim.tomlfiles import problems, read_toml
 
 # Learning rates that differ from 5e-4 in the paper's skill table.
 SKILL_LR = {"receive": 1e-5, "pass": 1e-5, "pass_hover": 1e-5, "receive_hover": 1e-4}
@@ -65,16 +65,9 @@ def load_config(skill: str, path: str | Path | None) -> SkillTrainConfig:
     base = default_config(skill).model_dump()
     if path is None:
         return SkillTrainConfig.model_validate(base)
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise UserError(f"config file not found: {path}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise UserError(f"{path}: not valid TOML: {exc}") from None
+    data = read_toml(path)
     merged = {**base, **data, "ppo": {**base["ppo"], **data.get("ppo", {})}}
     try:
         return SkillTrainConfig.model_validate(merged)
     except ValidationError as exc:
-        problems = "; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors())
-        raise UserError(f"{path}: {problems}") from None
+        raise UserError(f"{path}: {problems(exc)}") from None
