@@ -91,6 +91,14 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _bench_arguments(p: argparse.ArgumentParser, what: str, seconds: float) -> None:
+    p.add_argument("--batch", type=_positive_int, default=256, help=f"{what} stepped together (default 256)")
+    p.add_argument("--threads", type=_positive_int, default=os.cpu_count() or 1,
+                   help="rollout threads (default: CPU count)")
+    p.add_argument("--seconds", type=_positive_float, default=seconds, help=f"measuring time (default {seconds:g})")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
 def register(add) -> None:
     p = add("sim", "export-mjcf", "write the world as MJCF XML that mujoco.MjModel.from_xml_path loads")
     p.add_argument("path", help="output file, e.g. world.xml")
@@ -101,11 +109,7 @@ def register(add) -> None:
     p.set_defaults(func=_calibrate)
 
     p = add("bench", "sim", "BatchSim against bare mujoco.rollout on the same model and substeps")
-    p.add_argument("--batch", type=_positive_int, default=256, help="worlds stepped together (default 256)")
-    p.add_argument("--threads", type=_positive_int, default=os.cpu_count() or 1,
-                   help="rollout threads (default: CPU count)")
-    p.add_argument("--seconds", type=_positive_float, default=4.0, help="measuring time (default 4)")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    _bench_arguments(p, "worlds", seconds=4.0)
     p.set_defaults(func=_bench)
 
     p = add("sim", "scenario", "run one game set up from a TOML file until its point ends (a rules debugger)")
@@ -114,11 +118,7 @@ def register(add) -> None:
     p.set_defaults(func=_scenario)
 
     p = add("bench", "game", "the game step (physics, referee, observations) against bare mujoco.rollout")
-    p.add_argument("--batch", type=_positive_int, default=256, help="games stepped together (default 256)")
-    p.add_argument("--threads", type=_positive_int, default=os.cpu_count() or 1,
-                   help="rollout threads (default: CPU count)")
-    p.add_argument("--seconds", type=_positive_float, default=6.0, help="measuring time (default 6)")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    _bench_arguments(p, "games", seconds=6.0)
     p.set_defaults(func=_bench_game)
 
     p = add(None, "demo", "six drones hold their posts while the ball is served; prints a summary")
