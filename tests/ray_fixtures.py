@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import socket
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 
@@ -29,11 +30,14 @@ def ray_cluster() -> Iterator[object]:
         "num_cpus": HEAD_CPUS, "include_dashboard": False, "node_ip_address": "127.0.0.1",
         "dashboard_agent_listen_port": free_port()})
     ray.init(address=cluster.address, log_to_driver=False)
+    current = Path(local_env()["RAY_TMPDIR"]) / "ray" / "ray_current_cluster"
     try:
         yield cluster
     finally:
         ray.shutdown()
         cluster.shutdown()
+        if current.exists() and current.read_text().strip() == cluster.address:
+            current.unlink()  # stale once the cluster is gone: a later ray.init() would try to join it
 
 
 def set_loopback_env(environ) -> None:

@@ -15,7 +15,7 @@ from typing import Any
 from workers.raylocal import connect
 
 
-def bench_rollout(games: int = 16, steps: int = 64, rounds: int = 4, counts: tuple[int, ...] = (1, 2)) -> dict:
+def bench_rollout(games: int = 16, steps: int = 64, rounds: int = 8, counts: tuple[int, ...] = (1, 2)) -> dict:
     connect(num_cpus=max(counts))
     import ray
 

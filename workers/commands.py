@@ -112,6 +112,6 @@ def register(add) -> None:
     p = add("bench", "rollout", "env steps/s with 1 and 2 RolloutWorkers (one MuJoCo thread each), speedup, waiting")
     p.add_argument("--games", type=_positive_int, default=16, help="games per worker")
     p.add_argument("--steps", type=_positive_int, default=64, help="control steps per call")
-    p.add_argument("--rounds", type=_positive_int, default=4, help="calls per worker")
+    p.add_argument("--rounds", type=_positive_int, default=8, help="calls per worker")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_bench_rollout)

@@ -49,6 +49,7 @@ def connect(address: str | None = None, num_cpus: int | None = None) -> str:
     if ray_constants.ENABLE_RAY_CLUSTER:
         raise RuntimeError("ray was imported before RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 was set: a local Ray would "
                            "listen on every interface; call connect() (or set the variable) before importing ray")
-    ray.init(num_cpus=num_cpus or os.cpu_count(), include_dashboard=False, _node_ip_address=LOOPBACK,
-             log_to_driver=False)
+    # address="local": a new instance, never a cluster a stale ray_current_cluster file points to
+    ray.init(address="local", num_cpus=num_cpus or os.cpu_count(), include_dashboard=False,
+             _node_ip_address=LOOPBACK, log_to_driver=False)
     return f"local ray on {LOOPBACK} with {num_cpus or os.cpu_count()} CPUs"
