@@ -295,8 +295,9 @@ class ChainedHover(PositionTask):
 
     def setup(self) -> None:
         super().setup()
+        before = {name: self.partners[name] for name in self.preceding_task.chained}
         self.bank = record_hit_bank(self.preceding_task, self.partners[self.declaration.preceding],
-                                    self.bank_size, seed=int(self.rng.integers(1 << 31)))
+                                    self.bank_size, seed=int(self.rng.integers(1 << 31)), partners=before)
 
     def start(self, worlds):
         rows = self.bank[self.rng.integers(0, len(self.bank), size=worlds.size)]
@@ -308,7 +309,8 @@ def hover_task(declaration: HoverAfter, preceding_task: type[SkillTask]) -> type
     return type(
         f"{declaration.name.title().replace('_', '')}Task",
         (ChainedHover,),
-        {"name": declaration.name, "chained": (declaration.preceding,), "declaration": declaration,
+        {"name": declaration.name, "chained": (declaration.preceding, *preceding_task.chained),
+         "declaration": declaration,
          "preceding_task": preceding_task, "teams": preceding_task.teams, "trained": preceding_task.trained},
     )
 
@@ -655,20 +657,22 @@ def _code(reason: Reason) -> int:
 
 
 def record_hit_bank(task_cls: type[SkillTask], policy: Policy, size: int, seed: int = 0,
-                    batch: int = 256, max_steps: int = 400, clear_of_racket: bool = False) -> np.ndarray:
+                    batch: int = 256, max_episodes: int = 20, clear_of_racket: bool = False,
+                    partners: Mapping[str, Policy] | None = None) -> np.ndarray:
     """Full-physics states (size, nstate) at the moment `policy` (frozen, deterministic) hits the
     ball in `task_cls`'s episodes: the starts of the hover (or next skill) trained after it.
 
     With `clear_of_racket` a state is taken at the first step after the hit in which the ball no
     longer touches the racket (for a skill played against the ball in flight: otherwise the
     ongoing contact would count as a second touch)."""
-    task = task_cls(batch, seed=seed, nthread=None)
+    task = task_cls(batch, seed=seed, nthread=None, partners=partners)
     rows: list[np.ndarray] = []
     obs = task.reset()
     steps = 0
     waiting = np.zeros(batch, dtype=bool)  # hit, still on the racket
     racket = task.sim.layout.ball_racket.start + task.trained
-    while sum(len(r) for r in rows) < size and steps < max_steps * 50:
+    limit = max_episodes * task.max_steps  # each world gets this many episodes to hit
+    while sum(len(r) for r in rows) < size and steps < limit:
         before = task.hit.copy()
         out = task.step(policy(obs))
         obs = out.obs
@@ -689,10 +693,14 @@ def record_hit_bank(task_cls: type[SkillTask], policy: Policy, size: int, seed: 
     return np.concatenate(rows)[:size]
 
 
-SERVE_HOVER = HoverAfter("serve_hover", "serve", (4.5, 0.0, 2.0))
-ServeHover = hover_task(SERVE_HOVER, Serve)
+# Hover posts (SPEC section 7), one declaration each: the post and the skill whose hit it follows.
+ServeHover = hover_task(HoverAfter("serve_hover", "serve", (4.5, 0.0, 2.0)), Serve)
+ReceiveHover = hover_task(HoverAfter("receive_hover", "receive", (4.5, 0.0, 1.5)), Receive)
+SetHover = hover_task(HoverAfter("set_hover", "set", (1.5, -2.0, 1.0)), Set)
 
-TASKS: dict[str, type[SkillTask]] = {t.name: t for t in (GoTo, Serve, ServeHover, Set, Receive)}
+TASKS: dict[str, type[SkillTask]] = {
+    t.name: t for t in (GoTo, Serve, ServeHover, Set, SetHover, Receive, ReceiveHover)
+}
 
 
 def task_class(name: str) -> type[SkillTask]:

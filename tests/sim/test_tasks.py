@@ -180,3 +180,18 @@ def test_receive_world_mirrors_the_frozen_serve_to_the_other_side_and_holds_the_
     drift = np.abs(task.sim.qpos()[running, 0:3] - start[running]).max()
     assert drift < 0.3  # held where it served
     task.close()
+
+
+def test_each_hover_is_one_declaration_chained_behind_its_skill():
+    from sim.tasks import ReceiveHover, SetHover
+
+    assert ServeHover.chained == ("serve",) and ServeHover.declaration.post == (4.5, 0.0, 2.0)
+    assert ReceiveHover.chained == ("receive", "serve") and ReceiveHover.declaration.post == (4.5, 0.0, 1.5)
+    assert ReceiveHover.trained == 1 and ReceiveHover.teams == (1, 0)
+    assert SetHover.chained == ("set",) and SetHover.declaration.post == (1.5, -2.0, 1.0)
+
+
+def test_a_frozen_skill_that_never_hits_is_a_clear_error():
+    never = lambda obs: np.full((obs.shape[0], 4), -1.0)  # noqa: E731 - motors off: it drops away
+    with pytest.raises(UserError, match="never hit the ball"):
+        record_hit_bank(Serve, never, 8, batch=4, max_episodes=1)
