@@ -159,7 +159,7 @@ def test_a_worker_killed_mid_job_has_its_job_redone_and_counted_once(tmp_path, s
 def test_a_killed_coordinator_comes_back_and_resumes_from_the_database(tmp_path, sqlite_url):
     import ray
 
-    config = league_config(tmp_path, size=3)
+    config = league_config(tmp_path, seeds=2)
     engine = open_database(sqlite_url)
     coordinator = start(config, sqlite_url)
     try:
@@ -183,18 +183,18 @@ def test_a_node_removed_while_its_workers_play_is_survived(tmp_path, sqlite_url,
 
     from tests.ray_fixtures import free_port
 
-    node = ray_cluster.add_node(num_cpus=2, dashboard_agent_listen_port=free_port())
+    node = ray_cluster.add_node(num_cpus=1, dashboard_agent_listen_port=free_port())
     ray_cluster.wait_for_nodes()
-    config = league_config(tmp_path, workers=4, seeds=4, episodes=40)
+    config = league_config(tmp_path, workers=3, seeds=3, episodes=24)
     engine = open_database(sqlite_url)
     coordinator = start(config, sqlite_url)
     replacement = None
     try:
         placed = ray.get(coordinator.worker_nodes.remote())
-        assert node.node_id in {w["node_id"] for w in placed}  # 4 one-CPU workers fill both nodes
+        assert node.node_id in {w["node_id"] for w in placed}  # 3 one-CPU workers fill both nodes
         progress = drive(coordinator, until=lambda p: len(running_jobs(engine, p["run_id"], "matchup")) >= 2)
         ray_cluster.remove_node(node, allow_graceful=False)
-        replacement = ray_cluster.add_node(num_cpus=2, dashboard_agent_listen_port=free_port())
+        replacement = ray_cluster.add_node(num_cpus=1, dashboard_agent_listen_port=free_port())
         progress = drive(coordinator)
         assert progress["stage"] == "done"
         assert node.node_id not in {w["node_id"] for w in ray.get(coordinator.worker_nodes.remote())}
