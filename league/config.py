@@ -61,6 +61,13 @@ class EvaluationSection(_Strict):
     nash_average: bool = True
 
 
+class ReplaysSection(_Strict):
+    """MCAP replays of matchup episodes, in ARTIFACTS/replays/ and registered in the database."""
+
+    rate: float = Field(0.02, ge=0.0, le=1.0)  # the share of matchup episodes logged
+    all_evaluation_episodes: bool = False  # log every episode of evaluation matchups
+
+
 class JobsSection(_Strict):
     max_attempts: int = Field(3, ge=1)
     heartbeat_s: float = Field(5.0, gt=0)
@@ -76,6 +83,7 @@ class LeagueConfig(_Strict):
     population: PopulationSection = PopulationSection()
     train: TrainSection = TrainSection()
     evaluation: EvaluationSection = EvaluationSection()
+    replays: ReplaysSection = ReplaysSection()
     jobs: JobsSection = JobsSection()
     database: DatabaseSection = DatabaseSection()
 

@@ -37,6 +37,7 @@ from league.db import database_url, make_engine, read_session, upgrade, with_ret
 from league.matrix import load_counts
 from league.models import Job, MatchResult, NashEvaluation, Policy, Run
 from league.nash_averaging import evaluate
+from league.replays import register_replay
 from league.results import Side, record_result
 from league.solvers import solve
 from sim.errors import UserError
@@ -296,8 +297,12 @@ class Coordinator:
     def _start_matchup(self, job: Job) -> None:
         k = self.idle.pop()
         p = job.payload
+        replays = self.config.replays
+        replay = {"dir": str(self.artifacts / "replays" / f"job{job.id}"),
+                  "rate": 1.0 if replays.all_evaluation_episodes else replays.rate,
+                  "metadata": {"run": self.config.run.name, "job": job.id, "policies": f"{p['a']} vs {p['b']}"}}
         ref = self.workers[k].play.remote(self._side(p["a"]), [1.0], self._side(p["b"]), [1.0],
-                                          p["episodes"], p["seed"])
+                                          p["episodes"], p["seed"], replay)
         self.pending[ref] = ("matchup", k, job.id)
         self.matchups[job.id] = p
 
@@ -306,6 +311,10 @@ class Coordinator:
         self.idle.add(worker)
         record_result(self.engine, Side(p["a"]), Side(p["b"]), seed=p["seed"], wins=out["wins"], draws=out["draws"],
                       losses=out["losses"], fault_counts=out["fault_counts"], job_id=job_id, run_id=self.run_id)
+        for logged in out.get("replays", []):
+            meta = logged["meta"]
+            register_replay(self.engine, logged["path"], self.artifacts, metadata=meta,
+                            duration_s=float(meta.get("time_s", 0.0)), run_id=self.run_id, job_id=job_id)
         jobs.finish(self.engine, job_id, self.name, {k: out[k] for k in ("wins", "draws", "losses", "env_steps")})
         self.env_steps += out["env_steps"]
         self.episodes += out["episodes"]

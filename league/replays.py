@@ -5,7 +5,7 @@ from __future__ import annotations
 import hashlib
 from pathlib import Path
 
-from sqlalchemy import Engine
+from sqlalchemy import Engine, select
 
 from league.db import with_retry, write_session
 from league.models import Replay
@@ -14,13 +14,16 @@ from league.models import Replay
 def register_replay(engine: Engine, path: str | Path, artifact_dir: str | Path, *, metadata: dict[str, str],
                     duration_s: float, episodes: int = 1, run_id: int | None = None,
                     job_id: int | None = None) -> int:
-    """Records a replay file that lies under `artifact_dir`; returns its id."""
+    """Records a replay file that lies under `artifact_dir` (once per path); returns its id."""
     path, artifact_dir = Path(path).resolve(), Path(artifact_dir).resolve()
     relative = path.relative_to(artifact_dir)  # ValueError if the file is outside the artifacts
     digest = hashlib.sha256(path.read_bytes()).hexdigest()
 
     def write() -> int:
         with write_session(engine) as session:
+            existing = session.scalar(select(Replay.id).where(Replay.path == str(relative)))
+            if existing is not None:  # a redone job wrote the same file again: one row
+                return existing
             row = Replay(run_id=run_id, job_id=job_id, path=str(relative), sha256=digest,
                          size_bytes=path.stat().st_size, episodes=episodes, duration_s=duration_s,
                          meta=dict(metadata))

@@ -211,7 +211,8 @@ class EpisodeRecorder:
     """
 
     def __init__(self, game, out_dir: str | Path, rate: float, seed: int = 0, metadata: dict[str, Any] | None = None,
-                 config_text: str | None = None, log_actions: bool = True, prefix: str = "episode") -> None:
+                 config_text: str | None = None, log_actions: bool = True, prefix: str = "episode",
+                 auto_begin: bool = True) -> None:
         if not 0.0 <= rate <= 1.0:
             raise ValueError(f"replay rate must be in [0, 1], got {rate}")
         self.game, self.out_dir, self.rate = game, Path(out_dir), rate
@@ -220,9 +221,13 @@ class EpisodeRecorder:
         self.log_actions, self.prefix = log_actions, prefix
         self.writers: dict[int, ReplayWriter] = {}
         self.count = 0
-        self._start_worlds(np.arange(game.batch))
+        self.auto_begin = auto_begin
+        if auto_begin:
+            self.begin(np.arange(game.batch))
 
-    def _start_worlds(self, worlds: np.ndarray) -> None:
+    def begin(self, worlds: np.ndarray, metadata: dict[int, dict[str, Any]] | None = None) -> None:
+        """Points that start now in `worlds` (after a reset); each is logged with probability
+        `rate`. Callers that reset games themselves (`auto_begin=False`) call this after."""
         if self.rate <= 0.0:
             return
         chosen = worlds[self.rng.random(worlds.size) < self.rate]
@@ -230,7 +235,8 @@ class EpisodeRecorder:
         for b in chosen:
             self.count += 1
             path = self.out_dir / f"{self.prefix}-{self.count:06d}.mcap"
-            meta = {**self.metadata, "world": int(b), "serving_team": int(self.game.serving[b])}
+            meta = {**self.metadata, **(metadata or {}).get(int(b), {}), "world": int(b),
+                    "serving_team": int(self.game.serving[b])}
             writer = ReplayWriter(path, self.game.spec, meta, self.config_text)
             writer.step(0.0, qpos[b])
             self.writers[int(b)] = writer
@@ -251,8 +257,8 @@ class EpisodeRecorder:
             if b in records:
                 finished.append((writer.path, writer.finish(records[b])))
                 del self.writers[b]
-        if step.reset.any():
-            self._start_worlds(np.flatnonzero(step.reset))
+        if self.auto_begin and step.reset.any():
+            self.begin(np.flatnonzero(step.reset))
         return finished
 
     def close(self) -> list[tuple[Path, dict[str, str]]]:

@@ -25,6 +25,7 @@ from sim.game import VolleyballGame
 from sim.referee import EpisodeRecord
 from workers.flat import ACT_DIM, OBS_DIM, TEAM, PolicyState, drone_obs, from_state
 from workers.policy import SkillPolicy
+from workers.replay import EpisodeRecorder
 
 HOVER = 0.242  # PRT thrust that holds a drone in the air (PPOConfig.action_offset)
 
@@ -65,8 +66,10 @@ class Rollouts:
         return np.clip(actions, -1.0, 1.0).reshape(self.batch, 2 * TEAM, ACT_DIM)
 
     def play(self, side_a: list[PolicyState], weights_a: list[float], side_b: list[PolicyState],
-             weights_b: list[float], episodes: int, seed: int) -> dict[str, Any]:
-        """Play ``episodes`` episodes; counts from side A's point of view."""
+             weights_b: list[float], episodes: int, seed: int, replay: dict[str, Any] | None = None) -> dict[str, Any]:
+        """Play ``episodes`` episodes; counts from side A's point of view. With ``replay``
+        ({"dir", "rate", "metadata"}) a share of the episodes is logged to MCAP files there
+        (returned under "replays" with their metadata)."""
         start = time.perf_counter()
         rng = np.random.default_rng(seed)
         torch.manual_seed(seed)
@@ -93,7 +96,16 @@ class Rollouts:
             pick[games, a_team[games]] = a_choice
             pick[games, 1 - a_team[games]] = b_choice
             game.reset_games(games, serving=np.where(a_serves[ids], a_team[games], 1 - a_team[games]))
+            if recorder is not None:
+                recorder.begin(games, {int(g): {"episode": int(e), "side_a_team": int(a_team[g])}
+                                       for g, e in zip(games, ids, strict=True)})
 
+        recorder = None
+        if replay is not None and replay["rate"] > 0:
+            recorder = EpisodeRecorder(game, replay["dir"], replay["rate"], seed=seed, auto_begin=False,
+                                       metadata={**replay.get("metadata", {}), "seed": seed},
+                                       prefix=f"seed{seed}-episode")
+        logged: list[dict[str, Any]] = []
         assign(np.arange(batch))
         view = game._observe()  # the views of the points just set (VolleyballGame has no public re-observe)
         counts: Counter[str] = Counter()
@@ -102,7 +114,11 @@ class Rollouts:
         picks = np.zeros(len(policies), dtype=np.int64)  # episodes each policy played
         finished, steps = 0, 0
         while finished < episodes:
-            step = game.step(self._act(policies, pick, drone_obs(view)))
+            actions = self._act(policies, pick, drone_obs(view))
+            step = game.step(actions)
+            if recorder is not None:
+                for path, meta in recorder.step(step, actions):
+                    logged.append({"path": str(path), "meta": meta})
             steps += batch
             view = step.view
             ended = np.flatnonzero(step.done)
@@ -122,10 +138,12 @@ class Rollouts:
             if replay:
                 assign(np.asarray(replay))
                 view = game._observe()
+        if recorder is not None:
+            recorder.close()  # nothing is open: every logged episode was a scheduled one, and all ended
         busy = time.perf_counter() - start
         self.busy_s += busy
         self.steps += steps
-        return {"wins": counts["wins"], "draws": counts["draws"], "losses": counts["losses"],
+        return {"replays": logged, "wins": counts["wins"], "draws": counts["draws"], "losses": counts["losses"],
                 "fault_counts": dict(sorted(faults.items())), "by_schedule": dict(sorted(by_schedule.items())),
                 "a_picks": picks[: len(side_a)].tolist(), "b_picks": picks[len(side_a):].tolist(),
                 "episodes": episodes, "seed": seed, "env_steps": steps, "wall_s": busy}

@@ -16,9 +16,13 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from sqlalchemy import select
 
+from league.db import open_database, read_session
+from league.models import Replay
 from tests.ray_fixtures import free_port
 from workers.raylocal import LOCAL_ENV
+from workers.replay_read import inspect_replay, plot_replay
 
 REPO = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
@@ -64,6 +68,18 @@ def test_smoke_preset_through_hcsp_league_run(tmp_path, ray_tmp):
     assert json.loads(started)["ray"].startswith("local ray on 127.0.0.1")
     check_smoke_run(db, out.stdout, out.stderr)
     assert len(list((tmp_path / "art" / "flat").glob("*.pt"))) == 3
+    # the run leaves MCAP replays of sampled matchup episodes, registered for the API, that the
+    # replay commands read and draw
+    engine = open_database(db)
+    with read_session(engine) as session:
+        replays = session.scalars(select(Replay)).all()
+    assert replays
+    for row in replays:
+        path = tmp_path / "art" / row.path
+        assert path.stat().st_size == row.size_bytes and row.meta["run"] == "smoke"
+        inspected = inspect_replay(path)
+        assert inspected["outcome"]["reason"] == row.meta["reason"]
+    assert plot_replay(tmp_path / "art" / replays[0].path, tmp_path / "rally.png").stat().st_size > 10_000
 
 
 def _processes_under(folder: str) -> list[int]:
