@@ -9,7 +9,6 @@ average of the population.
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from league.solvers import SOLVERS
 from sim.errors import UserError
+from sim.tomlfiles import problems, read_toml
 from workers.config import PPOConfig
 
 
@@ -106,19 +106,8 @@ def parse_config(data: dict[str, Any], source: str) -> LeagueConfig:
     try:
         return LeagueConfig.model_validate(data)
     except ValidationError as exc:
-        problems = "; ".join(
-            f"{'.'.join(str(p) for p in e['loc']) or 'config'}: "
-            + ("unknown key" if e["type"] == "extra_forbidden" else e["msg"])
-            for e in exc.errors())
-        raise UserError(f"{source}: {problems}") from None
+        raise UserError(f"{source}: {problems(exc, top='config')}") from None
 
 
 def load_config(path: str | Path) -> LeagueConfig:
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise UserError(f"config file not found: {path}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise UserError(f"{path}: not valid TOML: {exc}") from None
-    return parse_config(data, str(path))
+    return parse_config(read_toml(path), str(path))
