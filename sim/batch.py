@@ -103,6 +103,7 @@ class BatchSim:
         self.state = np.zeros((batch, self.nstate))
         self._initial = np.zeros((batch, self.nstate))
         self._control = np.zeros((batch, self.substeps, ncontrol))
+        self._control_ctrl = np.zeros((batch, self.substeps, self.model.nu))
         self._states = np.zeros((batch, self.substeps, self.nstate))
         self._sensors = np.zeros((batch, self.substeps, self.model.nsensordata))
         self._drone_bodies = np.arange(1, 1 + self.spec.n_drones)  # body ids; 0 is the world
@@ -231,18 +232,26 @@ class BatchSim:
         return self._finish()
 
     def step_ctrl(self, ctrl: np.ndarray) -> StepOutput:
-        """One control step with thrust fractions shaped (B, 24), held over the substeps."""
+        """One control step with thrust fractions shaped (B, 24), held over the substeps.
+
+        Applied forces cost MuJoCo 10-20% of a step (measured), so the downwash goes in only on
+        the steps where some drone is in another's downwash; rollout starts every world from
+        its state alone, so no force lingers from an earlier call."""
         nu = self.model.nu
-        self._control[:, :, :nu] = ctrl[:, None, :]
-        if self._downwash:
-            self._control[:, :, nu:] = self.downwash_xfrc()[:, None, :]
+        xfrc = self.downwash_xfrc() if self._downwash else None
+        if xfrc is not None and xfrc.any():
+            control, spec = self._control, self.control_spec
+            control[:, :, nu:] = xfrc[:, None, :]
+        else:
+            control, spec = self._control_ctrl, CTRL
+        control[:, :, :nu] = ctrl[:, None, :]
         self._initial[:] = self.state
         self._pool.rollout(
             self.models,
             self._datas,
             self._initial,
-            self._control,
-            control_spec=self.control_spec,
+            control,
+            control_spec=spec,
             skip_checks=True,
             nstep=self.substeps,
             state=self._states,

@@ -51,13 +51,13 @@ class BareRollout:
 
 def compare(bare: Callable[[], None], wrapped: Callable[[], None], seconds: float,
             rounds: int = 8) -> tuple[float, float]:
-    """Calls per second of each: interleaved short rounds, the best round of each, so that other
-    work on a shared machine (which only ever slows a round down) falls on both alike."""
+    """Calls per second of each: the median of interleaved short rounds, so that other work on a
+    shared machine falls on both alike (the best round proved less stable: one lucky round decides)."""
     raw, ours = [], []
     for _ in range(rounds):
         raw.append(_rate(bare, seconds / (2 * rounds)))
         ours.append(_rate(wrapped, seconds / (2 * rounds)))
-    return float(np.max(raw)), float(np.max(ours))
+    return float(np.median(raw)), float(np.median(ours))
 
 
 def bench_sim(batch: int = 256, nthread: int | None = None, seconds: float = 3.0,

@@ -225,3 +225,17 @@ def test_ctbr_tracks_a_body_rate_command():
 def test_ctbr_needs_an_800_hz_physics_step():
     with pytest.raises(UserError, match="800"):
         BatchSim(1, spec=WorldSpec(), action_mode="ctbr")
+
+
+def test_downwash_pushes_down_only_a_drone_below_another():
+    sim = BatchSim(2, nthread=1)
+    rows = parked_rows(sim)
+    q = sim.qpos(rows)
+    q[0, 7:10] = q[0, 0:3] - [0.0, 0.0, 0.8]  # world 0: drone 1 right below drone 0
+    q[1, 7:10] = q[1, 0:3] - [0.0, 1.0, 0.8]  # world 1: the same height, 1 m to the side
+    sim.set_states(slice(None), rows)
+    for _ in range(10):
+        sim.step(np.full((2, 6, 4), sim.spec.drone.hover_action))
+    below, beside = sim.qpos()[0, 9], sim.qpos()[1, 9]
+    assert below < beside - 0.05  # 0.1 x 14.9 N x (1 - 0.8 / 2) pushes 0.9 N down for 0.2 s
+    assert abs(sim.qpos()[1, 2] - sim.qpos()[0, 2]) < 1e-9  # the upper drones are alike
