@@ -237,5 +237,7 @@ def test_downwash_pushes_down_only_a_drone_below_another():
     for _ in range(10):
         sim.step(np.full((2, 6, 4), sim.spec.drone.hover_action))
     below, beside = sim.qpos()[0, 9], sim.qpos()[1, 9]
-    assert below < beside - 0.05  # 0.1 x 14.9 N x (1 - 0.8 / 2) pushes 0.9 N down for 0.2 s
+    push = 0.1 * 1.52 * 9.81 * (1 - 0.8 / 2.0)  # 10% of the upper drone's thrust, faded over 2 m
+    expected_drop = 0.5 * push / 1.52 * 0.2**2  # for 0.2 s (drag and lag make it a little less)
+    assert beside - below == pytest.approx(expected_drop, rel=0.25)
     assert abs(sim.qpos()[1, 2] - sim.qpos()[0, 2]) < 1e-9  # the upper drones are alike
