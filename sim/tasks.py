@@ -321,7 +321,6 @@ class BallTask(SkillTask):
     def setup(self) -> None:
         self.referee = Referee(self.batch, self.sim.layout, self.spec, qpos_start=self.sim.offsets["qpos"].start)
         self.hit = np.zeros(self.batch, dtype=bool)  # the trained drone has hit the ball
-        self.hit_now = np.zeros(self.batch, dtype=bool)
         self.outcome = np.full(self.batch, -1, dtype=np.int64)  # referee reason code at the end
         self.fault_team = np.full(self.batch, -1, dtype=np.int64)
         self.peak = np.zeros(self.batch)

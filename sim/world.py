@@ -53,14 +53,12 @@ def build_mjcf(spec: WorldSpec | None = None) -> str:
         contype="0",
         conaffinity="0",
     )
-    # Court lines, visual only.
-    for name, pos, size in (
-        ("court_area", [0, 0, 0.001], [court.half_length, court.half_width, 0.0005]),
-    ):
-        ET.SubElement(
-            world, "geom", name=name, type="box", pos=_fmt(pos), size=_fmt(size), rgba="0.8 0.65 0.45 1",
-            contype="0", conaffinity="0", group="1",
-        )
+    # The court's area, visual only.
+    ET.SubElement(
+        world, "geom", name="court_area", type="box", pos=_fmt([0, 0, 0.001]),
+        size=_fmt([court.half_length, court.half_width, 0.0005]), rgba="0.8 0.65 0.45 1",
+        contype="0", conaffinity="0", group="1",
+    )
     ET.SubElement(
         world,
         "geom",
@@ -165,14 +163,6 @@ class Layout:
     ball_net: int
     ball_ground: int
     drone_ground: slice
-
-    @property
-    def ball_qpos(self) -> slice:
-        return slice(7 * self.n_drones, 7 * self.n_drones + 7)
-
-    @property
-    def ball_qvel(self) -> slice:
-        return slice(6 * self.n_drones, 6 * self.n_drones + 6)
 
 
 def layout_of(model: mujoco.MjModel, n_drones: int) -> Layout:
