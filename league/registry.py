@@ -7,7 +7,7 @@ from __future__ import annotations
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import sqlalchemy as sa
@@ -31,6 +31,8 @@ SHA256 = re.compile(r"[0-9a-f]{64}")
 WEIGHT_SUM_ATOL = 1e-6
 
 
+T = TypeVar("T")
+
 def create_run(session: Session, name: str, config: dict[str, Any] | None = None) -> Run:
     if session.scalar(sa.select(Run.id).where(Run.name == name)) is not None:
         raise UserError(f"a run named {name!r} already exists")
@@ -40,11 +42,16 @@ def create_run(session: Session, name: str, config: dict[str, Any] | None = None
     return run
 
 
+def get_row(session: Session, model: type[T], row_id: int, what: str) -> T:
+    """The row of `model` with this id; an unknown id is an `UnknownId` naming `what` and the id."""
+    row = session.get(model, row_id)
+    if row is None:
+        raise UnknownId(what, [row_id])
+    return row
+
+
 def get_run(session: Session, run_id: int) -> Run:
-    run = session.get(Run, run_id)
-    if run is None:
-        raise UnknownId("run", [run_id])
-    return run
+    return get_row(session, Run, run_id, "run")
 
 
 def latest_run(session: Session) -> Run | None:
@@ -92,10 +99,7 @@ def register_policy(
 
 
 def get_policy(session: Session, policy_id: int) -> Policy:
-    policy = session.get(Policy, policy_id)
-    if policy is None:
-        raise UnknownId("policy", [policy_id])
-    return policy
+    return get_row(session, Policy, policy_id, "policy")
 
 
 def get_policies(session: Session, policy_ids: Sequence[int]) -> list[Policy]:
@@ -125,10 +129,7 @@ def create_population(session: Session, run_id: int, name: str, solver: str) -> 
 
 
 def get_population(session: Session, population_id: int) -> Population:
-    population = session.get(Population, population_id)
-    if population is None:
-        raise UnknownId("population", [population_id])
-    return population
+    return get_row(session, Population, population_id, "population")
 
 
 def add_member(session: Session, population_id: int, policy_id: int) -> PopulationMember:

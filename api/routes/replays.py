@@ -14,8 +14,8 @@ from api.pagination import Cursor, Limit, fetch_page
 from api.params import IdPath, RunFilter
 from api.schemas import ID_MAX, Page, ReplayOut
 from league.db import read_session
-from league.errors import UnknownId
 from league.models import Replay
+from league.registry import get_row
 from league.replay_files import replay_file
 
 router = APIRouter(tags=["replays"])
@@ -62,10 +62,7 @@ def list_replays(
 @router.get("/replays/{replay_id}", response_model=ReplayOut)
 def show_replay(engine: EngineDep, replay_id: IdPath) -> ReplayOut:
     with read_session(engine) as session:
-        replay = session.get(Replay, replay_id)
-        if replay is None:
-            raise UnknownId("replay", [replay_id])
-        return _out(replay)
+        return _out(get_row(session, Replay, replay_id, "replay"))
 
 
 @router.get("/replays/{replay_id}/file", response_class=FileResponse, responses=MCAP)

@@ -26,8 +26,8 @@ from api.schemas import (
     SideOut,
 )
 from league.db import read_session, with_retry, write_session
-from league.errors import UnknownId
 from league.models import Job, MatchResult, NashEvaluation, Policy, Population
+from league.registry import get_row
 from league.requests import request_matchup, request_nash_average
 
 router = APIRouter()
@@ -57,10 +57,7 @@ def list_jobs(
 @router.get("/jobs/{job_id}", response_model=JobOut, tags=["jobs"])
 def show_job(engine: EngineDep, job_id: IdPath) -> JobOut:
     with read_session(engine) as session:
-        job = session.get(Job, job_id)
-        if job is None:
-            raise UnknownId("job", [job_id])
-        return JobOut.model_validate(job)
+        return JobOut.model_validate(get_row(session, Job, job_id, "job"))
 
 
 def _results_out(session: sa.orm.Session, rows: Sequence[MatchResult]) -> list[MatchResultOut]:
@@ -139,10 +136,7 @@ def list_nash_evaluations(
 @router.get("/nash-evaluations/{evaluation_id}", response_model=NashEvaluationOut, tags=["nash averaging"])
 def show_nash_evaluation(engine: EngineDep, evaluation_id: IdPath) -> NashEvaluationOut:
     with read_session(engine) as session:
-        evaluation = session.get(NashEvaluation, evaluation_id)
-        if evaluation is None:
-            raise UnknownId("Nash evaluation", [evaluation_id])
-        return NashEvaluationOut.model_validate(evaluation)
+        return NashEvaluationOut.model_validate(get_row(session, NashEvaluation, evaluation_id, "Nash evaluation"))
 
 
 def _accepted(job: Job, response: Response) -> JobAccepted:
