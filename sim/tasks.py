@@ -49,6 +49,21 @@ def predicted_crossing(pos: np.ndarray, vel: np.ndarray, height: float) -> tuple
     return pos[..., :2] + vel[..., :2] * t[..., None], reaches
 
 
+def position_obs(state: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """(N, 26) Hover / GoTo observation from 23-dim drone states (N, 23) and targets (N, 3)."""
+    heading = state[:, 13:16]
+    target_heading = np.broadcast_to([1.0, 0.0, 0.0], heading.shape)
+    return np.concatenate([target - state[:, :3], state[:, 3:], target_heading - heading], -1)
+
+
+def ball_skill_obs(state: np.ndarray, ball: np.ndarray, vel: np.ndarray, may_hit: np.ndarray,
+                   extra: np.ndarray | None = None) -> np.ndarray:
+    """(N, 34 + extra) ball-skill observation: drone state, ball, ball minus drone, ball velocity,
+    may-hit one-hot, then `extra` (a side flag, a serve target)."""
+    parts = [state, ball, ball - state[:, :3], vel, np.stack([may_hit, ~may_hit], -1).astype(float)]
+    return np.concatenate(parts if extra is None else [*parts, extra], -1)
+
+
 def hover_reward(distance: np.ndarray, up_z: np.ndarray, spin_z: np.ndarray, scale: float) -> np.ndarray:
     """SPEC: scale * (r_pose + r_pose * (r_up + r_spin))."""
     r_pose = 1.0 / (1.0 + (1.2 * distance) ** 2)
@@ -123,6 +138,11 @@ class SkillTask:
     def finish(self, worlds: np.ndarray, success: np.ndarray) -> tuple[np.ndarray, list[str]]:
         """Target errors (N,) and failure names (N,) of the episodes that ended in `worlds`."""
         return np.full(len(worlds), np.nan), ["success" if s else "failed" for s in success]
+
+    def context(self, worlds: np.ndarray) -> np.ndarray:
+        """(N, k): what the episodes in `worlds` were asked to do, for a skill chained after this one
+        (Attack: its side, which the other team's Pass observes)."""
+        return np.zeros((len(worlds), 0))
 
     # ---------------------------------------------------------------------- shared machinery
     def reset_worlds(self, worlds: np.ndarray) -> None:
@@ -222,10 +242,7 @@ class PositionTask(SkillTask):
         self.faulted = np.zeros(self.batch, dtype=bool)
 
     def observe(self) -> np.ndarray:
-        state = self.drone_state()
-        heading = state[:, 13:16]
-        target_heading = np.broadcast_to([1.0, 0.0, 0.0], heading.shape)
-        return np.concatenate([self.target - state[:, :3], state[:, 3:], target_heading - heading], -1)
+        return position_obs(self.drone_state(), self.target)
 
     def judge(self, states, sensors):
         state = self.drone_state()
@@ -356,11 +373,43 @@ class BallTask(SkillTask):
 
     def ball_obs(self, extra: np.ndarray | None = None) -> np.ndarray:
         """(B, 34 + extra): the ball-skill observation of the trained drone (sim.observations)."""
-        state = self.drone_state()
-        ball, vel = self.ball()
-        may_hit = ~self.hit
-        parts = [state, ball, ball - state[:, :3], vel, np.stack([may_hit, ~may_hit], -1).astype(float)]
-        return np.concatenate(parts if extra is None else [*parts, extra], -1)
+        return ball_skill_obs(self.drone_state(), *self.ball(), ~self.hit, extra)
+
+    def desired_velocity(self, at: np.ndarray, height: np.ndarray) -> np.ndarray:
+        """(N, 3): the ball velocity the skill wants as the ball leaves a racket at `at` (N, 2), `height` (N,)."""
+        raise NotImplementedError
+
+    def racket_plan(self, state: np.ndarray, ball: np.ndarray, vel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Before the hit: the horizontal distance (B,) from the drone to where the ball will come
+        down to its racket, and the racket normal (B, 3) that would send it on as
+        `desired_velocity` asks (a still racket reflects along its normal: n ~ v_out - v_in)."""
+        drone = self.spec.drone
+        height = state[:, 2] + drone.racket_z + drone.racket_half_height + self.spec.ball.radius
+        at, reaches = predicted_crossing(ball, vel, height)
+        miss = np.linalg.norm(at - state[:, :2], axis=1) + np.where(reaches, 0.0, np.maximum(height - ball[:, 2], 0))
+        v_in = np.concatenate([vel[:, :2], -np.sqrt(np.maximum(vel[:, 2:3] ** 2 + 2.0 * GRAVITY
+                                                               * (ball[:, 2:3] - height[:, None]), 0.0))], -1)
+        normal = self.desired_velocity(at, height) - v_in
+        return miss, normal / np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-6)
+
+    def transplant(self, rows: np.ndarray, source_teams: tuple[int, ...], mirror: bool) -> np.ndarray:
+        """States of a world with `source_teams` drones (and the ball) as this world's: they become
+        its first drones, seen from the other side when `mirror`; the other drones start blank."""
+        one = BatchSim(1, WorldSpec(teams=source_teams), nthread=1)
+        q, v, a = one.qpos(rows), one.qvel(rows), one.act(rows)
+        one.close()
+        k = len(source_teams)
+        qpos, qvel, act = self.blank(rows.shape[0])
+        sign = TEAM_SIGN[1] if mirror else np.ones(3)
+        for src, dst in [*((i, i) for i in range(k)), (k, self.n)]:  # the drones, then the ball
+            qpos[:, 7 * dst : 7 * dst + 3] = q[:, 7 * src : 7 * src + 3] * sign
+            quat = q[:, 7 * src + 3 : 7 * src + 7]
+            qpos[:, 7 * dst + 3 : 7 * dst + 7] = mirror_quat(quat) if mirror else quat
+            qvel[:, 6 * dst : 6 * dst + 3] = v[:, 6 * src : 6 * src + 3] * sign
+            qvel[:, 6 * dst + 3 : 6 * dst + 6] = v[:, 6 * src + 3 : 6 * src + 6]  # body-frame rates
+        act[:, : 4 * k] = a[:, : 4 * k]
+        return self.sim.make_states(qpos, qvel, act)
+
 
 
 
@@ -475,8 +524,9 @@ class SendBall(BallTask):
     default_weights = {
         "dist_to_ball": 2.0, "hit": 40.0, "altitude": -1.0, "tilt": -1.0,
         "anchor": 0.0, "anchor_wide": 0.0, "quality": 0.0, "quality_wide": 0.0, "apex": 0.0, "success": 20.0,
-        "ground": -10.0, "wrong_hit": -10.0, "drone_fault": -50.0,
+        "ground": -10.0, "wrong_hit": -10.0, "drone_fault": -50.0, "intercept": 0.0, "aim": 0.0,
     }
+    WIDE: ClassVar[float] = 0.25  # length scale (1/m) of the wide after-hit terms
 
     def setup(self) -> None:
         super().setup()
@@ -486,6 +536,14 @@ class SendBall(BallTask):
 
     def observe(self):
         return self.ball_obs()
+
+    def desired_velocity(self, at: np.ndarray, height: np.ndarray) -> np.ndarray:
+        """(N, 3): the ball velocity that, leaving the racket at `at` (N, 2) and `height` (N,), comes
+        down through TARGET_HEIGHT at TARGET after an apex at APEX."""
+        rise = np.maximum(self.APEX - height, 0.05)
+        v_up = np.sqrt(2.0 * GRAVITY * rise)
+        flight = v_up / GRAVITY + np.sqrt(2.0 * max(self.APEX - self.TARGET_HEIGHT, 0.0) / GRAVITY)
+        return np.concatenate([(np.asarray(self.TARGET) - at) / flight[:, None], v_up[:, None]], -1)
 
     def judge(self, states, sensors):
         judged = self.referee.step(states, sensors)
@@ -516,7 +574,10 @@ class SendBall(BallTask):
         done = referee_done | came_down
         own_fault = referee_done & (judged.fault_team == team)
         drone_fault = own_fault & ((reason == _code(Reason.DRONE_CROSSED_NET)) | (reason == _code(Reason.DRONE_LOW)))
-        narrow, wide = 1.0 / (1.0 + (1.2 * d_target) ** 2), 1.0 / (1.0 + (0.25 * d_target) ** 2)
+        narrow, wide = 1.0 / (1.0 + (1.2 * d_target) ** 2), 1.0 / (1.0 + (self.WIDE * d_target) ** 2)
+        # not in the paper: where to be and how to hold the racket before the hit (see racket_plan)
+        plan_miss, normal = self.racket_plan(state, ball, vel)
+        alignment = np.clip(np.einsum("bi,bi->b", state[:, 16:19], normal), 0.0, 1.0)
         terms = {
             "dist_to_ball": w["dist_to_ball"] * before / (1.0 + d_ball**2),
             "hit": w["hit"] * hit_now,
@@ -532,6 +593,8 @@ class SendBall(BallTask):
             "ground": w["ground"] * (own_fault & (reason == _code(Reason.DRONE_LOW))),
             "wrong_hit": w["wrong_hit"] * (own_fault & (reason == _code(Reason.WRONG_HIT))),
             "drone_fault": w["drone_fault"] * drone_fault,
+            "intercept": w["intercept"] * before / (1.0 + (3.0 * plan_miss) ** 2),
+            "aim": w["aim"] * before * alignment**8 / (1.0 + d_ball**2),
         }
         self._first_after = hit_now.copy()
         self.outcome = np.where(referee_done, reason, np.where(came_down, -2, self.outcome))
@@ -590,62 +653,221 @@ class Set(SendBall):
         return self.sim.make_states(qpos, qvel, act)
 
 
-class Receive(SendBall):
-    """Receive the other team's frozen serve and send it to the setter zone: down through 2.2 m
-    near (1.5, -1.5), apex near 3.5 m. The world holds the server (drone 0, team 1) and the
-    receiver (drone 1, team 0); episodes start at the serve's hit, from a bank recorded with the
-    frozen Serve (mirrored to team 1's side); the server is then held where it is."""
+class FirstTouch(SendBall):
+    """The first touch of a possession, against a frozen skill of the other team, sending the ball
+    to the setter zone: down through 2.2 m near (1.5, -1.5), apex near 3.5 m. The world holds the
+    other team's drones of the SOURCE task (first, mirrored to team 1's side) and the trained
+    drone (last, team 0); episodes start just after the source's hit, from a bank recorded with
+    its frozen skills; the other team's drones are then held where they are."""
+
+    SOURCE: ClassVar[type[BallTask]]
+    episode_s = 4.0
+    TOUCHER_START = ((3.8, -0.2, 0.9), (4.2, 0.2, 1.1))  # around (4, 0, 1): SPEC section 5
+    TARGET, TARGET_HEIGHT, APEX = (1.5, -1.5), 2.2, 3.5
+    # dist_to_ball 10 and hit 150 taught Receive to clip the ball with the racket's rim (0% in 15M
+    # steps): being under the ball with the racket turned to send it on pays instead (racket_plan)
+    default_weights = {**SendBall.default_weights, "dist_to_ball": 2.0, "hit": 40.0, "intercept": 3.0, "aim": 3.0,
+                       "quality": 150.0, "quality_wide": 60.0, "apex": 30.0, "success": 100.0, "ground": -100.0}
+    WIDE = 0.5
+
+    def setup(self) -> None:
+        super().setup()
+        source = self.SOURCE
+        rows, context = record_hit_bank(source, self.partners[source.name], self.bank_size,
+                                        seed=int(self.rng.integers(1 << 31)), clear_of_racket=True,
+                                        partners={name: self.partners[name] for name in source.chained},
+                                        with_context=True)
+        self.bank = self.transplant(rows, source.teams, mirror=True)
+        self.bank_context = context
+        self.context = np.zeros((self.batch, context.shape[1]))
+        self.hold = np.zeros((self.batch, len(source.teams), 3))
+
+    def start(self, worlds):
+        count = worlds.size
+        pick = self.rng.integers(0, len(self.bank), size=count)
+        rows = self.bank[pick].copy()
+        self.context[worlds] = self.bank_context[pick]
+        qpos, qvel = self.sim.qpos(rows), self.sim.qvel(rows)  # views: edits land in rows
+        me = self.trained
+        self.noisy_drone(qpos, qvel, me, self.uniform(*self.TOUCHER_START, count))
+        k = len(self.SOURCE.teams)
+        touched = np.zeros((count, self.n), dtype=bool)
+        touched[:, :k] = True  # the other team's drones have played the ball (at most one touch each)
+        self.referee.set_state(worlds, turn=np.ones(count, dtype=np.int64), touched=touched,
+                               last_team=np.ones(count, dtype=np.int64), ball_x=qpos[:, 7 * self.n],
+                               last_drone=np.full(count, k - 1))
+        self.hold[worlds] = qpos[:, : 7 * k].reshape(count, k, 7)[:, :, :3]
+        return rows
+
+    def actions_for(self, action: np.ndarray) -> np.ndarray:
+        full = super().actions_for(action)
+        everyone = np.arange(self.batch)
+        for drone in range(len(self.SOURCE.teams)):  # the other team, after its hit
+            full[:, drone] = self.hold_drone(drone, everyone, self.hold[:, drone])
+        return full
+
+
+class Receive(FirstTouch):
+    """Receive the other team's frozen serve (server drone 0, team 1; receiver drone 1)."""
 
     name = "receive"
     teams = (1, 0)
     trained = 1
     chained = ("serve",)
+
+    SOURCE = Serve
+
+
+class Attack(BallTask):
+    """Attack after the teammate's frozen Set: spike the ball into the other half on the requested
+    side, (-5, -2) (left) or (-5, 2) (right), hitting it near 3.6 m (SPEC section 7). The world
+    holds the setter (drone 0) and the attacker (drone 1); episodes start just after the set."""
+
+    name = "attack"
+    obs_dim = BALL_SKILL + 2
+    teams = (0, 0)
+    trained = 1
+    chained = ("set",)
     episode_s = 4.0
-    RECEIVER_START = ((3.8, -0.2, 0.9), (4.2, 0.2, 1.1))  # around (4, 0, 1): SPEC section 5
-    TARGET, TARGET_HEIGHT, APEX = (1.5, -1.5), 2.2, 3.5
-    default_weights = {**SendBall.default_weights, "hit": 150.0, "dist_to_ball": 10.0, "quality": 100.0,
-                       "quality_wide": 100.0, "apex": 50.0, "ground": -100.0}
+    ATTACKER_START = ((1.8, 1.3, 2.3), (2.2, 1.7, 2.7))  # SPEC section 5, Att
+    ANCHORS = np.array([[-5.0, -2.0], [-5.0, 2.0]])  # left, right (the attacker faces -x)
+    HIT_HEIGHT = 3.6
+    FLIGHT_S = 0.9  # racket_plan's spike: from the hit to the anchor in this time (clears the net)
+    WIDE = 0.25
+    default_weights = {
+        "dist_to_ball": 2.0, "hit": 20.0, "hit_height": 100.0, "altitude": -1.0, "tilt": -1.0,
+        "intercept": 2.0, "aim": 2.0, "quality": 150.0, "quality_wide": 60.0, "toward": 1.0, "downward": 0.0,
+        "landed": 5.0, "success": 100.0, "net": -10.0, "ground": -10.0, "wrong_hit": -10.0, "drone_fault": -50.0,
+    }
 
     def setup(self) -> None:
         super().setup()
-        serve_states = record_hit_bank(Serve, self.partners["serve"], self.bank_size,
-                                       seed=int(self.rng.integers(1 << 31)), clear_of_racket=True)
-        self.bank = self._serve_bank_to_this_world(serve_states)
-
-    def _serve_bank_to_this_world(self, rows: np.ndarray) -> np.ndarray:
-        """Serve-world states (server on team 0's side) as this world's: server mirrored to team 1."""
-        one = BatchSim(1, WorldSpec(teams=(0,)), nthread=1)
-        q, v, a = one.qpos(rows), one.qvel(rows), one.act(rows)
-        one.close()
-        count = rows.shape[0]
-        qpos, qvel, act = self.blank(count)
-        qpos[:, 0:3] = q[:, 0:3] * TEAM_SIGN[1]
-        qpos[:, 3:7] = mirror_quat(q[:, 3:7])
-        qvel[:, 0:3] = v[:, 0:3] * TEAM_SIGN[1]
-        qvel[:, 3:6] = v[:, 3:6]  # body-frame rates do not change
-        qpos[:, 14:17] = q[:, 7:10] * TEAM_SIGN[1]
-        qpos[:, 17:21] = q[:, 10:14]
-        qvel[:, 12:15] = v[:, 6:9] * TEAM_SIGN[1]
-        qvel[:, 15:18] = v[:, 9:12]
-        act[:, 0:4] = a[:, 0:4]
-        return self.sim.make_states(qpos, qvel, act)
+        rows = record_hit_bank(Set, self.partners["set"], self.bank_size, seed=int(self.rng.integers(1 << 31)),
+                               clear_of_racket=True)
+        self.bank = self.transplant(rows, Set.teams, mirror=False)
+        self.side = np.zeros(self.batch, dtype=np.int64)
+        self.hold = np.zeros((self.batch, 3))
+        self._first_after = np.zeros(self.batch, dtype=bool)
+        self._landing = np.zeros((self.batch, 2))
+        self._wrong_side = np.zeros(self.batch, dtype=bool)
 
     def start(self, worlds):
         count = worlds.size
         rows = self.bank[self.rng.integers(0, len(self.bank), size=count)].copy()
         qpos, qvel = self.sim.qpos(rows), self.sim.qvel(rows)
-        self.noisy_drone(qpos, qvel, 1, self.uniform(*self.RECEIVER_START, count))
-        self.referee.start(worlds, np.ones(count, dtype=np.int64), ball_x=qpos[:, 14])
-        self.referee.last_team[worlds] = 1
-        self.referee.touched[worlds, 0] = True  # the server has touched it: its serve
-        self.hold = getattr(self, "hold", np.zeros((self.batch, 3)))
+        self.noisy_drone(qpos, qvel, 1, self.uniform(*self.ATTACKER_START, count))
+        self.side[worlds] = self.rng.integers(0, 2, size=count)
+        touched = np.zeros((count, self.n), dtype=bool)
+        touched[:, 0] = True
+        self.referee.set_state(worlds, turn=np.zeros(count, dtype=np.int64), touched=touched,
+                               last_team=np.zeros(count, dtype=np.int64), ball_x=qpos[:, 7 * self.n],
+                               last_drone=np.zeros(count, dtype=np.int64))
         self.hold[worlds] = qpos[:, 0:3]
         return rows
 
+    def context(self, worlds: np.ndarray) -> np.ndarray:
+        return np.eye(2)[self.side[worlds]]
+
     def actions_for(self, action: np.ndarray) -> np.ndarray:
         full = super().actions_for(action)
-        full[:, 0] = self.hold_drone(0, np.arange(self.batch), self.hold)  # the server, after its serve
+        full[:, 0] = self.hold_drone(0, np.arange(self.batch), self.hold)  # the setter, after its set
         return full
+
+    def observe(self):
+        return self.ball_obs(np.eye(2)[self.side])
+
+    def desired_velocity(self, at, height):
+        t = self.FLIGHT_S
+        anchor = self.ANCHORS[self.side]
+        vz = (-height + 0.5 * GRAVITY * t**2) / t
+        return np.concatenate([(anchor - at) / t, vz[:, None]], -1)
+
+    def judge(self, states, sensors):
+        judged = self.referee.step(states, sensors)
+        w = self.weights
+        me = self.trained
+        state = self.drone_state()
+        ball, vel = self.ball()
+        hit_now = (judged.legal_hits[:, me] > 0) & ~self.hit
+        before = ~self.hit & ~hit_now
+        self.hit |= hit_now
+        first_after = self.hit & ~hit_now & self._first_after  # one step after the hit: in free flight
+        d_ball = np.linalg.norm(ball - state[:, :3], axis=1)
+        tilt = np.arccos(np.clip(state[:, 18], -1, 1))
+        yaw = np.abs(np.arctan2(state[:, 14], state[:, 13]))
+        anchor = self.ANCHORS[self.side]
+        d_anchor = np.linalg.norm(predicted_landing(ball, vel, self.spec.ball.radius) - anchor, axis=1)
+        plan_miss, normal = self.racket_plan(state, ball, vel)
+        alignment = np.clip(np.einsum("bi,bi->b", state[:, 16:19], normal), 0.0, 1.0)
+        done, reason, fault_team = judged.done, judged.reason, judged.fault_team
+        end = judged.ball_at_end[:, :2]
+        landed = done & (reason == _code(Reason.BALL_LANDED)) & (fault_team == 1) & self.hit
+        right_side = np.sign(end[:, 1]) == np.sign(anchor[:, 1])
+        success = landed & right_side
+        own = done & (fault_team == 0)
+        drone_fault = own & ((reason == _code(Reason.DRONE_CROSSED_NET)) | (reason == _code(Reason.DRONE_LOW)))
+        terms = {
+            "dist_to_ball": w["dist_to_ball"] * before / (1.0 + d_ball**2),
+            "hit": w["hit"] * hit_now,
+            "hit_height": w["hit_height"] * hit_now / (1.0 + 2.0 * np.abs(ball[:, 2] - self.HIT_HEIGHT)),
+            "altitude": w["altitude"] * before * (np.maximum(state[:, 2] - 4.0, 0) + np.maximum(0.8 - state[:, 2], 0)),
+            "tilt": w["tilt"] * before * (np.maximum(tilt - 1.0, 0) + np.maximum(yaw - 0.5, 0)),
+            "intercept": w["intercept"] * before / (1.0 + (3.0 * plan_miss) ** 2),
+            "aim": w["aim"] * before * alignment**8 / (1.0 + d_ball**2),
+            "quality": w["quality"] * first_after / (1.0 + (1.2 * d_anchor) ** 2),
+            "quality_wide": w["quality_wide"] * first_after / (1.0 + (self.WIDE * d_anchor) ** 2),
+            "toward": w["toward"] * first_after * (vel[:, 0] < 0),
+            "downward": w["downward"] * first_after * (vel[:, 2] < 0),
+            "landed": w["landed"] * landed,
+            "success": w["success"] * success,
+            "net": w["net"] * (own & (reason == _code(Reason.BALL_IN_NET))),
+            "ground": w["ground"] * (own & (reason == _code(Reason.DRONE_LOW))),
+            "wrong_hit": w["wrong_hit"] * (own & (reason == _code(Reason.WRONG_HIT))),
+            "drone_fault": w["drone_fault"] * drone_fault,
+        }
+        self._first_after = hit_now.copy()
+        self.outcome = np.where(done, reason, self.outcome)
+        self.fault_team = np.where(done, fault_team, self.fault_team)
+        self._landing = np.where(done[:, None], end, self._landing)
+        self._wrong_side = np.where(done, landed & ~right_side, self._wrong_side)
+        return terms, done, success
+
+    def finish(self, worlds, success):
+        landed = np.isin(self.outcome[worlds], [_code(Reason.BALL_LANDED), _code(Reason.BALL_OUT)])
+        error = np.linalg.norm(self._landing[worlds] - self.ANCHORS[self.side[worlds]], axis=1)
+        names = []
+        for s, code, team, hit, wrong in zip(success, self.outcome[worlds], self.fault_team[worlds], self.hit[worlds],
+                                             self._wrong_side[worlds], strict=True):
+            if s:
+                names.append("success")
+            elif wrong:
+                names.append("wrong_side")
+            elif code < 0:
+                names.append("time_limit" if hit else "no_hit")
+            else:
+                names.append(_REASONS[code].value + ("" if team != 1 else "_opponent"))
+        return np.where(landed & self.hit[worlds], error, np.nan), names
+
+    def reset_worlds(self, worlds: np.ndarray) -> None:
+        super().reset_worlds(worlds)
+        self.outcome[worlds] = -1
+        self._first_after[worlds] = False
+
+
+class Pass(FirstTouch):
+    """Pass: the first touch against the other team's frozen Set and Attack (their setter drone 0
+    and attacker drone 1, team 1; the passer drone 2), told the side the attack was aimed at."""
+
+    name = "pass"
+    obs_dim = BALL_SKILL + 2
+    teams = (1, 1, 0)
+    trained = 2
+    chained = ("attack", "set")
+
+    SOURCE = Attack
+
+    def observe(self):
+        return self.ball_obs(self.context)
 
 
 _REASONS = tuple(Reason)
@@ -657,15 +879,17 @@ def _code(reason: Reason) -> int:
 
 def record_hit_bank(task_cls: type[SkillTask], policy: Policy, size: int, seed: int = 0,
                     batch: int = 256, max_episodes: int = 20, clear_of_racket: bool = False,
-                    partners: Mapping[str, Policy] | None = None) -> np.ndarray:
+                    partners: Mapping[str, Policy] | None = None, with_context: bool = False):
     """Full-physics states (size, nstate) at the moment `policy` (frozen, deterministic) hits the
     ball in `task_cls`'s episodes: the starts of the hover (or next skill) trained after it.
+    With `with_context`, also each state's `task.context` row: (states, context).
 
     With `clear_of_racket` a state is taken at the first step after the hit in which the ball no
     longer touches the racket (for a skill played against the ball in flight: otherwise the
     ongoing contact would count as a second touch)."""
     task = task_cls(batch, seed=seed, nthread=None, partners=partners)
     rows: list[np.ndarray] = []
+    contexts: list[np.ndarray] = []
     obs = task.reset()
     steps = 0
     waiting = np.zeros(batch, dtype=bool)  # hit, still on the racket
@@ -686,19 +910,24 @@ def record_hit_bank(task_cls: type[SkillTask], policy: Policy, size: int, seed: 
             new = np.flatnonzero(hit_now)
         if new.size:
             rows.append(task.sim.state[new].copy())
+            contexts.append(task.context(new))
     task.close()
     if not rows:
         raise UserError(f"the frozen {task_cls.name} policy never hit the ball in {steps} steps: cannot chain")
-    return np.concatenate(rows)[:size]
+    states = np.concatenate(rows)[:size]
+    return (states, np.concatenate(contexts)[:size]) if with_context else states
 
 
 # Hover posts (SPEC section 7), one declaration each: the post and the skill whose hit it follows.
 ServeHover = hover_task(HoverAfter("serve_hover", "serve", (4.5, 0.0, 2.0)), Serve)
 ReceiveHover = hover_task(HoverAfter("receive_hover", "receive", (4.5, 0.0, 1.5)), Receive)
 SetHover = hover_task(HoverAfter("set_hover", "set", (1.5, -2.0, 1.0)), Set)
+AttackHover = hover_task(HoverAfter("attack_hover", "attack", (1.5, 0.0, 2.5)), Attack)
+PassHover = hover_task(HoverAfter("pass_hover", "pass", (4.5, 0.0, 1.5)), Pass)
 
 TASKS: dict[str, type[SkillTask]] = {
-    t.name: t for t in (GoTo, Serve, ServeHover, Set, SetHover, Receive, ReceiveHover)
+    t.name: t for t in (GoTo, Serve, ServeHover, Receive, ReceiveHover, Set, SetHover, Attack, AttackHover,
+                        Pass, PassHover)
 }
 
 

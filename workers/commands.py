@@ -63,6 +63,26 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _eval_chain(args: argparse.Namespace) -> int:
+    from workers.config import load_config
+    from workers.skills import evaluate_chain
+
+    result = evaluate_chain(args.episodes, args.seed, load_config("chain", args.config))
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    print(f"rally chain, {result['episodes']} episodes (seed {result['seed']}), from the frozen serve's hit:")
+    for name, link in result["links"].items():
+        rate = link["rate_given_previous"]
+        shown = "n/a" if rate is None else f"{rate:.3f}"
+        print(f"  {name}: {shown} ({link['succeeded']} of {link['given_previous']} given the previous link), "
+              f"median target error {link['median_target_error_m']}")
+    print(f"  whole chain: {result['whole_chain_rate']:.3f}")
+    for why, count in result["endings"].items():
+        print(f"  ended by {why}: {count}")
+    return 0
+
+
 def _bench(args: argparse.Namespace) -> int:
     from workers.bench import bench_train
 
@@ -101,6 +121,14 @@ def register(add) -> None:
                    help="copy to checkpoints/skills/NAME.pt and record it in the manifest with these figures")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_eval)
+
+    p = add("eval", "chain", "a one-sided rally chain of the frozen skills (serve, receive, set, attack and "
+                             "their hovers): each link's success rate given the previous link")
+    p.add_argument("--episodes", type=_positive_int, default=500)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--config", help="TOML naming other checkpoints than the shipped ones ([partners])")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_eval_chain)
 
     p = add("bench", "train", "PPO training throughput (collection + update) against bare mujoco.rollout")
     p.add_argument("--skill", default="serve")

@@ -26,8 +26,13 @@ from workers.ppo import PPO, Rollout
 
 def load_partners(task_cls: type[SkillTask], config: SkillTrainConfig) -> tuple[dict, list[dict]]:
     """The frozen skills a task chains, as callables, and their identities (skill, sha256)."""
+    return load_skills(task_cls.chained, config)
+
+
+def load_skills(names, config: SkillTrainConfig) -> tuple[dict, list[dict]]:
+    """Frozen skills by name (config.partners paths, else the shipped checkpoints) and their identities."""
     partners, identities = {}, []
-    for name in task_cls.chained:
+    for name in names:
         path = Path(config.partners[name]) if name in config.partners else checkpoint.shipped_checkpoint(name)
         policy, manifest, _ = checkpoint.load(path, skill=name)
         partners[name] = FrozenSkill(policy)
@@ -208,3 +213,13 @@ def evaluate_skill(name: str, path: str | Path, episodes: int, seed: int, config
         "checkpoint_sha256": checkpoint.file_sha256(path),
         "chained_with": chained_with,
     }
+
+
+def evaluate_chain(episodes: int, seed: int, config: SkillTrainConfig | None = None,
+                   nthread: int | None = None) -> dict:
+    """The one-sided rally chain (sim.chain) with the shipped skills (or config.partners)."""
+    from sim.chain import SKILLS, run_chain
+
+    policies, identities = load_skills(SKILLS, config or SkillTrainConfig())
+    result = run_chain(policies, episodes, seed=seed, nthread=nthread)
+    return {**result.summary(), "seed": seed, "skills": identities}
