@@ -392,6 +392,19 @@ class BallTask(SkillTask):
         normal = self.desired_velocity(at, height) - v_in
         return miss, normal / np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-6)
 
+    def racket_centring(self, states: np.ndarray, sensors: np.ndarray, drone: int) -> np.ndarray:
+        """(B,) 1 for a ball that touched `drone`'s racket at its centre in this step, falling to 0 at the
+        rim: measured in the first substep of the contact (B, substeps, ...) (0 where none)."""
+        contact = sensors[:, :, self.sim.layout.ball_racket.start + drone] > 0
+        rows = states[np.arange(self.batch), contact.argmax(axis=1)]
+        qpos = self.sim.qpos(rows)
+        state = drone_states(qpos, self.sim.qvel(rows), self.sim.act(rows), self.n)[:, drone]
+        ball = qpos[:, 7 * self.n : 7 * self.n + 3]
+        up = state[:, 16:19]
+        rel = ball - (state[:, :3] + self.spec.drone.racket_z * up)
+        offset = np.linalg.norm(rel - np.einsum("bi,bi->b", rel, up)[:, None] * up, axis=1)
+        return contact.any(axis=1) * np.maximum(1.0 - offset / self.spec.drone.racket_radius, 0.0)
+
     def transplant(self, rows: np.ndarray, source_teams: tuple[int, ...], mirror: bool) -> np.ndarray:
         """States of a world with `source_teams` drones (and the ball) as this world's: they become
         its first drones, seen from the other side when `mirror`; the other drones start blank."""
@@ -524,7 +537,7 @@ class SendBall(BallTask):
     default_weights = {
         "dist_to_ball": 2.0, "hit": 40.0, "altitude": -1.0, "tilt": -1.0,
         "anchor": 0.0, "anchor_wide": 0.0, "quality": 0.0, "quality_wide": 0.0, "apex": 0.0, "success": 20.0,
-        "ground": -10.0, "wrong_hit": -10.0, "drone_fault": -50.0, "intercept": 0.0, "aim": 0.0,
+        "ground": -10.0, "wrong_hit": -10.0, "drone_fault": -50.0, "intercept": 0.0, "aim": 0.0, "centre": 0.0,
     }
     WIDE: ClassVar[float] = 0.25  # length scale (1/m) of the wide after-hit terms
 
@@ -595,6 +608,8 @@ class SendBall(BallTask):
             "drone_fault": w["drone_fault"] * drone_fault,
             "intercept": w["intercept"] * before / (1.0 + (3.0 * plan_miss) ** 2),
             "aim": w["aim"] * before * alignment**8 / (1.0 + d_ball**2),
+            # not in the paper: a hit on the racket's centre (rim hits glance off; Receive learnt them)
+            "centre": w["centre"] * hit_now * self.racket_centring(states, sensors, me),
         }
         self._first_after = hit_now.copy()
         self.outcome = np.where(referee_done, reason, np.where(came_down, -2, self.outcome))
@@ -667,7 +682,8 @@ class FirstTouch(SendBall):
     # dist_to_ball 10 and hit 150 taught Receive to clip the ball with the racket's rim (0% in 15M
     # steps): being under the ball with the racket turned to send it on pays instead (racket_plan)
     default_weights = {**SendBall.default_weights, "dist_to_ball": 2.0, "hit": 40.0, "intercept": 3.0, "aim": 3.0,
-                       "quality": 150.0, "quality_wide": 60.0, "apex": 30.0, "success": 100.0, "ground": -100.0}
+                       "centre": 50.0, "quality": 150.0, "quality_wide": 60.0, "apex": 30.0, "success": 100.0,
+                       "ground": -100.0}
     WIDE = 0.5
 
     def setup(self) -> None:
@@ -736,7 +752,8 @@ class Attack(BallTask):
     WIDE = 0.25
     default_weights = {
         "dist_to_ball": 2.0, "hit": 20.0, "hit_height": 100.0, "altitude": -1.0, "tilt": -1.0,
-        "intercept": 2.0, "aim": 2.0, "quality": 150.0, "quality_wide": 60.0, "toward": 1.0, "downward": 0.0,
+        "intercept": 2.0, "aim": 2.0, "centre": 50.0, "quality": 150.0, "quality_wide": 60.0, "toward": 1.0,
+        "downward": 0.0,
         "landed": 5.0, "success": 100.0, "net": -10.0, "ground": -10.0, "wrong_hit": -10.0, "drone_fault": -50.0,
     }
 
@@ -814,6 +831,7 @@ class Attack(BallTask):
             "tilt": w["tilt"] * before * (np.maximum(tilt - 1.0, 0) + np.maximum(yaw - 0.5, 0)),
             "intercept": w["intercept"] * before / (1.0 + (3.0 * plan_miss) ** 2),
             "aim": w["aim"] * before * alignment**8 / (1.0 + d_ball**2),
+            "centre": w["centre"] * hit_now * self.racket_centring(states, sensors, me),
             "quality": w["quality"] * first_after / (1.0 + (1.2 * d_anchor) ** 2),
             "quality_wide": w["quality_wide"] * first_after / (1.0 + (self.WIDE * d_anchor) ** 2),
             "toward": w["toward"] * first_after * (vel[:, 0] < 0),
