@@ -223,9 +223,11 @@ class Referee:
                 np.add.at(self.touches, (rows[has], team_of[hitter[has]]), 1)
                 if illegal.any():
                     add(self._by_team(illegal), Reason.OUT_OF_TURN, self._first_drone_by_team(illegal))
-            # --- wrong hits: the ball on a frame, debounced alike
+            # --- wrong hits: the ball on a frame, debounced alike. A frame contact within a racket
+            # contact of the same drone (or the debounce time after it) is part of that hit: a fast
+            # ball sinks through the 4 cm disc (6 cm at 12 m/s) and reaches the frame below it.
             contact = body[:, s]
-            new_wrong = contact & (self.body_gap >= self.debounce) & live[:, None]
+            new_wrong = contact & (self.body_gap >= self.debounce) & (self.racket_gap >= self.debounce) & live[:, None]
             self.body_gap = np.where(contact, 0, self.body_gap + 1)
             if new_wrong.any():
                 add(self._by_team(new_wrong), Reason.WRONG_HIT, self._first_drone_by_team(new_wrong))

@@ -32,6 +32,11 @@ Policy = Callable[[np.ndarray], np.ndarray]
 GRAVITY = 9.81
 UPRIGHT = 0.9  # up-vector z above this counts as upright (about 25 degrees of tilt)
 PARK_BALL = (-3.0, 0.0, 0.1)  # where tasks without a ball leave it, at rest on the ground
+RESTITUTION = 0.8  # ball-racket, as calibrated (SPEC section 1; `hcsp sim calibrate`)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-6)
 
 
 def predicted_landing(pos: np.ndarray, vel: np.ndarray, radius: float) -> np.ndarray:
@@ -389,8 +394,12 @@ class BallTask(SkillTask):
         miss = np.linalg.norm(at - state[:, :2], axis=1) + np.where(reaches, 0.0, np.maximum(height - ball[:, 2], 0))
         v_in = np.concatenate([vel[:, :2], -np.sqrt(np.maximum(vel[:, 2:3] ** 2 + 2.0 * GRAVITY
                                                                * (ball[:, 2:3] - height[:, None]), 0.0))], -1)
-        normal = self.desired_velocity(at, height) - v_in
-        return miss, normal / np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-6)
+        return miss, self.plan_normal(at, height, v_in)
+
+    def plan_normal(self, at: np.ndarray, height: np.ndarray, v_in: np.ndarray) -> np.ndarray:
+        """(N, 3) unit racket normal turning `v_in` into `desired_velocity` (a frictionless bounce
+        changes the ball's velocity along the normal only: n ~ v_out - v_in)."""
+        return _unit(self.desired_velocity(at, height) - v_in)
 
     def racket_centring(self, states: np.ndarray, sensors: np.ndarray, drone: int) -> np.ndarray:
         """(B,) 1 for a ball that touched `drone`'s racket at its centre in this step, falling to 0 at the
@@ -540,6 +549,7 @@ class SendBall(BallTask):
         "ground": -10.0, "wrong_hit": -10.0, "drone_fault": -50.0, "intercept": 0.0, "aim": 0.0, "centre": 0.0,
     }
     WIDE: ClassVar[float] = 0.25  # length scale (1/m) of the wide after-hit terms
+    STILL_APEXES: ClassVar[tuple[float, ...]] = ()  # see plan_normal
 
     def setup(self) -> None:
         super().setup()
@@ -550,13 +560,34 @@ class SendBall(BallTask):
     def observe(self):
         return self.ball_obs()
 
-    def desired_velocity(self, at: np.ndarray, height: np.ndarray) -> np.ndarray:
+    def desired_velocity(self, at: np.ndarray, height: np.ndarray, apex: float | None = None) -> np.ndarray:
         """(N, 3): the ball velocity that, leaving the racket at `at` (N, 2) and `height` (N,), comes
-        down through TARGET_HEIGHT at TARGET after an apex at APEX."""
-        rise = np.maximum(self.APEX - height, 0.05)
+        down through TARGET_HEIGHT at TARGET after an apex at `apex` (default APEX)."""
+        rise = np.maximum((self.APEX if apex is None else apex) - height, 0.05)
         v_up = np.sqrt(2.0 * GRAVITY * rise)
-        flight = v_up / GRAVITY + np.sqrt(2.0 * max(self.APEX - self.TARGET_HEIGHT, 0.0) / GRAVITY)
+        fall = np.sqrt(2.0 * np.maximum(height + rise - self.TARGET_HEIGHT, 0.0) / GRAVITY)
+        flight = v_up / GRAVITY + fall
         return np.concatenate([(np.asarray(self.TARGET) - at) / flight[:, None], v_up[:, None]], -1)
+
+    def plan_normal(self, at, height, v_in):
+        """With STILL_APEXES, the apex among them at which a still racket's bounce (restitution
+        RESTITUTION) gives the ball the speed it needs: the first touch of a fast ball returns it
+        with the racket nearly still. Otherwise the fixed APEX (a set has to push)."""
+        if not self.STILL_APEXES:
+            return super().plan_normal(at, height, v_in)
+        best, best_gap = None, None
+        for apex in self.STILL_APEXES:
+            v_out = self.desired_velocity(at, height, apex)
+            normal = _unit(v_out - v_in)
+            into = -np.einsum("bi,bi->b", v_in, normal)
+            gap = np.abs(np.einsum("bi,bi->b", v_out, normal) / np.maximum(into, 1e-6) - RESTITUTION)
+            if best is None:
+                best, best_gap = normal, gap
+            else:
+                better = gap < best_gap
+                best = np.where(better[:, None], normal, best)
+                best_gap = np.minimum(gap, best_gap)
+        return best
 
     def judge(self, states, sensors):
         judged = self.referee.step(states, sensors)
@@ -679,6 +710,7 @@ class FirstTouch(SendBall):
     episode_s = 4.0
     TOUCHER_START = ((3.8, -0.2, 0.9), (4.2, 0.2, 1.1))  # around (4, 0, 1): SPEC section 5
     TARGET, TARGET_HEIGHT, APEX = (1.5, -1.5), 2.2, 3.5
+    STILL_APEXES = tuple(np.arange(2.6, 6.01, 0.2))
     # dist_to_ball 10 and hit 150 taught Receive to clip the ball with the racket's rim (0% in 15M
     # steps): being under the ball with the racket turned to send it on pays instead (racket_plan)
     default_weights = {**SendBall.default_weights, "dist_to_ball": 2.0, "hit": 40.0, "intercept": 3.0, "aim": 3.0,
