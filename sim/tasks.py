@@ -676,7 +676,12 @@ class Set(SendBall):
     DRONE_START = ((1.8, -2.2, 1.6), (2.2, -1.8, 2.0))  # around its post (2, -2, 1.8)
     PASS_ZONE, PASS_HEIGHT, PASS_SPREAD = (1.5, -1.5), 2.2, 0.3
     TARGET, TARGET_HEIGHT, APEX = (1.5, 1.5), 3.6, 4.5
-    default_weights = {**SendBall.default_weights, "anchor": 10.0, "anchor_wide": 10.0, "apex": 400.0}
+    # The paper's per-step anchor terms (10 + 10) and apex 400 gave 35% after 27M steps, the setter
+    # swatting the ball with a tilted, fast-moving racket: now one-shot quality terms and the racket
+    # plan's shaping, as Receive.
+    default_weights = {**SendBall.default_weights, "intercept": 3.0, "aim": 3.0, "centre": 50.0, "quality": 150.0,
+                       "quality_wide": 60.0, "apex": 100.0, "success": 100.0}
+    WIDE = 0.5
 
     def start(self, worlds):
         count = worlds.size

@@ -144,7 +144,7 @@ def test_set_starts_from_a_pass_that_comes_down_near_the_setter_zone():
 def test_set_after_hit_terms_measure_the_descent_through_3_6_m():
     from sim.tasks import Set
 
-    task = Set(2, seed=0, nthread=1)
+    task = Set(2, seed=0, nthread=1, weights={"anchor": 10.0, "anchor_wide": 10.0})
     q, v = task.sim.qpos(), task.sim.qvel()
     # both balls rise from (1.5, -1.5, 2.5) at 7 m/s; one drifts toward the attack zone
     t_up = (7.0 + np.sqrt(49.0 - 2 * 9.81 * (3.6 - 2.5))) / 9.81
