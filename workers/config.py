@@ -51,6 +51,9 @@ class SkillTrainConfig(_Strict):
     ppo: PPOConfig = PPOConfig()
     rewards: dict[str, float] = {}
     partners: dict[str, str] = {}  # frozen skill name -> checkpoint path (default: the shipped one)
+    # A checkpoint of any skill with the same observation layout to start from (a warm start:
+    # the hovers from serve_hover); used only when OUT holds no checkpoint to resume.
+    init_from: str | None = None
 
 
 def default_config(skill: str) -> SkillTrainConfig:

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from sim.errors import UserError
 from sim.tasks import SkillTask, task_class
 from workers import checkpoint
 from workers.config import SkillTrainConfig
@@ -107,6 +108,14 @@ def train_skill(name: str, config: SkillTrainConfig, steps: int, out: Path, log=
             updates = int(trainer["updates"])
         done_steps, wall_before = manifest["steps"], manifest["wall_time_s"]
         log(f"resuming {name} from {last} at {done_steps} steps")
+    elif config.init_from:
+        start, start_manifest, _ = checkpoint.load(config.init_from)
+        if start_manifest["obs_dim"] != task.obs_dim:
+            raise UserError(f"init_from {config.init_from}: a {start_manifest['skill']} checkpoint observes "
+                            f"{start_manifest['obs_dim']} values, {name} {task.obs_dim}")
+        policy.load_state_dict(start.state_dict())
+        log(f"starting {name} from the weights of {config.init_from} ({start_manifest['skill']}, "
+            f"sha256 {checkpoint.file_sha256(config.init_from)[:12]})")
     from torch.utils.tensorboard import SummaryWriter
 
     writer = SummaryWriter(str(out / "tb"))

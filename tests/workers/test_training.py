@@ -37,6 +37,22 @@ def test_training_writes_checkpoints_and_resumes_where_it_stopped(tmp_path):
     assert manifest["config"]["envs"] == 8 and trainer["updates"] == 3
 
 
+def test_init_from_warm_starts_another_skill_with_the_same_observations(tmp_path):
+    source = train_skill("goto", tiny_config(tmp_path), 64, tmp_path / "goto", log=lambda line: None)
+    weights = checkpoint.load(source["checkpoint"])[0].state_dict()
+    path = tmp_path / "warm.toml"
+    path.write_text(f'envs = 8\nthreads = 1\ninit_from = "{source["checkpoint"]}"\n'
+                    "[ppo]\nrollout_steps = 8\nminibatches = 2\nepochs = 1\nactor_lr = 1e-12\ncritic_lr = 1e-12\n")
+    logs = []
+    warm = train_skill("serve_hover", load_config("serve_hover", path), 64, tmp_path / "hover", log=logs.append)
+    assert any("starting serve_hover from the weights of" in line for line in logs)
+    trained = checkpoint.load(warm["checkpoint"], skill="serve_hover")[0].state_dict()
+    head = [k for k in weights if "running" not in k and "norm" not in k][0]
+    assert (trained[head] - weights[head]).abs().max() < 1e-6  # started there (lr ~0: it stayed)
+    with pytest.raises(UserError, match="observes 26 values, serve 37"):
+        train_skill("serve", load_config("serve", tmp_path / "warm.toml"), 64, tmp_path / "serve", log=print)
+
+
 def test_sigterm_stops_after_the_update_with_a_checkpoint(tmp_path):
     config = tmp_path / "c.toml"
     config.write_text("envs = 8\nthreads = 1\n[ppo]\nrollout_steps = 8\nminibatches = 2\nepochs = 1\n")
