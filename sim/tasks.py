@@ -384,22 +384,40 @@ class BallTask(SkillTask):
         """(N, 3): the ball velocity the skill wants as the ball leaves a racket at `at` (N, 2), `height` (N,)."""
         raise NotImplementedError
 
-    def racket_plan(self, state: np.ndarray, ball: np.ndarray, vel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def racket_plan(self, state: np.ndarray, ball: np.ndarray, vel: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Before the hit: the horizontal distance (B,) from the drone to where the ball will come
-        down to its racket, and the racket normal (B, 3) that would send it on as
-        `desired_velocity` asks (a still racket reflects along its normal: n ~ v_out - v_in)."""
+        down to its racket, the racket normal (B, 3) that would send it on as `desired_velocity`
+        asks, and the racket's speed along that normal (B,) the bounce needs (restitution e:
+        v_out.n = -e v_in.n + (1 + e) u)."""
         drone = self.spec.drone
         height = state[:, 2] + drone.racket_z + drone.racket_half_height + self.spec.ball.radius
         at, reaches = predicted_crossing(ball, vel, height)
         miss = np.linalg.norm(at - state[:, :2], axis=1) + np.where(reaches, 0.0, np.maximum(height - ball[:, 2], 0))
         v_in = np.concatenate([vel[:, :2], -np.sqrt(np.maximum(vel[:, 2:3] ** 2 + 2.0 * GRAVITY
                                                                * (ball[:, 2:3] - height[:, None]), 0.0))], -1)
-        return miss, self.plan_normal(at, height, v_in)
+        normal, v_out = self.plan_bounce(at, height, v_in)
+        push = (np.einsum("bi,bi->b", v_out, normal) + RESTITUTION * np.einsum("bi,bi->b", v_in, normal))
+        return miss, normal, push / (1.0 + RESTITUTION)
 
-    def plan_normal(self, at: np.ndarray, height: np.ndarray, v_in: np.ndarray) -> np.ndarray:
-        """(N, 3) unit racket normal turning `v_in` into `desired_velocity` (a frictionless bounce
-        changes the ball's velocity along the normal only: n ~ v_out - v_in)."""
-        return _unit(self.desired_velocity(at, height) - v_in)
+    def plan_bounce(self, at: np.ndarray, height: np.ndarray, v_in: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The unit racket normal (N, 3) turning `v_in` into `desired_velocity`, and that velocity
+        (a frictionless bounce changes the ball's velocity along the normal only: n ~ v_out - v_in)."""
+        v_out = self.desired_velocity(at, height)
+        return _unit(v_out - v_in), v_out
+
+    def plan_terms(self, state: np.ndarray, ball: np.ndarray, vel: np.ndarray, before: np.ndarray) -> dict:
+        """The racket plan's shaping terms (weights intercept, aim, push), before the hit."""
+        w = self.weights
+        miss, normal, push = self.racket_plan(state, ball, vel)
+        near = before / (1.0 + np.linalg.norm(ball - state[:, :3], axis=1) ** 2)
+        alignment = np.clip(np.einsum("bi,bi->b", state[:, 16:19], normal), 0.0, 1.0)
+        speed = np.einsum("bi,bi->b", state[:, 7:10], normal)
+        return {
+            "intercept": w["intercept"] * before / (1.0 + (3.0 * miss) ** 2),
+            "aim": w["aim"] * near * alignment**8,
+            "push": w.get("push", 0.0) * near / (1.0 + (speed - push) ** 2),
+        }
 
     def racket_centring(self, states: np.ndarray, sensors: np.ndarray, drone: int) -> np.ndarray:
         """(B,) 1 for a ball that touched `drone`'s racket at its centre in this step, falling to 0 at the
@@ -547,6 +565,7 @@ class SendBall(BallTask):
         "dist_to_ball": 2.0, "hit": 40.0, "altitude": -1.0, "tilt": -1.0,
         "anchor": 0.0, "anchor_wide": 0.0, "quality": 0.0, "quality_wide": 0.0, "apex": 0.0, "success": 20.0,
         "ground": -10.0, "wrong_hit": -10.0, "drone_fault": -50.0, "intercept": 0.0, "aim": 0.0, "centre": 0.0,
+        "push": 0.0,
     }
     WIDE: ClassVar[float] = 0.25  # length scale (1/m) of the wide after-hit terms
     STILL_APEXES: ClassVar[tuple[float, ...]] = ()  # see plan_normal
@@ -569,25 +588,25 @@ class SendBall(BallTask):
         flight = v_up / GRAVITY + fall
         return np.concatenate([(np.asarray(self.TARGET) - at) / flight[:, None], v_up[:, None]], -1)
 
-    def plan_normal(self, at, height, v_in):
+    def plan_bounce(self, at, height, v_in):
         """With STILL_APEXES, the apex among them at which a still racket's bounce (restitution
         RESTITUTION) gives the ball the speed it needs: the first touch of a fast ball returns it
         with the racket nearly still. Otherwise the fixed APEX (a set has to push)."""
         if not self.STILL_APEXES:
-            return super().plan_normal(at, height, v_in)
-        best, best_gap = None, None
+            return super().plan_bounce(at, height, v_in)
+        best = best_out = best_gap = None
         for apex in self.STILL_APEXES:
             v_out = self.desired_velocity(at, height, apex)
             normal = _unit(v_out - v_in)
             into = -np.einsum("bi,bi->b", v_in, normal)
             gap = np.abs(np.einsum("bi,bi->b", v_out, normal) / np.maximum(into, 1e-6) - RESTITUTION)
             if best is None:
-                best, best_gap = normal, gap
+                best, best_out, best_gap = normal, v_out, gap
             else:
-                better = gap < best_gap
-                best = np.where(better[:, None], normal, best)
+                better = (gap < best_gap)[:, None]
+                best, best_out = np.where(better, normal, best), np.where(better, v_out, best_out)
                 best_gap = np.minimum(gap, best_gap)
-        return best
+        return best, best_out
 
     def judge(self, states, sensors):
         judged = self.referee.step(states, sensors)
@@ -619,9 +638,6 @@ class SendBall(BallTask):
         own_fault = referee_done & (judged.fault_team == team)
         drone_fault = own_fault & ((reason == _code(Reason.DRONE_CROSSED_NET)) | (reason == _code(Reason.DRONE_LOW)))
         narrow, wide = 1.0 / (1.0 + (1.2 * d_target) ** 2), 1.0 / (1.0 + (self.WIDE * d_target) ** 2)
-        # not in the paper: where to be and how to hold the racket before the hit (see racket_plan)
-        plan_miss, normal = self.racket_plan(state, ball, vel)
-        alignment = np.clip(np.einsum("bi,bi->b", state[:, 16:19], normal), 0.0, 1.0)
         terms = {
             "dist_to_ball": w["dist_to_ball"] * before / (1.0 + d_ball**2),
             "hit": w["hit"] * hit_now,
@@ -637,9 +653,9 @@ class SendBall(BallTask):
             "ground": w["ground"] * (own_fault & (reason == _code(Reason.DRONE_LOW))),
             "wrong_hit": w["wrong_hit"] * (own_fault & (reason == _code(Reason.WRONG_HIT))),
             "drone_fault": w["drone_fault"] * drone_fault,
-            "intercept": w["intercept"] * before / (1.0 + (3.0 * plan_miss) ** 2),
-            "aim": w["aim"] * before * alignment**8 / (1.0 + d_ball**2),
-            # not in the paper: a hit on the racket's centre (rim hits glance off; Receive learnt them)
+            # not in the paper: where to be and how to hold the racket before the hit (racket_plan),
+            # and a hit on the racket's centre (rim hits glance off; Receive learnt them)
+            **self.plan_terms(state, ball, vel, before),
             "centre": w["centre"] * hit_now * self.racket_centring(states, sensors, me),
         }
         self._first_after = hit_now.copy()
@@ -679,8 +695,8 @@ class Set(SendBall):
     # The paper's per-step anchor terms (10 + 10) and apex 400 gave 35% after 27M steps, the setter
     # swatting the ball with a tilted, fast-moving racket: now one-shot quality terms and the racket
     # plan's shaping, as Receive.
-    default_weights = {**SendBall.default_weights, "intercept": 3.0, "aim": 3.0, "centre": 50.0, "quality": 150.0,
-                       "quality_wide": 60.0, "apex": 100.0, "success": 100.0}
+    default_weights = {**SendBall.default_weights, "intercept": 3.0, "aim": 3.0, "push": 3.0, "centre": 50.0,
+                       "quality": 150.0, "quality_wide": 60.0, "apex": 100.0, "success": 100.0}
     WIDE = 0.5
 
     def start(self, worlds):
@@ -789,8 +805,8 @@ class Attack(BallTask):
     WIDE = 0.25
     default_weights = {
         "dist_to_ball": 2.0, "hit": 20.0, "hit_height": 100.0, "altitude": -1.0, "tilt": -1.0,
-        "intercept": 2.0, "aim": 2.0, "centre": 50.0, "quality": 150.0, "quality_wide": 60.0, "toward": 1.0,
-        "downward": 0.0,
+        "intercept": 2.0, "aim": 2.0, "push": 0.0, "centre": 50.0, "quality": 150.0, "quality_wide": 60.0,
+        "toward": 1.0, "downward": 0.0,
         "landed": 5.0, "success": 100.0, "net": -10.0, "ground": -10.0, "wrong_hit": -10.0, "drone_fault": -50.0,
     }
 
@@ -851,8 +867,6 @@ class Attack(BallTask):
         yaw = np.abs(np.arctan2(state[:, 14], state[:, 13]))
         anchor = self.ANCHORS[self.side]
         d_anchor = np.linalg.norm(predicted_landing(ball, vel, self.spec.ball.radius) - anchor, axis=1)
-        plan_miss, normal = self.racket_plan(state, ball, vel)
-        alignment = np.clip(np.einsum("bi,bi->b", state[:, 16:19], normal), 0.0, 1.0)
         done, reason, fault_team = judged.done, judged.reason, judged.fault_team
         end = judged.ball_at_end[:, :2]
         landed = done & (reason == _code(Reason.BALL_LANDED)) & (fault_team == 1) & self.hit
@@ -866,8 +880,7 @@ class Attack(BallTask):
             "hit_height": w["hit_height"] * hit_now / (1.0 + 2.0 * np.abs(ball[:, 2] - self.HIT_HEIGHT)),
             "altitude": w["altitude"] * before * (np.maximum(state[:, 2] - 4.0, 0) + np.maximum(0.8 - state[:, 2], 0)),
             "tilt": w["tilt"] * before * (np.maximum(tilt - 1.0, 0) + np.maximum(yaw - 0.5, 0)),
-            "intercept": w["intercept"] * before / (1.0 + (3.0 * plan_miss) ** 2),
-            "aim": w["aim"] * before * alignment**8 / (1.0 + d_ball**2),
+            **self.plan_terms(state, ball, vel, before),
             "centre": w["centre"] * hit_now * self.racket_centring(states, sensors, me),
             "quality": w["quality"] * first_after / (1.0 + (1.2 * d_anchor) ** 2),
             "quality_wide": w["quality_wide"] * first_after / (1.0 + (self.WIDE * d_anchor) ** 2),

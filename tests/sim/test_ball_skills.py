@@ -52,7 +52,7 @@ def test_a_still_racket_turned_to_the_plan_normal_deflects_the_ball_along_it():
         qpos[i, 7:10], qvel[i, 6:9], qpos[i, 0:3] = p0, v0, drone
         state = np.zeros((1, 23))
         state[0, :3] = drone
-        miss, normal = task.racket_plan(state, p0[None], v0[None])
+        miss, normal, _ = task.racket_plan(state, p0[None], v0[None])
         assert miss[0] == pytest.approx(0.0, abs=1e-9)  # the ball comes down onto the racket centre
         normals.append(normal[0])
         qpos[i, 3:7] = quat_turning_z_to(normal[0])
@@ -84,7 +84,7 @@ def test_intercept_and_aim_pay_for_being_under_the_ball_with_the_racket_turned()
     q[:, 7:10], v[:, 6:9] = [2.0, -2.0, 2.6], [0.0, 0.0, -3.0]  # straight down onto (2, -2)
     q[:, 0:3] = [[2.0, -2.0, 1.8], [2.0, -2.0, 1.8], [2.6, -2.0, 1.8]]
     state = task.drone_state()
-    _, normal = task.racket_plan(state, *task.ball())
+    _, normal, _ = task.racket_plan(state, *task.ball())
     q[0, 3:7] = quat_turning_z_to(normal[0])  # world 0: under the ball, turned; 1: upright; 2: 0.6 m off
     q[1:, 3:7] = [1.0, 0.0, 0.0, 0.0]
     states = np.repeat(task.sim.state[:, None], task.sim.substeps, axis=1)
