@@ -202,3 +202,55 @@ def test_rally_chain_counts_each_link_given_the_previous_one():
         assert links[later]["succeeded"] <= links[later]["given_previous"]
     assert links["receive"]["played"] > 0  # the chasing receiver reaches the serve
     assert result["whole_chain_rate"] == links["attack"]["succeeded"] / 24
+
+
+def execute_plan(task, drone_index, ball_index, height, lead=0.08):
+    """Puts the trained drone where and how its racket plan says, `lead` s before the ball reaches
+    `height`, moving along the plan's normal at the plan's speed; then hovers. Returns the failures."""
+    count = task.batch
+    q, v = task.sim.qpos(), task.sim.qvel()
+    ball, vel = task.ball()
+    xy, _ = predicted_crossing(ball, vel, height)
+    disc = vel[:, 2] ** 2 + 2 * GRAVITY * (ball[:, 2] - height)
+    t = (vel[:, 2] + np.sqrt(disc)) / GRAVITY - lead
+    ball = ball + vel * t[:, None] - np.outer(0.5 * GRAVITY * t**2, [0, 0, 1])
+    vel = vel - np.outer(GRAVITY * t, [0, 0, 1])
+    b, d = 7 * ball_index, 6 * ball_index
+    q[:, b : b + 3], v[:, d : d + 3] = ball, vel
+    drone = task.spec.drone
+    face = drone.racket_z + drone.racket_half_height + task.spec.ball.radius
+    for i in range(count):
+        state = np.zeros((1, 23))
+        state[0, :3] = [*xy[i], height - face]
+        _, normal, push = task.racket_plan(state, ball[i : i + 1], vel[i : i + 1])
+        p, r = 7 * drone_index, 6 * drone_index
+        q[i, p : p + 3] = np.array([*xy[i], height]) - face * normal[0] - push[0] * normal[0] * lead
+        q[i, p + 3 : p + 7] = quat_turning_z_to(normal[0])
+        v[i, r : r + 3], v[i, r + 3 : r + 6] = push[0] * normal[0], 0.0
+    failures = {}
+    finished = np.zeros(count, dtype=bool)
+    for _ in range(task.max_steps):
+        step = task.step(np.full((count, 4), task.hover))
+        for world, name in zip(np.flatnonzero(step.done), step.failure, strict=True):
+            if not finished[world]:
+                finished[world] = True
+                failures[name] = failures.get(name, 0) + 1
+        if finished.all():
+            break
+    return failures
+
+
+def test_an_exactly_executed_racket_plan_sets_the_pass():
+    """The plan is a complete recipe: a setter placed on it, moving as it says, succeeds."""
+    task = Set(20, seed=3, nthread=1)
+    assert execute_plan(task, 0, 1, 2.0) == {"success": 20}
+    task.close()
+
+
+def test_an_exactly_executed_racket_plan_receives_the_serve_with_a_still_racket():
+    from sim.tasks import Receive
+
+    task = Receive(20, seed=3, nthread=1, partners={"serve": shipped("serve")}, bank_size=64)
+    failures = execute_plan(task, 1, 2, 1.5)
+    assert failures.get("success", 0) >= 18, failures  # frame contacts under the racket are part of the hit
+    task.close()
