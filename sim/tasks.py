@@ -748,14 +748,14 @@ class FirstTouch(SendBall):
                                         with_context=True)
         self.bank = self.transplant(rows, source.teams, mirror=True)
         self.bank_context = context
-        self.context = np.zeros((self.batch, context.shape[1]))
+        self.flag = np.zeros((self.batch, context.shape[1]))  # what the other team's skill was asked
         self.hold = np.zeros((self.batch, len(source.teams), 3))
 
     def start(self, worlds):
         count = worlds.size
         pick = self.rng.integers(0, len(self.bank), size=count)
         rows = self.bank[pick].copy()
-        self.context[worlds] = self.bank_context[pick]
+        self.flag[worlds] = self.bank_context[pick]
         qpos, qvel = self.sim.qpos(rows), self.sim.qvel(rows)  # views: edits land in rows
         me = self.trained
         self.noisy_drone(qpos, qvel, me, self.uniform(*self.TOUCHER_START, count))
@@ -935,7 +935,7 @@ class Pass(FirstTouch):
     SOURCE = Attack
 
     def observe(self):
-        return self.ball_obs(self.context)
+        return self.ball_obs(self.flag)
 
 
 _REASONS = tuple(Reason)

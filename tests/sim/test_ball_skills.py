@@ -254,3 +254,12 @@ def test_an_exactly_executed_racket_plan_receives_the_serve_with_a_still_racket(
     failures = execute_plan(task, 1, 2, 1.5)
     assert failures.get("success", 0) >= 18, failures  # frame contacts under the racket are part of the hit
     task.close()
+
+
+def test_receive_hover_starts_from_the_frozen_receive_hits():
+    from sim.tasks import ReceiveHover
+
+    task = ReceiveHover(4, seed=0, nthread=1, partners={"serve": shipped("serve"), "receive": chase}, bank_size=8)
+    assert task.observe().shape == (4, 26)
+    assert (task.sim.qpos()[:, 7] > 2.0).all()  # the receiver, on our side where it met the serve
+    task.close()
