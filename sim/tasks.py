@@ -691,6 +691,9 @@ class Set(SendBall):
     name = "set"
     DRONE_START = ((1.8, -2.2, 1.6), (2.2, -1.8, 2.0))  # around its post (2, -2, 1.8)
     PASS_ZONE, PASS_HEIGHT, PASS_SPREAD = (1.5, -1.5), 2.2, 0.3
+    # the episode starts this long before the pass comes down through 2.2 m (0.5 s: from its apex;
+    # 0.5 s alone left the setter too little time to reach it: 60% of passes missed at 10M steps)
+    LEAD_S = (0.5, 1.0)
     TARGET, TARGET_HEIGHT, APEX = (1.5, 1.5), 3.6, 4.5
     # The paper's per-step anchor terms (10 + 10) and apex 400 gave 35% after 27M steps, the setter
     # swatting the ball with a tilted, fast-moving racket: now one-shot quality terms and the racket
@@ -703,15 +706,16 @@ class Set(SendBall):
         count = worlds.size
         qpos, qvel, act = self.blank(count)
         self.noisy_drone(qpos, qvel, 0, self.uniform(*self.DRONE_START, count))
-        # the pass: it comes down through 2.2 m near the setter zone, 0.5 s after the start,
+        # the pass: it comes down through 2.2 m near the setter zone, LEAD_S after the start,
         # from an apex near 3.5 m, travelling from the first passer's side (+x, around y = 0)
         cross = np.asarray(self.PASS_ZONE) + self.PASS_SPREAD * self.rng.standard_normal((count, 2))
         apex = 3.5 + 0.2 * self.rng.standard_normal(count)
         v_cross = -np.sqrt(2 * GRAVITY * (apex - self.PASS_HEIGHT))
-        tau = 0.5
+        tau = self.rng.uniform(*self.LEAD_S, count)[:, None]
         direction = np.array([-0.89, -0.45]) + 0.1 * self.rng.standard_normal((count, 2))
         v_h = 2.0 * direction / np.linalg.norm(direction, axis=1, keepdims=True)
         qpos[:, 7:9] = cross - v_h * tau
+        tau = tau[:, 0]
         qpos[:, 9] = self.PASS_HEIGHT - v_cross * tau - 0.5 * GRAVITY * tau**2
         qvel[:, 6:8] = v_h
         qvel[:, 8] = v_cross + GRAVITY * tau
