@@ -223,6 +223,21 @@ class SkillTask:
         low, high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
         return low + (high - low) * self.rng.random((count, low.size))
 
+    def hold_drone(self, drone: int, worlds: np.ndarray, target: np.ndarray | None = None) -> np.ndarray:
+        """PRT actions (N, 4) of the position controller holding `drone` of `worlds` at `target`
+        (default: where it is, kept at least 1 m from the net)."""
+        state = drone_states(self.sim.qpos(), self.sim.qvel(), self.sim.act(), self.n)[worlds, drone]
+        if target is None:
+            target = state[:, :3].copy()
+            side = 1.0 if self.teams[drone] == 0 else -1.0
+            target[:, 0] = side * np.maximum(side * target[:, 0], 1.0)
+        quat = self.sim.qpos()[worlds, 7 * drone + 3 : 7 * drone + 7]
+        omega = self.sim.qvel()[worlds, 6 * drone + 3 : 6 * drone + 6]
+        yaw = np.arctan2(state[:, 14], state[:, 13])  # keep its heading: only the position is held
+        if not hasattr(self, "autopilot"):
+            self.autopilot = PositionController(self.spec.drone)
+        return self.autopilot(state[:, :3], quat, state[:, 7:10], omega, target, yaw=yaw)
+
     def drone_faults(self, states: np.ndarray, sensors: np.ndarray, drone: int) -> np.ndarray:
         """(B,) the drone went below 0.3 m, touched the ground, or crossed the net, in any substep."""
         q = states[:, :, self.sim.offsets["qpos"].start + 7 * drone :][:, :, :3]
@@ -324,7 +339,20 @@ class ChainedHover(PositionTask):
     def start(self, worlds):
         rows = self.bank[self.rng.integers(0, len(self.bank), size=worlds.size)]
         self.target[worlds] = self.declaration.post
+        if not hasattr(self, "hold"):
+            self.hold = np.zeros((self.batch, self.n, 3))
+        self.hold[worlds] = self.sim.qpos(rows)[:, : 7 * self.n].reshape(worlds.size, self.n, 7)[:, :, :3]
         return rows
+
+    def actions_for(self, action: np.ndarray) -> np.ndarray:
+        """The other drones are held where they were at the hit, as in the preceding task (left
+        to hover open-loop, the other team's attacker flew on over the net into the passer)."""
+        full = super().actions_for(action)
+        everyone = np.arange(self.batch)
+        for drone in range(self.n):
+            if drone != self.trained:
+                full[:, drone] = self.hold_drone(drone, everyone, self.hold[:, drone])
+        return full
 
 
 def hover_task(declaration: HoverAfter, preceding_task: type[SkillTask]) -> type[ChainedHover]:
@@ -362,19 +390,6 @@ class BallTask(SkillTask):
         if done_serving.size:
             full[done_serving, self.trained] = self.hold_drone(self.trained, done_serving)
         return full
-
-    def hold_drone(self, drone: int, worlds: np.ndarray, target: np.ndarray | None = None) -> np.ndarray:
-        """PRT actions (N, 4) of the position controller holding `drone` of `worlds` at `target`
-        (default: where it is, kept at least 1 m from the net)."""
-        state = drone_states(self.sim.qpos(), self.sim.qvel(), self.sim.act(), self.n)[worlds, drone]
-        if target is None:
-            target = state[:, :3].copy()
-            side = 1.0 if self.teams[drone] == 0 else -1.0
-            target[:, 0] = side * np.maximum(side * target[:, 0], 1.0)
-        quat = self.sim.qpos()[worlds, 7 * drone + 3 : 7 * drone + 7]
-        omega = self.sim.qvel()[worlds, 6 * drone + 3 : 6 * drone + 6]
-        yaw = np.arctan2(state[:, 14], state[:, 13])  # keep its heading: only the position is held
-        return self.autopilot(state[:, :3], quat, state[:, 7:10], omega, target, yaw=yaw)
 
     def ball_obs(self, extra: np.ndarray | None = None) -> np.ndarray:
         """(B, 34 + extra): the ball-skill observation of the trained drone (sim.observations)."""

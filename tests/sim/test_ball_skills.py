@@ -162,7 +162,7 @@ def test_pass_plays_against_the_mirrored_set_and_attack_and_sees_their_side():
     q = task.sim.qpos()
     assert (q[:, 0] < 0).all() and (q[:, 7] < 0).all()  # the other team's setter and attacker
     assert (q[:, 14] > 3.0).all()  # the passer near (4, 0, 1)
-    assert (q[:, 21] > -0.5).all()  # the ball has left the attacker's racket towards our side
+    assert (q[:, 21] < 0).all() and (task.sim.qvel()[:, 18] > 0).all()  # just hit, flying towards us
     obs = task.observe()
     assert obs.shape == (6, 36)
     assert (obs[:, -2:].sum(axis=1) == 1.0).all()  # a one-hot side flag from the attack's bank
