@@ -6,10 +6,11 @@ from workers import checkpoint
 from workers.skills import evaluate_skill
 
 MANIFEST = checkpoint.shipped_manifest()["skills"]
-REQUIRED = ("goto", "serve", "serve_hover")
+REQUIRED = ("goto", "serve", "serve_hover", "receive", "receive_hover", "set", "set_hover", "attack", "attack_hover",
+            "pass", "pass_hover")
 
 
-def test_the_stage_one_skills_of_issue_5_are_shipped():
+def test_all_eleven_stage_one_skills_are_shipped():
     assert set(REQUIRED) <= set(MANIFEST)
     for name in REQUIRED:
         entry = MANIFEST[name]
@@ -29,3 +30,21 @@ def test_shipped_checkpoint_reaches_nine_tenths_of_its_recorded_success(name):
     entry = MANIFEST[name]
     result = evaluate_skill(name, checkpoint.REPO / entry["checkpoint"], episodes=50, seed=12345)
     assert result["success_rate"] >= 0.9 * entry["success_rate"], result
+
+
+@pytest.mark.slow
+def test_eval_chain_reports_each_link_with_the_shipped_skills():
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "league.cli", "eval", "chain", "--episodes", "16", "--seed", "3",
+                          "--json"], capture_output=True, text=True, check=True, cwd=checkpoint.REPO)
+    result = json.loads(out.stdout)
+    assert result["episodes"] == 16 and sum(result["endings"].values()) == 16
+    assert [link for link in result["links"]] == ["receive", "set", "attack"]
+    assert result["links"]["receive"]["given_previous"] == 16
+    assert {s["skill"] for s in result["skills"]} == {"serve", "receive", "receive_hover", "set", "set_hover",
+                                                       "attack", "attack_hover"}
+    for identity in result["skills"]:
+        assert identity["sha256"] == MANIFEST[identity["skill"]]["sha256"]
