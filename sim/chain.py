@@ -22,6 +22,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sim.errors import UserError
+from sim.observations import drone_states
 from sim.referee import Reason
 from sim.tasks import (
     Attack,
@@ -82,8 +84,6 @@ class RallyChain(BallTask):
                  bank_size: int = 2048) -> None:
         missing = [name for name in SKILLS if name not in policies]
         if missing:
-            from sim.errors import UserError
-
             raise UserError(f"the rally chain needs the frozen skills {list(SKILLS)}; missing: {missing}")
         self.policies: dict[str, Callable] = dict(policies)
         super().__init__(batch, seed=seed, nthread=nthread, partners=policies, bank_size=bank_size)
@@ -133,8 +133,6 @@ class RallyChain(BallTask):
 
     # ------------------------------------------------------------------------------ control
     def states(self) -> np.ndarray:
-        from sim.observations import drone_states
-
         return drone_states(self.sim.qpos(), self.sim.qvel(), self.sim.act(), self.n)
 
     def controls(self) -> np.ndarray:
