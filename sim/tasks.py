@@ -438,6 +438,8 @@ class BallTask(SkillTask):
         """(B,) 1 for a ball that touched `drone`'s racket at its centre in this step, falling to 0 at the
         rim: measured in the first substep of the contact (B, substeps, ...) (0 where none)."""
         contact = sensors[:, :, self.sim.layout.ball_racket.start + drone] > 0
+        if not contact.any():  # most steps: no contact, nothing to measure
+            return np.zeros(self.batch)
         rows = states[np.arange(self.batch), contact.argmax(axis=1)]
         qpos = self.sim.qpos(rows)
         state = drone_states(qpos, self.sim.qvel(rows), self.sim.act(rows), self.n)[:, drone]
