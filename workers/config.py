@@ -54,6 +54,9 @@ class SkillTrainConfig(_Strict):
     # A checkpoint of any skill with the same observation layout to start from (a warm start:
     # the hovers from serve_hover); used only when OUT holds no checkpoint to resume.
     init_from: str | None = None
+    # Position skills only: DAgger rounds of imitating the position controller before PPO
+    # (workers/imitation.py); used only when OUT holds no checkpoint to resume. 0: none.
+    imitate_rounds: int = Field(0, ge=0)
 
 
 def default_config(skill: str) -> SkillTrainConfig:

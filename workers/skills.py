@@ -21,6 +21,7 @@ from sim.errors import UserError
 from sim.tasks import SkillTask, task_class
 from workers import checkpoint
 from workers.config import SkillTrainConfig
+from workers.imitation import imitate_autopilot
 from workers.policy import FrozenSkill, SkillPolicy
 from workers.ppo import PPO, Rollout
 
@@ -116,6 +117,10 @@ def train_skill(name: str, config: SkillTrainConfig, steps: int, out: Path, log=
         policy.load_state_dict(start.state_dict())
         log(f"starting {name} from the weights of {config.init_from} ({start_manifest['skill']}, "
             f"sha256 {checkpoint.file_sha256(config.init_from)[:12]})")
+    if not last.exists() and config.imitate_rounds:
+        imitate_autopilot(task, policy, config.imitate_rounds, log=log)
+        with torch.no_grad():  # PPO explores around the imitated mean with the configured noise
+            policy.log_std.fill_(float(np.log(config.ppo.init_std)))
     from torch.utils.tensorboard import SummaryWriter
 
     writer = SummaryWriter(str(out / "tb"))

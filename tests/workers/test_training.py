@@ -86,3 +86,35 @@ def test_eval_skill_json_reports_success_error_and_failures(capsys):
     result = json.loads(capsys.readouterr().out)
     assert set(result) >= {"skill", "episodes", "success_rate", "median_target_error_m", "failures"}
     assert result["episodes"] == 20 and sum(result["failures"].values()) == 20
+
+
+def test_imitation_fits_the_position_controller_before_ppo(tmp_path):
+    """DAgger rounds on GoTo: the actor's mean moves onto the controller's actions, the policy that
+    drives the later rounds reaches targets, and PPO then starts with the configured noise."""
+    import torch
+
+    from sim.tasks import GoTo, Serve
+    from workers.config import PPOConfig
+    from workers.imitation import imitate_autopilot
+    from workers.policy import SkillPolicy
+
+    torch.manual_seed(0)
+    task = GoTo(64, seed=0, nthread=1)
+    policy = SkillPolicy(task.obs_dim, 4, PPOConfig())
+    report = imitate_autopilot(task, policy, rounds=3, epochs=20, minibatch=512, log=lambda line: None)
+    assert [r["driven_by"] for r in report] == ["controller", "policy", "policy"]
+    assert report[0]["success_rate"] > 0.9  # the controller itself
+    assert report[-1]["mse"] < 0.02 and report[-1]["success_rate"] > 0.8  # measured 0.0036, 0.98
+    task.close()
+    serve = Serve(2, seed=0, nthread=1)
+    with pytest.raises(UserError, match="serve is not one"):
+        imitate_autopilot(serve, SkillPolicy(serve.obs_dim, 4, PPOConfig()), rounds=1)
+    serve.close()
+    path = tmp_path / "imitate.toml"
+    path.write_text("envs = 8\nthreads = 1\nimitate_rounds = 1\n[ppo]\nrollout_steps = 8\nminibatches = 2\n"
+                    "epochs = 1\ninit_std = 0.05\n")
+    logs = []
+    result = train_skill("goto", load_config("goto", path), 64, tmp_path / "goto", log=logs.append)
+    assert any("imitation round 1/1" in line for line in logs)
+    trained = checkpoint.load(result["checkpoint"], skill="goto")[0]
+    assert torch.allclose(trained.log_std.exp(), torch.full((4,), 0.05), atol=0.01)
