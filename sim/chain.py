@@ -3,8 +3,8 @@
 One world per episode with the other team's server (drone 0, team 1) and our receiver, setter
 and attacker (drones 1-3, team 0). Episodes start just after the frozen Serve's hit (the bank the
 Receive skill trains on). Each drone plays its ball skill from the moment the previous touch was
-made (Receive from the serve, Attack from the set, as in their training; Set once the received ball
-turns down, as its training starts from a pass near its apex) and its hover after its own hit;
+made (Receive from the serve, Set from the receive, Attack from the set, as in their training: each
+starts from a bank of states recorded just after the previous skill's hit) and its hover after its own hit;
 until its turn it is held at its start by a position controller.
 
 Links are judged as the skills' own success tests:
@@ -98,7 +98,7 @@ class RallyChain(BallTask):
         self.hold = np.zeros((b, self.n, 3))
         self.side = np.zeros(b, dtype=np.int64)
         self.waiting = np.zeros((b, self.n), dtype=bool)  # hit, ball still on the racket
-        self.set_on = np.zeros(b, dtype=bool)  # the received ball has turned down: the setter plays
+        self.set_on = np.zeros(b, dtype=bool)  # the received ball is clear of the racket: the setter plays
         self.judged = {name: np.zeros(b, dtype=bool) for name in LINKS}
         self.ok = {name: np.zeros(b, dtype=bool) for name in LINKS}
         self.miss = {name: np.full(b, np.nan) for name in LINKS}
@@ -174,7 +174,6 @@ class RallyChain(BallTask):
         for drone in (1, 2, 3):
             self.waiting[:, drone] |= (judged.legal_hits[:, drone] > 0) & ~self.touched_by[:, drone]
             self.touched_by[:, drone] |= judged.legal_hits[:, drone] > 0
-        self.set_on |= self.judged["receive"] & (vel[:, 2] < 0) | self.touched_by[:, 2]
         for name, drone, height, target in (("receive", 1, Receive.TARGET_HEIGHT, Receive.TARGET),
                                             ("set", 2, Set.TARGET_HEIGHT, Set.TARGET)):
             clear = self.waiting[:, drone] & (racket[:, :, drone] == 0).all(axis=1) & ~self.judged[name]
@@ -185,6 +184,7 @@ class RallyChain(BallTask):
                 self.miss[name][clear] = np.where(reaches, miss, np.nan)
                 self.ok[name][clear] = reaches & (miss <= Receive.SUCCESS_RADIUS) & ~judged.done[clear]
             self.waiting[clear, drone] = False
+        self.set_on |= self.judged["receive"] | self.touched_by[:, 2]
         done = judged.done | out.diverged | (self.t >= self.max_steps)
         attacked = done & self.touched_by[:, 3]
         landed = (judged.reason == _code(Reason.BALL_LANDED)) & (judged.fault_team == 1)

@@ -90,6 +90,15 @@ class TaskStep:
     terms: dict[str, np.ndarray]  # the reward terms, (B,) each
 
 
+def ball_rows(rows: np.ndarray, source_teams: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """The ball's qpos (N, 7) and qvel (N, 6) in full-physics states of a world with `source_teams`."""
+    one = BatchSim(1, WorldSpec(teams=source_teams), nthread=1)
+    k = len(source_teams)
+    q, v = one.qpos(rows)[:, 7 * k : 7 * k + 7].copy(), one.qvel(rows)[:, 6 * k : 6 * k + 6].copy()
+    one.close()
+    return q, v
+
+
 class SkillTask:
     """B worlds of one Stage I task for the drone `trained` (index in the world)."""
 
@@ -701,46 +710,6 @@ class SendBall(BallTask):
         self._first_after[worlds] = False
 
 
-class Set(SendBall):
-    """Set: the ball arrives as from a pass (a Gaussian around one); send it up so that it comes
-    down through 3.6 m near the attack zone (1.5, 1.5), apex near 4.5 m (SPEC section 7)."""
-
-    name = "set"
-    DRONE_START = ((1.8, -2.2, 1.6), (2.2, -1.8, 2.0))  # around its post (2, -2, 1.8)
-    PASS_ZONE, PASS_HEIGHT, PASS_SPREAD = (1.5, -1.5), 2.2, 0.3
-    # the episode starts this long before the pass comes down through 2.2 m (0.5 s: from its apex;
-    # 0.5 s alone left the setter too little time to reach it: 60% of passes missed at 10M steps)
-    LEAD_S = (0.5, 1.0)
-    TARGET, TARGET_HEIGHT, APEX = (1.5, 1.5), 3.6, 4.5
-    # The paper's per-step anchor terms (10 + 10) and apex 400 gave 35% after 27M steps, the setter
-    # swatting the ball with a tilted, fast-moving racket: now one-shot quality terms and the racket
-    # plan's shaping, as Receive.
-    default_weights = {**SendBall.default_weights, "intercept": 3.0, "aim": 3.0, "push": 3.0, "centre": 50.0,
-                       "quality": 150.0, "quality_wide": 60.0, "apex": 100.0, "success": 100.0}
-    WIDE = 0.5
-
-    def start(self, worlds):
-        count = worlds.size
-        qpos, qvel, act = self.blank(count)
-        self.noisy_drone(qpos, qvel, 0, self.uniform(*self.DRONE_START, count))
-        # the pass: it comes down through 2.2 m near the setter zone, LEAD_S after the start,
-        # from an apex near 3.5 m, travelling from the first passer's side (+x, around y = 0)
-        cross = np.asarray(self.PASS_ZONE) + self.PASS_SPREAD * self.rng.standard_normal((count, 2))
-        apex = 3.5 + 0.2 * self.rng.standard_normal(count)
-        v_cross = -np.sqrt(2 * GRAVITY * (apex - self.PASS_HEIGHT))
-        tau = self.rng.uniform(*self.LEAD_S, count)[:, None]
-        direction = np.array([-0.89, -0.45]) + 0.1 * self.rng.standard_normal((count, 2))
-        v_h = 2.0 * direction / np.linalg.norm(direction, axis=1, keepdims=True)
-        qpos[:, 7:9] = cross - v_h * tau
-        tau = tau[:, 0]
-        qpos[:, 9] = self.PASS_HEIGHT - v_cross * tau - 0.5 * GRAVITY * tau**2
-        qvel[:, 6:8] = v_h
-        qvel[:, 8] = v_cross + GRAVITY * tau
-        self.referee.start(worlds, np.zeros(count, dtype=np.int64), ball_x=qpos[:, 7])
-        self.referee.in_serve[worlds] = False
-        return self.sim.make_states(qpos, qvel, act)
-
-
 class FirstTouch(SendBall):
     """The first touch of a possession, against a frozen skill of the other team, sending the ball
     to the setter zone: down through 2.2 m near (1.5, -1.5), apex near 3.5 m. The world holds the
@@ -808,6 +777,46 @@ class Receive(FirstTouch):
     SOURCE = Serve
 
 
+class Set(SendBall):
+    """Set, chained after the teammate's frozen Receive (policy chaining, as Attack after Set):
+    episodes start from a bank of balls recorded just after the frozen Receive's hit, clear of its
+    racket, with the setter around its post; send the ball up so that it comes down through 3.6 m
+    near the attack zone (1.5, 1.5), apex near 4.5 m (SPEC section 7).
+
+    The paper starts Set from a Gaussian around a pass (apex 3.5 m, one direction). Measured: the
+    frozen Receive's balls peak near 5 m (4.8-5.2 m, its still-racket plan), and a Set trained on
+    the Gaussian set 22% of good receives in the rally chain, 13% of this bank's balls."""
+
+    name = "set"
+    chained = ("receive", *Receive.chained)
+    episode_s = 5.0  # from the receive's hit: 1.2-2 s of flight before the ball comes down to the setter
+    DRONE_START = ((1.8, -2.2, 1.6), (2.2, -1.8, 2.0))  # around its post (2, -2, 1.8)
+    TARGET, TARGET_HEIGHT, APEX = (1.5, 1.5), 3.6, 4.5
+    # The paper's per-step anchor terms (10 + 10) and apex 400 gave 35% after 27M steps, the setter
+    # swatting the ball with a tilted, fast-moving racket: now one-shot quality terms and the racket
+    # plan's shaping, as Receive.
+    default_weights = {**SendBall.default_weights, "intercept": 3.0, "aim": 3.0, "push": 3.0, "centre": 50.0,
+                       "quality": 150.0, "quality_wide": 60.0, "apex": 100.0, "success": 100.0}
+    WIDE = 0.5
+
+    def setup(self) -> None:
+        super().setup()
+        rows = record_hit_bank(Receive, self.partners["receive"], self.bank_size,
+                               seed=int(self.rng.integers(1 << 31)), clear_of_racket=True,
+                               partners={name: self.partners[name] for name in Receive.chained})
+        self.bank_ball = ball_rows(rows, Receive.teams)
+
+    def start(self, worlds):
+        count = worlds.size
+        qpos, qvel, act = self.blank(count)
+        self.noisy_drone(qpos, qvel, 0, self.uniform(*self.DRONE_START, count))
+        pick = self.rng.integers(0, len(self.bank_ball[0]), size=count)
+        qpos[:, 7:14], qvel[:, 6:12] = self.bank_ball[0][pick], self.bank_ball[1][pick]
+        self.referee.start(worlds, np.zeros(count, dtype=np.int64), ball_x=qpos[:, 7])
+        self.referee.in_serve[worlds] = False
+        return self.sim.make_states(qpos, qvel, act)
+
+
 class Attack(BallTask):
     """Attack after the teammate's frozen Set: spike the ball into the other half on the requested
     side, (-5, -2) (left) or (-5, 2) (right), hitting it near 3.6 m (SPEC section 7). The world
@@ -817,7 +826,7 @@ class Attack(BallTask):
     obs_dim = BALL_SKILL + 2
     teams = (0, 0)
     trained = 1
-    chained = ("set",)
+    chained = ("set", *Set.chained)
     episode_s = 4.0
     ATTACKER_START = ((1.8, 1.3, 2.3), (2.2, 1.7, 2.7))  # SPEC section 5, Att
     ANCHORS = np.array([[-5.0, -2.0], [-5.0, 2.0]])  # left, right (the attacker faces -x)
@@ -834,7 +843,7 @@ class Attack(BallTask):
     def setup(self) -> None:
         super().setup()
         rows = record_hit_bank(Set, self.partners["set"], self.bank_size, seed=int(self.rng.integers(1 << 31)),
-                               clear_of_racket=True)
+                               clear_of_racket=True, partners={name: self.partners[name] for name in Set.chained})
         self.bank = self.transplant(rows, Set.teams, mirror=False)
         self.side = np.zeros(self.batch, dtype=np.int64)
         self.hold = np.zeros((self.batch, 3))
@@ -951,7 +960,7 @@ class Pass(FirstTouch):
     obs_dim = BALL_SKILL + 2
     teams = (1, 1, 0)
     trained = 2
-    chained = ("attack", "set")
+    chained = ("attack", *Attack.chained)
 
     SOURCE = Attack
 
@@ -976,7 +985,7 @@ def record_hit_bank(task_cls: type[SkillTask], policy: Policy, size: int, seed: 
     With `clear_of_racket` a state is taken at the first step after the hit in which the ball no
     longer touches the racket (for a skill played against the ball in flight: otherwise the
     ongoing contact would count as a second touch)."""
-    task = task_cls(batch, seed=seed, nthread=None, partners=partners)
+    task = task_cls(batch, seed=seed, nthread=None, partners=partners, bank_size=size)  # its own bank, if chained
     rows: list[np.ndarray] = []
     contexts: list[np.ndarray] = []
     obs = task.reset()

@@ -1,6 +1,7 @@
 """Receive, Set, Attack, Pass and the rally chain, world side: the racket plan, constructed states,
-chaining by bank, success tests. Frozen partners here are scripted: a position controller that
-chases the ball (it hits it often enough to fill a bank), and a hover."""
+chaining by bank, success tests. Frozen partners here are scripted where they can be: a position
+controller that chases the ball (it hits it often enough to fill a bank), and a hover; the serve
+that starts every chain is the shipped one."""
 
 import numpy as np
 import pytest
@@ -27,6 +28,19 @@ def hover(obs):
     return np.full((obs.shape[0], 4), 0.242)
 
 
+def shipped(name):
+    from workers import checkpoint
+    from workers.policy import FrozenSkill
+
+    return FrozenSkill(checkpoint.load(checkpoint.shipped_checkpoint(name), skill=name)[0])
+
+
+def set_task(batch, **kwargs):
+    """A Set chained after the shipped serve and receive (small bank)."""
+    return Set(batch, seed=kwargs.pop("seed", 0), nthread=1, partners={name: shipped(name) for name in Set.chained},
+               bank_size=16, **kwargs)
+
+
 def quat_turning_z_to(n):
     axis = np.cross([0.0, 0.0, 1.0], n)
     angle = np.arctan2(np.linalg.norm(axis), n[2])
@@ -39,7 +53,7 @@ def test_a_still_racket_turned_to_the_plan_normal_deflects_the_ball_along_it():
     incoming = np.array([[-1.8, -0.9, -5.0], [-2.5, 0.0, -4.0], [0.3, 0.0, -6.0], [1.0, 1.0, -5.0],
                          [-1.0, -2.0, -3.0], [0.2, 0.0, -8.0]])
     count = len(incoming)
-    task = Set(count, seed=0, nthread=1)
+    task = set_task(count)
     qpos, qvel, act = task.blank(count)
     drone = np.array([2.0, -2.0, 1.8])
     d = task.spec.drone
@@ -79,7 +93,7 @@ def test_a_still_racket_turned_to_the_plan_normal_deflects_the_ball_along_it():
 
 
 def test_intercept_and_aim_pay_for_being_under_the_ball_with_the_racket_turned():
-    task = Set(3, seed=0, nthread=1, weights={"intercept": 1.0, "aim": 1.0})
+    task = set_task(3, weights={"intercept": 1.0, "aim": 1.0})
     q, v = task.sim.qpos(), task.sim.qvel()
     q[:, 7:10], v[:, 6:9] = [2.0, -2.0, 2.6], [0.0, 0.0, -3.0]  # straight down onto (2, -2)
     q[:, 0:3] = [[2.0, -2.0, 1.8], [2.0, -2.0, 1.8], [2.6, -2.0, 1.8]]
@@ -97,7 +111,8 @@ def test_intercept_and_aim_pay_for_being_under_the_ball_with_the_racket_turned()
 
 
 def attack_task(batch=8):
-    return Attack(batch, seed=0, nthread=1, partners={"set": chase}, bank_size=16)
+    partners = {"set": chase, "receive": shipped("receive"), "serve": shipped("serve")}
+    return Attack(batch, seed=0, nthread=1, partners=partners, bank_size=16)
 
 
 def test_attack_starts_after_the_set_with_the_setter_held_and_observes_its_side():
@@ -156,8 +171,8 @@ def test_attack_after_hit_quality_is_paid_once_on_the_predicted_landing():
 
 
 def test_pass_plays_against_the_mirrored_set_and_attack_and_sees_their_side():
-    """With the shipped Set and Attack (a scripted attacker does not reach a scripted set)."""
-    partners = {name: shipped(name) for name in ("set", "attack")}
+    """With the shipped skills (a scripted attacker does not reach a scripted set)."""
+    partners = {name: shipped(name) for name in Pass.chained}
     task = Pass(6, seed=0, nthread=1, partners=partners, bank_size=16)
     q = task.sim.qpos()
     assert (q[:, 0] < 0).all() and (q[:, 7] < 0).all()  # the other team's setter and attacker
@@ -171,22 +186,18 @@ def test_pass_plays_against_the_mirrored_set_and_attack_and_sees_their_side():
 
 
 def test_attack_and_pass_hovers_chain_behind_their_skills():
-    assert AttackHover.chained == ("attack", "set") and AttackHover.declaration.post == (1.5, 0.0, 2.5)
+    assert Set.chained == ("receive", "serve")
+    assert AttackHover.chained == ("attack", "set", "receive", "serve")
+    assert AttackHover.declaration.post == (1.5, 0.0, 2.5)
     assert AttackHover.trained == 1 and AttackHover.teams == (0, 0)
-    assert PassHover.chained == ("pass", "attack", "set") and PassHover.declaration.post == (4.5, 0.0, 1.5)
+    assert PassHover.chained == ("pass", "attack", "set", "receive", "serve")
+    assert PassHover.declaration.post == (4.5, 0.0, 1.5)
     assert PassHover.trained == 2
 
 
 def test_the_rally_chain_names_the_skills_it_lacks():
     with pytest.raises(UserError, match="missing"):
         RallyChain(2, {"serve": chase})
-
-
-def shipped(name):
-    from workers import checkpoint
-    from workers.policy import FrozenSkill
-
-    return FrozenSkill(checkpoint.load(checkpoint.shipped_checkpoint(name), skill=name)[0])
 
 
 def test_rally_chain_counts_each_link_given_the_previous_one():
@@ -242,7 +253,7 @@ def execute_plan(task, drone_index, ball_index, height, lead=0.08):
 
 def test_an_exactly_executed_racket_plan_sets_the_pass():
     """The plan is a complete recipe: a setter placed on it, moving as it says, succeeds."""
-    task = Set(20, seed=3, nthread=1)
+    task = set_task(20, seed=3)
     assert execute_plan(task, 0, 1, 2.0) == {"success": 20}
     task.close()
 

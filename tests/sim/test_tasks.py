@@ -127,24 +127,37 @@ def test_predicted_crossing_on_the_way_down_and_short_of_the_height():
     assert xy[0, 0] == pytest.approx(t) and xy[1, 0] == pytest.approx(1.0 / 9.81)  # apex of the short one
 
 
-def test_set_starts_from_a_pass_that_comes_down_near_the_setter_zone():
-    from sim.tasks import Set
+def shipped_partners(task_cls):
+    from workers import checkpoint
+    from workers.policy import FrozenSkill
 
-    task = Set(400, seed=2, nthread=1)
+    return {name: FrozenSkill(checkpoint.load(checkpoint.shipped_checkpoint(name), skill=name)[0])
+            for name in task_cls.chained}
+
+
+def test_set_starts_from_the_frozen_receives_that_come_down_near_the_setter_zone():
+    """Policy chaining: the balls are the shipped Receive's, just clear of its racket (its success
+    test: down through 2.2 m within 1 m of the setter zone), the setter around its post."""
+    from sim.tasks import Receive, Set, predicted_crossing
+
+    task = Set(200, seed=2, nthread=1, partners=shipped_partners(Set), bank_size=64)
     ball, vel = task.ball()
-    from sim.tasks import predicted_crossing
-
-    xy, reaches = predicted_crossing(ball, vel, Set.PASS_HEIGHT)
-    assert reaches.all()
-    assert np.abs(np.median(xy, axis=0) - Set.PASS_ZONE).max() < 0.1
-    assert 0.2 < np.std(xy[:, 0]) < 0.4  # the Gaussian spread of 0.3 m
+    xy, reaches = predicted_crossing(ball, vel, Receive.TARGET_HEIGHT)
+    assert reaches.mean() > 0.9 and (vel[:, 2] > 0).mean() > 0.9  # rising, just after the receive
+    miss = np.linalg.norm(xy - Receive.TARGET, axis=1)
+    assert np.median(miss) < 0.5
+    assert len(np.unique(ball[:, 0])) > 30  # drawn from the bank, not one ball
+    setter = task.sim.qpos()[:, :3]
+    assert (np.abs(setter - [2.0, -2.0, 1.8]) <= 0.2 + 1e-9).all()
+    assert (task.referee.turn == 0).all() and not task.referee.touched.any()
     task.close()
 
 
 def test_set_after_hit_terms_measure_the_descent_through_3_6_m():
     from sim.tasks import Set
 
-    task = Set(2, seed=0, nthread=1, weights={"anchor": 10.0, "anchor_wide": 10.0})
+    task = Set(2, seed=0, nthread=1, weights={"anchor": 10.0, "anchor_wide": 10.0}, partners=shipped_partners(Set),
+               bank_size=16)
     q, v = task.sim.qpos(), task.sim.qvel()
     # both balls rise from (1.5, -1.5, 2.5) at 7 m/s; one drifts toward the attack zone
     t_up = (7.0 + np.sqrt(49.0 - 2 * 9.81 * (3.6 - 2.5))) / 9.81
@@ -188,7 +201,7 @@ def test_each_hover_is_one_declaration_chained_behind_its_skill():
     assert ServeHover.chained == ("serve",) and ServeHover.declaration.post == (4.5, 0.0, 2.0)
     assert ReceiveHover.chained == ("receive", "serve") and ReceiveHover.declaration.post == (4.5, 0.0, 1.5)
     assert ReceiveHover.trained == 1 and ReceiveHover.teams == (1, 0)
-    assert SetHover.chained == ("set",) and SetHover.declaration.post == (1.5, -2.0, 1.0)
+    assert SetHover.chained == ("set", "receive", "serve") and SetHover.declaration.post == (1.5, -2.0, 1.0)
 
 
 def test_a_frozen_skill_that_never_hits_is_a_clear_error():
