@@ -95,7 +95,6 @@ class RallyChain(BallTask):
         self.bank = self.transplant(rows, Serve.teams, mirror=True)
         b = self.batch
         self.touched_by = np.zeros((b, self.n), dtype=bool)  # legal hits of each drone this episode
-        self.hold = np.zeros((b, self.n, 3))
         self.side = np.zeros(b, dtype=np.int64)
         self.waiting = np.zeros((b, self.n), dtype=bool)  # hit, ball still on the racket
         self.set_on = np.zeros(b, dtype=bool)  # the received ball is clear of the racket: the setter plays
@@ -116,7 +115,6 @@ class RallyChain(BallTask):
         self.referee.set_state(worlds, turn=np.ones(count, dtype=np.int64), touched=touched,
                                last_team=np.ones(count, dtype=np.int64), ball_x=qpos[:, 7 * self.n],
                                last_drone=np.zeros(count, dtype=np.int64))
-        self.hold[worlds] = qpos[:, : 7 * self.n].reshape(count, self.n, 7)[:, :, :3]
         self.side[worlds] = self.rng.integers(0, 2, size=count)
         return rows
 

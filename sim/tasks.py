@@ -107,6 +107,9 @@ class SkillTask:
     teams: ClassVar[tuple[int, ...]] = (0,)
     trained: ClassVar[int] = 0
     chained: ClassVar[tuple[str, ...]] = ()  # frozen skills that play inside the task
+    # Drones a position controller holds where their episode started: the frozen partners, after
+    # their hit (left to hover open-loop, the other team's attacker flew on over the net into the passer)
+    held: ClassVar[tuple[int, ...]] = ()
     episode_s: ClassVar[float] = 5.0
     default_weights: ClassVar[dict[str, float]] = {}
 
@@ -131,6 +134,7 @@ class SkillTask:
         self.t = np.zeros(batch, dtype=np.int64)
         self.hover = self.spec.drone.hover_action
         self.bank_size = bank_size
+        self.hold = np.zeros((batch, self.n, 3))  # where each drone's episode started (see `held`)
         self.setup()
         self.reset_worlds(np.arange(batch))
 
@@ -163,6 +167,7 @@ class SkillTask:
         if worlds.size == 0:
             return
         self.sim.set_states(worlds, self.start(worlds))
+        self.hold[worlds] = self.sim.qpos()[worlds, : 7 * self.n].reshape(worlds.size, self.n, 7)[:, :, :3]
         self.t[worlds] = 0
 
     def reset(self) -> np.ndarray:
@@ -170,9 +175,13 @@ class SkillTask:
         return self.observe()
 
     def actions_for(self, action: np.ndarray) -> np.ndarray:
-        """(B, n, 4): the trained drone's action, the others hover (tasks with partners override)."""
+        """(B, n, 4): the trained drone's action, the `held` drones held at their starts, the
+        others hover open-loop."""
         full = np.full((self.batch, self.n, 4), self.hover)
         full[:, self.trained] = action
+        everyone = np.arange(self.batch)
+        for drone in self.held:
+            full[:, drone] = self.hold_drone(drone, everyone, self.hold[:, drone])
         return full
 
     def step(self, action: np.ndarray) -> TaskStep:
@@ -348,20 +357,7 @@ class ChainedHover(PositionTask):
     def start(self, worlds):
         rows = self.bank[self.rng.integers(0, len(self.bank), size=worlds.size)]
         self.target[worlds] = self.declaration.post
-        if not hasattr(self, "hold"):
-            self.hold = np.zeros((self.batch, self.n, 3))
-        self.hold[worlds] = self.sim.qpos(rows)[:, : 7 * self.n].reshape(worlds.size, self.n, 7)[:, :, :3]
         return rows
-
-    def actions_for(self, action: np.ndarray) -> np.ndarray:
-        """The other drones are held where they were at the hit, as in the preceding task (left
-        to hover open-loop, the other team's attacker flew on over the net into the passer)."""
-        full = super().actions_for(action)
-        everyone = np.arange(self.batch)
-        for drone in range(self.n):
-            if drone != self.trained:
-                full[:, drone] = self.hold_drone(drone, everyone, self.hold[:, drone])
-        return full
 
 
 def hover_task(declaration: HoverAfter, preceding_task: type[SkillTask]) -> type[ChainedHover]:
@@ -370,7 +366,8 @@ def hover_task(declaration: HoverAfter, preceding_task: type[SkillTask]) -> type
         (ChainedHover,),
         {"name": declaration.name, "chained": (declaration.preceding, *preceding_task.chained),
          "declaration": declaration,
-         "preceding_task": preceding_task, "teams": preceding_task.teams, "trained": preceding_task.trained},
+         "preceding_task": preceding_task, "teams": preceding_task.teams, "trained": preceding_task.trained,
+         "held": tuple(d for d in range(len(preceding_task.teams)) if d != preceding_task.trained)},
     )
 
 
@@ -739,7 +736,6 @@ class FirstTouch(SendBall):
         self.bank = self.transplant(rows, source.teams, mirror=True)
         self.bank_context = context
         self.flag = np.zeros((self.batch, context.shape[1]))  # what the other team's skill was asked
-        self.hold = np.zeros((self.batch, len(source.teams), 3))
 
     def start(self, worlds):
         count = worlds.size
@@ -755,15 +751,7 @@ class FirstTouch(SendBall):
         self.referee.set_state(worlds, turn=np.ones(count, dtype=np.int64), touched=touched,
                                last_team=np.ones(count, dtype=np.int64), ball_x=qpos[:, 7 * self.n],
                                last_drone=np.full(count, k - 1))
-        self.hold[worlds] = qpos[:, : 7 * k].reshape(count, k, 7)[:, :, :3]
         return rows
-
-    def actions_for(self, action: np.ndarray) -> np.ndarray:
-        full = super().actions_for(action)
-        everyone = np.arange(self.batch)
-        for drone in range(len(self.SOURCE.teams)):  # the other team, after its hit
-            full[:, drone] = self.hold_drone(drone, everyone, self.hold[:, drone])
-        return full
 
 
 class Receive(FirstTouch):
@@ -773,6 +761,7 @@ class Receive(FirstTouch):
     teams = (1, 0)
     trained = 1
     chained = ("serve",)
+    held = (0,)  # the server, after its serve
 
     SOURCE = Serve
 
@@ -827,6 +816,7 @@ class Attack(BallTask):
     teams = (0, 0)
     trained = 1
     chained = ("set", *Set.chained)
+    held = (0,)  # the setter, after its set
     episode_s = 4.0
     ATTACKER_START = ((1.8, 1.3, 2.3), (2.2, 1.7, 2.7))  # SPEC section 5, Att
     ANCHORS = np.array([[-5.0, -2.0], [-5.0, 2.0]])  # left, right (the attacker faces -x)
@@ -846,7 +836,6 @@ class Attack(BallTask):
                                clear_of_racket=True, partners={name: self.partners[name] for name in Set.chained})
         self.bank = self.transplant(rows, Set.teams, mirror=False)
         self.side = np.zeros(self.batch, dtype=np.int64)
-        self.hold = np.zeros((self.batch, 3))
         self._first_after = np.zeros(self.batch, dtype=bool)
         self._landing = np.zeros((self.batch, 2))
         self._wrong_side = np.zeros(self.batch, dtype=bool)
@@ -862,16 +851,10 @@ class Attack(BallTask):
         self.referee.set_state(worlds, turn=np.zeros(count, dtype=np.int64), touched=touched,
                                last_team=np.zeros(count, dtype=np.int64), ball_x=qpos[:, 7 * self.n],
                                last_drone=np.zeros(count, dtype=np.int64))
-        self.hold[worlds] = qpos[:, 0:3]
         return rows
 
     def context(self, worlds: np.ndarray) -> np.ndarray:
         return np.eye(2)[self.side[worlds]]
-
-    def actions_for(self, action: np.ndarray) -> np.ndarray:
-        full = super().actions_for(action)
-        full[:, 0] = self.hold_drone(0, np.arange(self.batch), self.hold)  # the setter, after its set
-        return full
 
     def observe(self):
         return self.ball_obs(np.eye(2)[self.side])
@@ -961,6 +944,7 @@ class Pass(FirstTouch):
     teams = (1, 1, 0)
     trained = 2
     chained = ("attack", *Attack.chained)
+    held = (0, 1)  # the other team's setter and attacker, after the attack
 
     SOURCE = Attack
 
