@@ -374,6 +374,9 @@ def hover_task(declaration: HoverAfter, preceding_task: type[SkillTask]) -> type
 class BallTask(SkillTask):
     """A ball skill: before its hit, after its hit, end (the paper's three reward phases)."""
 
+    ALTITUDE: ClassVar[tuple[float, float]] = (0.8, 3.0)  # before the hit, heights outside cost `altitude`
+    MAX_TILT: ClassVar[float] = 0.6  # before the hit, tilt (rad) beyond this costs `tilt` (and yaw beyond 0.5)
+
     def setup(self) -> None:
         self.referee = Referee(self.batch, self.sim.layout, self.spec, qpos_start=self.sim.offsets["qpos"].start)
         self.hit = np.zeros(self.batch, dtype=bool)  # the trained drone has hit the ball
@@ -426,6 +429,34 @@ class BallTask(SkillTask):
         (a frictionless bounce changes the ball's velocity along the normal only: n ~ v_out - v_in)."""
         v_out = self.desired_velocity(at, height)
         return _unit(v_out - v_in), v_out
+
+    def hit_step(self, judged) -> tuple[np.ndarray, np.ndarray]:
+        """Records this step's first legal hit of the trained drone; returns it and the steps
+        before any hit, (B,) bool each."""
+        hit_now = (judged.legal_hits[:, self.trained] > 0) & ~self.hit
+        before = ~self.hit & ~hit_now
+        self.hit |= hit_now
+        return hit_now, before
+
+    def approach_terms(self, state: np.ndarray, ball: np.ndarray, hit_now: np.ndarray, before: np.ndarray) -> dict:
+        """The paper's before-hit terms: close to the ball, the hit itself, altitude and tilt bounds."""
+        w = self.weights
+        d_ball = np.linalg.norm(ball - state[:, :3], axis=1)
+        tilt = np.arccos(np.clip(state[:, 18], -1, 1))
+        yaw = np.abs(np.arctan2(state[:, 14], state[:, 13]))
+        low, high = self.ALTITUDE
+        return {
+            "dist_to_ball": w["dist_to_ball"] * before / (1.0 + d_ball**2),
+            "hit": w["hit"] * hit_now,
+            "altitude": w["altitude"] * before * (np.maximum(state[:, 2] - high, 0) + np.maximum(low - state[:, 2], 0)),
+            "tilt": w["tilt"] * before * (np.maximum(tilt - self.MAX_TILT, 0) + np.maximum(yaw - 0.5, 0)),
+        }
+
+    def racket_terms(self, states, sensors, state, ball, vel, hit_now, before) -> dict:
+        """Not in the paper: where to be and how to hold the racket before the hit (racket_plan),
+        and a hit on the racket's centre (rim hits glance off; Receive learnt them)."""
+        centre = self.weights["centre"] * hit_now * self.racket_centring(states, sensors, self.trained)
+        return {**self.plan_terms(state, ball, vel, before), "centre": centre}
 
     def plan_terms(self, state: np.ndarray, ball: np.ndarray, vel: np.ndarray, before: np.ndarray) -> dict:
         """The racket plan's shaping terms (weights intercept, aim, push), before the hit."""
@@ -483,6 +514,7 @@ class Serve(BallTask):
     obs_dim = SERVE
     episode_s = 5.0
     ANCHOR = ((-5.5, -0.5), (-4.5, 0.5))
+    ALTITUDE, MAX_TILT = (1.2, 3.0), 0.5
     default_weights = {
         "dist_to_ball": 0.16, "hit": 10.0, "near_net": -150.0, "altitude": -1.0, "tilt": -1.0,
         "anchor": 16.0, "anchor_wide": 8.0, "in_side": 10.0, "high_ball": 1.5, "ground": -0.1,
@@ -513,13 +545,8 @@ class Serve(BallTask):
         w = self.weights
         state = self.drone_state()
         ball, vel = self.ball()
-        hit_now = (judged.legal_hits[:, 0] > 0) & ~self.hit
-        before = ~self.hit & ~hit_now
-        self.hit |= hit_now
+        hit_now, before = self.hit_step(judged)
         self.peak = np.maximum(self.peak, ball[:, 2])
-        d_ball = np.linalg.norm(ball - state[:, :3], axis=1)
-        tilt = np.arccos(np.clip(state[:, 18], -1, 1))
-        yaw = np.abs(np.arctan2(state[:, 14], state[:, 13]))
         landing = predicted_landing(ball, vel, self.spec.ball.radius)
         d_anchor = np.linalg.norm(landing - self.anchor, axis=1)
         done = judged.done
@@ -533,11 +560,8 @@ class Serve(BallTask):
         drone_fault = done & (judged.fault_team == 0) & (
             (reason == _code(Reason.DRONE_CROSSED_NET)) | (reason == _code(Reason.DRONE_LOW)))
         terms = {
-            "dist_to_ball": w["dist_to_ball"] * before / (1.0 + d_ball**2),
-            "hit": w["hit"] * hit_now,
+            **self.approach_terms(state, ball, hit_now, before),
             "near_net": w["near_net"] * (before & (state[:, 0] < 4.0)),
-            "altitude": w["altitude"] * before * (np.maximum(state[:, 2] - 3.0, 0) + np.maximum(1.2 - state[:, 2], 0)),
-            "tilt": w["tilt"] * before * (np.maximum(tilt - 0.5, 0) + np.maximum(yaw - 0.5, 0)),
             "anchor": w["anchor"] * self.hit * ~hit_now / (1.0 + (1.2 * d_anchor) ** 2),
             # not in the paper: a wide term, so that a serve landing 10 m off still feels its gradient
             # (the narrow term alone is flat there; SPEC section 13 saw the same in Receive)
@@ -634,17 +658,12 @@ class SendBall(BallTask):
     def judge(self, states, sensors):
         judged = self.referee.step(states, sensors)
         w = self.weights
-        me, team = self.trained, self.teams[self.trained]
+        team = self.teams[self.trained]
         state = self.drone_state()
         ball, vel = self.ball()
-        hit_now = (judged.legal_hits[:, me] > 0) & ~self.hit
-        before = ~self.hit & ~hit_now
-        self.hit |= hit_now
+        hit_now, before = self.hit_step(judged)
         self.peak = np.where(self.hit, np.maximum(self.peak, ball[:, 2]), 0.0)
         after = self.hit & ~hit_now
-        d_ball = np.linalg.norm(ball - state[:, :3], axis=1)
-        tilt = np.arccos(np.clip(state[:, 18], -1, 1))
-        yaw = np.abs(np.arctan2(state[:, 14], state[:, 13]))
         crossing, reaches = predicted_crossing(ball, vel, self.TARGET_HEIGHT)
         d_target = np.linalg.norm(crossing - self.TARGET, axis=1)
         d_target = np.where(reaches, d_target, d_target + self.TARGET_HEIGHT - ball[:, 2])
@@ -662,10 +681,8 @@ class SendBall(BallTask):
         drone_fault = own_fault & ((reason == _code(Reason.DRONE_CROSSED_NET)) | (reason == _code(Reason.DRONE_LOW)))
         narrow, wide = 1.0 / (1.0 + (1.2 * d_target) ** 2), 1.0 / (1.0 + (self.WIDE * d_target) ** 2)
         terms = {
-            "dist_to_ball": w["dist_to_ball"] * before / (1.0 + d_ball**2),
-            "hit": w["hit"] * hit_now,
-            "altitude": w["altitude"] * before * (np.maximum(state[:, 2] - 3.0, 0) + np.maximum(0.8 - state[:, 2], 0)),
-            "tilt": w["tilt"] * before * (np.maximum(tilt - 0.6, 0) + np.maximum(yaw - 0.5, 0)),
+            **self.approach_terms(state, ball, hit_now, before),
+            **self.racket_terms(states, sensors, state, ball, vel, hit_now, before),
             "anchor": w["anchor"] * after * narrow,
             "anchor_wide": w["anchor_wide"] * after * wide,
             # one step after the hit the ball is in free flight: its descent point is known
@@ -676,10 +693,6 @@ class SendBall(BallTask):
             "ground": w["ground"] * (own_fault & (reason == _code(Reason.DRONE_LOW))),
             "wrong_hit": w["wrong_hit"] * (own_fault & (reason == _code(Reason.WRONG_HIT))),
             "drone_fault": w["drone_fault"] * drone_fault,
-            # not in the paper: where to be and how to hold the racket before the hit (racket_plan),
-            # and a hit on the racket's centre (rim hits glance off; Receive learnt them)
-            **self.plan_terms(state, ball, vel, before),
-            "centre": w["centre"] * hit_now * self.racket_centring(states, sensors, me),
         }
         self._first_after = hit_now.copy()
         self.outcome = np.where(referee_done, reason, np.where(came_down, -2, self.outcome))
@@ -822,6 +835,7 @@ class Attack(BallTask):
     ANCHORS = np.array([[-5.0, -2.0], [-5.0, 2.0]])  # left, right (the attacker faces -x)
     HIT_HEIGHT = 3.6
     FLIGHT_S = 0.9  # racket_plan's spike: from the hit to the anchor in this time (clears the net)
+    ALTITUDE, MAX_TILT = (0.8, 4.0), 1.0  # it rises to meet the set near 3.6 m and leans into the spike
     WIDE = 0.25
     default_weights = {
         "dist_to_ball": 2.0, "hit": 20.0, "hit_height": 100.0, "altitude": -1.0, "tilt": -1.0,
@@ -868,16 +882,10 @@ class Attack(BallTask):
     def judge(self, states, sensors):
         judged = self.referee.step(states, sensors)
         w = self.weights
-        me = self.trained
         state = self.drone_state()
         ball, vel = self.ball()
-        hit_now = (judged.legal_hits[:, me] > 0) & ~self.hit
-        before = ~self.hit & ~hit_now
-        self.hit |= hit_now
+        hit_now, before = self.hit_step(judged)
         first_after = self.hit & ~hit_now & self._first_after  # one step after the hit: in free flight
-        d_ball = np.linalg.norm(ball - state[:, :3], axis=1)
-        tilt = np.arccos(np.clip(state[:, 18], -1, 1))
-        yaw = np.abs(np.arctan2(state[:, 14], state[:, 13]))
         anchor = self.ANCHORS[self.side]
         d_anchor = np.linalg.norm(predicted_landing(ball, vel, self.spec.ball.radius) - anchor, axis=1)
         done, reason, fault_team = judged.done, judged.reason, judged.fault_team
@@ -888,13 +896,9 @@ class Attack(BallTask):
         own = done & (fault_team == 0)
         drone_fault = own & ((reason == _code(Reason.DRONE_CROSSED_NET)) | (reason == _code(Reason.DRONE_LOW)))
         terms = {
-            "dist_to_ball": w["dist_to_ball"] * before / (1.0 + d_ball**2),
-            "hit": w["hit"] * hit_now,
+            **self.approach_terms(state, ball, hit_now, before),
+            **self.racket_terms(states, sensors, state, ball, vel, hit_now, before),
             "hit_height": w["hit_height"] * hit_now / (1.0 + 2.0 * np.abs(ball[:, 2] - self.HIT_HEIGHT)),
-            "altitude": w["altitude"] * before * (np.maximum(state[:, 2] - 4.0, 0) + np.maximum(0.8 - state[:, 2], 0)),
-            "tilt": w["tilt"] * before * (np.maximum(tilt - 1.0, 0) + np.maximum(yaw - 0.5, 0)),
-            **self.plan_terms(state, ball, vel, before),
-            "centre": w["centre"] * hit_now * self.racket_centring(states, sensors, me),
             "quality": w["quality"] * first_after / (1.0 + (1.2 * d_anchor) ** 2),
             "quality_wide": w["quality_wide"] * first_after / (1.0 + (self.WIDE * d_anchor) ** 2),
             "toward": w["toward"] * first_after * (vel[:, 0] < 0),
