@@ -118,7 +118,9 @@ def train_skill(name: str, config: SkillTrainConfig, steps: int, out: Path, log=
         log(f"starting {name} from the weights of {config.init_from} ({start_manifest['skill']}, "
             f"sha256 {checkpoint.file_sha256(config.init_from)[:12]})")
     if not last.exists() and config.imitate_rounds:
+        began = time.perf_counter()
         imitate_autopilot(task, policy, config.imitate_rounds, log=log)
+        wall_before = time.perf_counter() - began  # the checkpoint's wall time includes the imitation
         with torch.no_grad():  # PPO explores around the imitated mean with the configured noise
             policy.log_std.fill_(float(np.log(config.ppo.init_std)))
     from torch.utils.tensorboard import SummaryWriter
