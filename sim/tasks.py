@@ -29,6 +29,8 @@ from sim.referee import Reason, Referee
 from sim.spec import WorldSpec
 
 Policy = Callable[[np.ndarray], np.ndarray]
+Worlds = np.ndarray | slice  # indices of some of a task's worlds
+ALL = slice(None)
 GRAVITY = 9.81
 UPRIGHT = 0.9  # up-vector z above this counts as upright (about 25 degrees of tilt)
 PARK_BALL = (-3.0, 0.0, 0.1)  # where tasks without a ball leave it, at rest on the ground
@@ -404,30 +406,32 @@ class BallTask(SkillTask):
         """(B, 34 + extra): the ball-skill observation of the trained drone (sim.observations)."""
         return ball_skill_obs(self.drone_state(), *self.ball(), ~self.hit, extra)
 
-    def desired_velocity(self, at: np.ndarray, height: np.ndarray) -> np.ndarray:
-        """(N, 3): the ball velocity the skill wants as the ball leaves a racket at `at` (N, 2), `height` (N,)."""
+    def desired_velocity(self, at: np.ndarray, height: np.ndarray, worlds: Worlds = ALL) -> np.ndarray:
+        """(N, 3): the ball velocity the skill wants as the ball leaves a racket at `at` (N, 2),
+        `height` (N,), in the N `worlds` (for what each world's episode asks: Attack's side)."""
         raise NotImplementedError
 
-    def racket_plan(self, state: np.ndarray, ball: np.ndarray, vel: np.ndarray
+    def racket_plan(self, state: np.ndarray, ball: np.ndarray, vel: np.ndarray, worlds: Worlds = ALL
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Before the hit: the horizontal distance (B,) from the drone to where the ball will come
-        down to its racket, the racket normal (B, 3) that would send it on as `desired_velocity`
-        asks, and the racket's speed along that normal (B,) the bounce needs (restitution e:
-        v_out.n = -e v_in.n + (1 + e) u)."""
+        """Before the hit: the horizontal distance (N,) from the drone to where the ball will come
+        down to its racket, the racket normal (N, 3) that would send it on as `desired_velocity`
+        asks, and the racket's speed along that normal (N,) the bounce needs (restitution e:
+        v_out.n = -e v_in.n + (1 + e) u). Rows are those of `worlds` (default: every world)."""
         drone = self.spec.drone
         height = state[:, 2] + drone.racket_z + drone.racket_half_height + self.spec.ball.radius
         at, reaches = predicted_crossing(ball, vel, height)
         miss = np.linalg.norm(at - state[:, :2], axis=1) + np.where(reaches, 0.0, np.maximum(height - ball[:, 2], 0))
         v_in = np.concatenate([vel[:, :2], -np.sqrt(np.maximum(vel[:, 2:3] ** 2 + 2.0 * GRAVITY
                                                                * (ball[:, 2:3] - height[:, None]), 0.0))], -1)
-        normal, v_out = self.plan_bounce(at, height, v_in)
+        normal, v_out = self.plan_bounce(at, height, v_in, worlds)
         push = (np.einsum("bi,bi->b", v_out, normal) + RESTITUTION * np.einsum("bi,bi->b", v_in, normal))
         return miss, normal, push / (1.0 + RESTITUTION)
 
-    def plan_bounce(self, at: np.ndarray, height: np.ndarray, v_in: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def plan_bounce(self, at: np.ndarray, height: np.ndarray, v_in: np.ndarray, worlds: Worlds = ALL
+                    ) -> tuple[np.ndarray, np.ndarray]:
         """The unit racket normal (N, 3) turning `v_in` into `desired_velocity`, and that velocity
         (a frictionless bounce changes the ball's velocity along the normal only: n ~ v_out - v_in)."""
-        v_out = self.desired_velocity(at, height)
+        v_out = self.desired_velocity(at, height, worlds)
         return _unit(v_out - v_in), v_out
 
     def hit_step(self, judged) -> tuple[np.ndarray, np.ndarray]:
@@ -626,7 +630,8 @@ class SendBall(BallTask):
     def observe(self):
         return self.ball_obs()
 
-    def desired_velocity(self, at: np.ndarray, height: np.ndarray, apex: float | None = None) -> np.ndarray:
+    def desired_velocity(self, at: np.ndarray, height: np.ndarray, worlds: Worlds = ALL,
+                         apex: float | None = None) -> np.ndarray:
         """(N, 3): the ball velocity that, leaving the racket at `at` (N, 2) and `height` (N,), comes
         down through TARGET_HEIGHT at TARGET after an apex at `apex` (default APEX)."""
         rise = np.maximum((self.APEX if apex is None else apex) - height, 0.05)
@@ -635,15 +640,15 @@ class SendBall(BallTask):
         flight = v_up / GRAVITY + fall
         return np.concatenate([(np.asarray(self.TARGET) - at) / flight[:, None], v_up[:, None]], -1)
 
-    def plan_bounce(self, at, height, v_in):
+    def plan_bounce(self, at, height, v_in, worlds=ALL):
         """With STILL_APEXES, the apex among them at which a still racket's bounce (restitution
         RESTITUTION) gives the ball the speed it needs: the first touch of a fast ball returns it
         with the racket nearly still. Otherwise the fixed APEX (a set has to push)."""
         if not self.STILL_APEXES:
-            return super().plan_bounce(at, height, v_in)
+            return super().plan_bounce(at, height, v_in, worlds)
         best = best_out = best_gap = None
         for apex in self.STILL_APEXES:
-            v_out = self.desired_velocity(at, height, apex)
+            v_out = self.desired_velocity(at, height, worlds, apex)
             normal = _unit(v_out - v_in)
             into = -np.einsum("bi,bi->b", v_in, normal)
             gap = np.abs(np.einsum("bi,bi->b", v_out, normal) / np.maximum(into, 1e-6) - RESTITUTION)
@@ -873,9 +878,9 @@ class Attack(BallTask):
     def observe(self):
         return self.ball_obs(np.eye(2)[self.side])
 
-    def desired_velocity(self, at, height):
+    def desired_velocity(self, at, height, worlds=ALL):
         t = self.FLIGHT_S
-        anchor = self.ANCHORS[self.side]
+        anchor = self.ANCHORS[self.side[worlds]]
         vz = (-height + 0.5 * GRAVITY * t**2) / t
         return np.concatenate([(anchor - at) / t, vz[:, None]], -1)
 

@@ -10,7 +10,7 @@ from sim.chain import LINKS, SKILLS, RallyChain, run_chain
 from sim.control import PositionController
 from sim.errors import UserError
 from sim.spec import WorldSpec
-from sim.tasks import GRAVITY, Attack, AttackHover, Pass, PassHover, Set, predicted_crossing
+from sim.tasks import GRAVITY, Attack, AttackHover, Pass, PassHover, Set, predicted_crossing, predicted_landing
 
 CONTROLLER = PositionController(WorldSpec().drone)
 
@@ -215,9 +215,9 @@ def test_rally_chain_counts_each_link_given_the_previous_one():
     assert result["whole_chain_rate"] == links["attack"]["succeeded"] / 24
 
 
-def execute_plan(task, drone_index, ball_index, height, lead=0.08):
+def place_on_plan(task, drone_index, ball_index, height, lead=0.08):
     """Puts the trained drone where and how its racket plan says, `lead` s before the ball reaches
-    `height`, moving along the plan's normal at the plan's speed; then hovers. Returns the failures."""
+    `height`, moving along the plan's normal at the plan's speed."""
     count = task.batch
     q, v = task.sim.qpos(), task.sim.qvel()
     ball, vel = task.ball()
@@ -233,11 +233,17 @@ def execute_plan(task, drone_index, ball_index, height, lead=0.08):
     for i in range(count):
         state = np.zeros((1, 23))
         state[0, :3] = [*xy[i], height - face]
-        _, normal, push = task.racket_plan(state, ball[i : i + 1], vel[i : i + 1])
+        _, normal, push = task.racket_plan(state, ball[i : i + 1], vel[i : i + 1], np.array([i]))
         p, r = 7 * drone_index, 6 * drone_index
         q[i, p : p + 3] = np.array([*xy[i], height]) - face * normal[0] - push[0] * normal[0] * lead
         q[i, p + 3 : p + 7] = quat_turning_z_to(normal[0])
         v[i, r : r + 3], v[i, r + 3 : r + 6] = push[0] * normal[0], 0.0
+
+
+def execute_plan(task, drone_index, ball_index, height, lead=0.08):
+    """`place_on_plan`, then hovers (the task holds the drone after its hit). Returns the failures."""
+    place_on_plan(task, drone_index, ball_index, height, lead)
+    count = task.batch
     failures = {}
     finished = np.zeros(count, dtype=bool)
     for _ in range(task.max_steps):
@@ -255,6 +261,28 @@ def test_an_exactly_executed_racket_plan_sets_the_pass():
     """The plan is a complete recipe: a setter placed on it, moving as it says, succeeds."""
     task = set_task(20, seed=3)
     assert execute_plan(task, 0, 1, 2.0) == {"success": 20}
+    task.close()
+
+
+def test_an_exactly_executed_racket_plan_spikes_the_set_to_the_requested_side():
+    """Attack's plan, per world (each asks for its own side), after the shipped set: the spiked
+    ball flies to the requested side's anchor (the drone itself is left to its momentum here)."""
+    task = Attack(20, seed=3, nthread=1, partners={name: shipped(name) for name in Attack.chained}, bank_size=32)
+    assert set(task.side) == {0, 1}
+    place_on_plan(task, 1, 2, Attack.HIT_HEIGHT)
+    landing = np.full((20, 2), np.nan)
+    for _ in range(15):  # the drone, tilted ~50 degrees and moving at ~2 m/s, then crosses the net
+        task.step(np.full((20, 4), task.hover))
+        ball, vel = task.ball()
+        clear = task.hit & (task.sim.last_sensors[:, :, task.sim.layout.ball_racket.start + 1] == 0).all(axis=1)
+        new = clear & np.isnan(landing[:, 0])
+        landing[new] = predicted_landing(ball[new], vel[new], task.spec.ball.radius)
+    assert np.isfinite(landing).all()  # every placed attacker hit the set
+    anchors = Attack.ANCHORS[task.side]
+    assert (np.sign(landing[:, 1]) == np.sign(anchors[:, 1])).all() and (landing[:, 0] < -1.0).all()
+    # measured 0.82 m: at ~50 degrees of tilt the ball meets the racket off its centre, which the
+    # plan's point contact does not model (the trained attack lands 0.11 m from its anchor)
+    assert np.median(np.linalg.norm(landing - anchors, axis=1)) < 1.0, landing
     task.close()
 
 
