@@ -1,14 +1,19 @@
 """A one-sided rally chain of frozen Stage I skills: the number that says whether Stage II can learn.
 
-One world per episode with the other team's server (drone 0, team 1) and our receiver, setter
-and attacker (drones 1-3, team 0). Episodes start just after the frozen Serve's hit (the bank the
-Receive skill trains on). Each drone plays its ball skill from the moment the previous touch was
-made (Receive from the serve, Set from the receive, Attack from the set, as in their training: each
-starts from a bank of states recorded just after the previous skill's hit) and its hover after its own hit;
-until its turn it is held at its start by a position controller.
+Two openings. From the serve (`RallyChain`): one world per episode with the other team's server
+(drone 0, team 1) and our receiver, setter and attacker (drones 1-3, team 0); episodes start just
+after the frozen Serve's hit (the bank the Receive skill trains on). From the attack
+(`DefenceChain`): the other team's setter and attacker (drones 0-1) and our passer, setter and
+attacker (drones 2-4); episodes start just after the frozen Attack's hit (Pass's bank, the side
+it was aimed at shown to the passer), and the first link is the pass.
+
+Each drone plays its ball skill from the moment the previous touch was made (the first touch from
+the other team's hit, Set from the first touch, Attack from the set, as in their training: each
+starts from a bank of states recorded just after the previous skill's hit) and its hover after
+its own hit; until its turn it is held at its start by a position controller.
 
 Links are judged as the skills' own success tests:
-- receive: a legal hit after which the ball (ballistic, predicted once it is clear of the racket)
+- receive (pass): a legal hit after which the ball (ballistic, predicted once it is clear of the racket)
   comes down through 2.2 m within 1.0 m of the setter zone (1.5, -1.5);
 - set: the same for 3.6 m and the attack zone (1.5, 1.5);
 - attack: the ball lands in the other half on the requested side without touching the net.
@@ -19,6 +24,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
@@ -29,6 +35,8 @@ from sim.tasks import (
     Attack,
     AttackHover,
     BallTask,
+    Pass,
+    PassHover,
     Policy,
     Receive,
     ReceiveHover,
@@ -42,14 +50,13 @@ from sim.tasks import (
     record_hit_bank,
 )
 
-LINKS = ("receive", "set", "attack")
-SKILLS = ("serve", "receive", "receive_hover", "set", "set_hover", "attack", "attack_hover")
 SETTER_START = ((1.9, -2.1, 1.7), (2.1, -1.9, 1.9))  # SPEC section 5, SecPass
 
 
 @dataclass
 class ChainResult:
     episodes: int
+    links: tuple[str, ...]
     attempts: dict[str, int] = field(default_factory=dict)  # episodes in which the link was played
     given_previous: dict[str, int] = field(default_factory=dict)  # episodes whose previous link succeeded
     successes: dict[str, int] = field(default_factory=dict)  # ... and in which this link succeeded too
@@ -58,7 +65,7 @@ class ChainResult:
 
     def summary(self) -> dict:
         links = {}
-        for name in LINKS:
+        for name in self.links:
             given, ok = self.given_previous.get(name, 0), self.successes.get(name, 0)
             errors = self.errors.get(name, [])
             links[name] = {"given_previous": given, "succeeded": ok,
@@ -71,50 +78,74 @@ class ChainResult:
 
 
 class RallyChain(BallTask):
-    """B worlds of the chain. `policies` maps each name in SKILLS to a frozen callable."""
+    """B worlds of the chain from the serve. `policies` maps each name in `skills()` to a frozen
+    callable. The other team's drones (the SOURCE task's) come first, then our first toucher,
+    setter and attacker."""
 
     name = "chain"
     obs_dim = 0
     teams = (1, 0, 0, 0)
-    trained = 1
     episode_s = 8.0
-    ROLES = {"receive": 1, "set": 2, "attack": 3}
+    SOURCE: ClassVar[type[BallTask]] = Serve
+    FIRST: ClassVar[type[BallTask]] = Receive  # the first touch: its task, its hover
+    FIRST_HOVER: ClassVar[type[BallTask]] = ReceiveHover
+
+    @classmethod
+    def links(cls) -> tuple[str, ...]:
+        return (cls.FIRST.name, "set", "attack")
+
+    @classmethod
+    def skills(cls) -> tuple[str, ...]:
+        """Every frozen skill the chain plays: the other team's, then ours with their hovers."""
+        ours = (cls.FIRST.name, cls.FIRST_HOVER.name, "set", "set_hover", "attack", "attack_hover")
+        return (*dict.fromkeys((cls.SOURCE.name, *cls.SOURCE.chained, *ours)),)
 
     def __init__(self, batch: int, policies: Mapping[str, Policy], seed: int = 0, nthread: int | None = None,
                  bank_size: int = 2048) -> None:
-        missing = [name for name in SKILLS if name not in policies]
+        missing = [name for name in self.skills() if name not in policies]
         if missing:
-            raise UserError(f"the rally chain needs the frozen skills {list(SKILLS)}; missing: {missing}")
+            raise UserError(f"the rally chain needs the frozen skills {list(self.skills())}; missing: {missing}")
         self.policies: dict[str, Callable] = dict(policies)
         super().__init__(batch, seed=seed, nthread=nthread, partners=policies, bank_size=bank_size)
 
     def setup(self) -> None:
         super().setup()
-        rows = record_hit_bank(Serve, self.policies["serve"], self.bank_size,
-                               seed=int(self.rng.integers(1 << 31)), clear_of_racket=True)
-        self.bank = self.transplant(rows, Serve.teams, mirror=True)
+        source = self.SOURCE
+        rows, context = record_hit_bank(source, self.policies[source.name], self.bank_size,
+                                        seed=int(self.rng.integers(1 << 31)), clear_of_racket=True,
+                                        partners={name: self.policies[name] for name in source.chained},
+                                        with_context=True)
+        self.bank = self.transplant(rows, source.teams, mirror=True)
+        self.bank_context = context
+        k = len(source.teams)
+        self.held = tuple(range(k))  # the other team, after its hit
+        self.first, self.setter, self.attacker = k, k + 1, k + 2
         b = self.batch
+        self.flag = np.zeros((b, context.shape[1]))  # what the other team's skill was asked (the pass sees it)
         self.touched_by = np.zeros((b, self.n), dtype=bool)  # legal hits of each drone this episode
         self.side = np.zeros(b, dtype=np.int64)
         self.waiting = np.zeros((b, self.n), dtype=bool)  # hit, ball still on the racket
-        self.set_on = np.zeros(b, dtype=bool)  # the received ball is clear of the racket: the setter plays
-        self.judged = {name: np.zeros(b, dtype=bool) for name in LINKS}
-        self.ok = {name: np.zeros(b, dtype=bool) for name in LINKS}
-        self.miss = {name: np.full(b, np.nan) for name in LINKS}
+        self.set_on = np.zeros(b, dtype=bool)  # the first touch is clear of the racket: the setter plays
+        self.judged = {name: np.zeros(b, dtype=bool) for name in self.links()}
+        self.ok = {name: np.zeros(b, dtype=bool) for name in self.links()}
+        self.miss = {name: np.full(b, np.nan) for name in self.links()}
         self.ending = np.full(b, -1, dtype=np.int64)
 
     def start(self, worlds):
         count = worlds.size
-        rows = self.bank[self.rng.integers(0, len(self.bank), size=count)].copy()
+        pick = self.rng.integers(0, len(self.bank), size=count)
+        rows = self.bank[pick].copy()
+        self.flag[worlds] = self.bank_context[pick]
         qpos, qvel = self.sim.qpos(rows), self.sim.qvel(rows)
-        self.noisy_drone(qpos, qvel, 1, self.uniform(*Receive.TOUCHER_START, count))
-        self.noisy_drone(qpos, qvel, 2, self.uniform(*SETTER_START, count))
-        self.noisy_drone(qpos, qvel, 3, self.uniform(*Attack.ATTACKER_START, count))
+        self.noisy_drone(qpos, qvel, self.first, self.uniform(*self.FIRST.TOUCHER_START, count))
+        self.noisy_drone(qpos, qvel, self.setter, self.uniform(*SETTER_START, count))
+        self.noisy_drone(qpos, qvel, self.attacker, self.uniform(*Attack.ATTACKER_START, count))
+        k = len(self.held)
         touched = np.zeros((count, self.n), dtype=bool)
-        touched[:, 0] = True
+        touched[:, :k] = True  # the other team's drones have played the ball
         self.referee.set_state(worlds, turn=np.ones(count, dtype=np.int64), touched=touched,
                                last_team=np.ones(count, dtype=np.int64), ball_x=qpos[:, 7 * self.n],
-                               last_drone=np.zeros(count, dtype=np.int64))
+                               last_drone=np.full(count, k - 1))
         self.side[worlds] = self.rng.integers(0, 2, size=count)
         return rows
 
@@ -123,7 +154,7 @@ class RallyChain(BallTask):
         self.touched_by[worlds] = False
         self.waiting[worlds] = False
         self.set_on[worlds] = False
-        for name in LINKS:
+        for name in self.links():
             self.judged[name][worlds] = False
             self.ok[name][worlds] = False
             self.miss[name][worlds] = np.nan
@@ -133,17 +164,23 @@ class RallyChain(BallTask):
     def states(self) -> np.ndarray:
         return drone_states(self.sim.qpos(), self.sim.qvel(), self.sim.act(), self.n)
 
+    def ours(self) -> tuple[int, int, int]:
+        return self.first, self.setter, self.attacker
+
     def controls(self) -> np.ndarray:
         """(B, n, 4): every drone's action for this step."""
         full = np.zeros((self.batch, self.n, 4))
         everyone = np.arange(self.batch)
-        full[:, 0] = self.hold_drone(0, everyone, self.hold[:, 0])
+        for drone in self.held:
+            full[:, drone] = self.hold_drone(drone, everyone, self.hold[:, drone])
         states = self.states()
         ball, vel = self.ball()
-        previous = {1: np.ones(self.batch, dtype=bool), 2: self.set_on, 3: self.touched_by[:, 2]}
-        skill = {1: ("receive", None), 2: ("set", None), 3: ("attack", np.eye(2)[self.side])}
-        hover = {1: ReceiveHover, 2: SetHover, 3: AttackHover}
-        for drone in (1, 2, 3):
+        first, setter, attacker = self.ours()
+        previous = {first: np.ones(self.batch, dtype=bool), setter: self.set_on, attacker: self.touched_by[:, setter]}
+        skill = {first: (self.FIRST.name, self.flag if self.flag.shape[1] else None), setter: ("set", None),
+                 attacker: ("attack", np.eye(2)[self.side])}
+        hover = {first: self.FIRST_HOVER, setter: SetHover, attacker: AttackHover}
+        for drone in self.ours():
             name, extra = skill[drone]
             own = self.touched_by[:, drone]
             playing = previous[drone] & ~own
@@ -169,11 +206,12 @@ class RallyChain(BallTask):
         judged = self.referee.step(out.states, out.sensors)
         ball, vel = self.ball()
         racket = self.sim.last_sensors[:, :, self.sim.layout.ball_racket]  # (B, substeps, n)
-        for drone in (1, 2, 3):
+        first, setter, attacker = self.ours()
+        for drone in self.ours():
             self.waiting[:, drone] |= (judged.legal_hits[:, drone] > 0) & ~self.touched_by[:, drone]
             self.touched_by[:, drone] |= judged.legal_hits[:, drone] > 0
-        for name, drone, height, target in (("receive", 1, Receive.TARGET_HEIGHT, Receive.TARGET),
-                                            ("set", 2, Set.TARGET_HEIGHT, Set.TARGET)):
+        for name, drone, height, target in ((self.FIRST.name, first, self.FIRST.TARGET_HEIGHT, self.FIRST.TARGET),
+                                            ("set", setter, Set.TARGET_HEIGHT, Set.TARGET)):
             clear = self.waiting[:, drone] & (racket[:, :, drone] == 0).all(axis=1) & ~self.judged[name]
             if clear.any():
                 xy, reaches = predicted_crossing(ball[clear], vel[clear], height)
@@ -182,9 +220,9 @@ class RallyChain(BallTask):
                 self.miss[name][clear] = np.where(reaches, miss, np.nan)
                 self.ok[name][clear] = reaches & (miss <= Receive.SUCCESS_RADIUS) & ~judged.done[clear]
             self.waiting[clear, drone] = False
-        self.set_on |= self.judged["receive"] | self.touched_by[:, 2]
+        self.set_on |= self.judged[self.FIRST.name] | self.touched_by[:, setter]
         done = judged.done | out.diverged | (self.t >= self.max_steps)
-        attacked = done & self.touched_by[:, 3]
+        attacked = done & self.touched_by[:, attacker]
         landed = (judged.reason == _code(Reason.BALL_LANDED)) & (judged.fault_team == 1)
         right = np.sign(judged.ball_at_end[:, 1]) == np.sign(Attack.ANCHORS[self.side][:, 1])
         self.judged["attack"] |= attacked
@@ -195,18 +233,39 @@ class RallyChain(BallTask):
         return np.flatnonzero(done)
 
 
+class DefenceChain(RallyChain):
+    """B worlds of the chain from the other team's attack: our pass, set and attack."""
+
+    teams = (1, 1, 0, 0, 0)
+    SOURCE = Attack
+    FIRST = Pass
+    FIRST_HOVER = PassHover
+
+
+OPENINGS: dict[str, type[RallyChain]] = {"serve": RallyChain, "attack": DefenceChain}
+
+
+def chain_class(opening: str) -> type[RallyChain]:
+    try:
+        return OPENINGS[opening]
+    except KeyError:
+        raise UserError(f"unknown chain opening {opening!r}; known: {sorted(OPENINGS)}") from None
+
+
 def run_chain(policies: Mapping[str, Policy], episodes: int, seed: int = 0, nthread: int | None = None,
-              bank_size: int = 2048) -> ChainResult:
-    """`episodes` rallies, one per world (deterministic frozen skills)."""
-    chain = RallyChain(episodes, policies, seed=seed, nthread=nthread, bank_size=bank_size)
-    result = ChainResult(episodes)
+              bank_size: int = 2048, opening: str = "serve") -> ChainResult:
+    """`episodes` rallies, one per world (deterministic frozen skills), from the other team's
+    `opening` hit ("serve": receive, set, attack; "attack": pass, set, attack)."""
+    cls = chain_class(opening)
+    chain = cls(episodes, policies, seed=seed, nthread=nthread, bank_size=bank_size)
+    result = ChainResult(episodes, cls.links())
     finished = np.zeros(episodes, dtype=bool)
     reasons = tuple(Reason)
     while not finished.all():
         ended = chain.step_chain()
         ended = ended[~finished[ended]]
         previous = np.ones(ended.size, dtype=bool)
-        for name in LINKS:
+        for name in cls.links():
             played = chain.judged[name][ended]
             ok = chain.ok[name][ended]
             result.attempts[name] = result.attempts.get(name, 0) + int(played.sum())

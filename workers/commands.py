@@ -67,11 +67,11 @@ def _eval_chain(args: argparse.Namespace) -> int:
     from workers.config import load_config
     from workers.skills import evaluate_chain
 
-    result = evaluate_chain(args.episodes, args.seed, load_config("chain", args.config))
+    result = evaluate_chain(args.episodes, args.seed, load_config("chain", args.config), opening=args.opening)
     if args.json:
         print(json.dumps(result))
         return 0
-    print(f"rally chain, {result['episodes']} episodes (seed {result['seed']}), from the frozen serve's hit:")
+    print(f"rally chain, {result['episodes']} episodes (seed {result['seed']}), from the frozen {args.opening}'s hit:")
     for name, link in result["links"].items():
         rate = link["rate_given_previous"]
         shown = "n/a" if rate is None else f"{rate:.3f}"
@@ -124,6 +124,9 @@ def register(add) -> None:
 
     p = add("eval", "chain", "a one-sided rally chain of the frozen skills (serve, receive, set, attack and "
                              "their hovers): each link's success rate given the previous link")
+    p.add_argument("--from", dest="opening", choices=("serve", "attack"), default="serve",
+                   help="the other team's hit the rallies start from: serve (then receive, set, attack) or "
+                        "attack (then pass, set, attack)")
     p.add_argument("--episodes", type=_positive_int, default=500)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--config", help="TOML naming other checkpoints than the shipped ones ([partners])")

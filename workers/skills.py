@@ -232,10 +232,11 @@ def evaluate_skill(name: str, path: str | Path, episodes: int, seed: int, config
 
 
 def evaluate_chain(episodes: int, seed: int, config: SkillTrainConfig | None = None,
-                   nthread: int | None = None) -> dict:
-    """The one-sided rally chain (sim.chain) with the shipped skills (or config.partners)."""
-    from sim.chain import SKILLS, run_chain
+                   nthread: int | None = None, opening: str = "serve") -> dict:
+    """The one-sided rally chain (sim.chain) from the other team's `opening` hit, with the shipped
+    skills (or config.partners)."""
+    from sim.chain import chain_class, run_chain
 
-    policies, identities = load_skills(SKILLS, config or SkillTrainConfig())
-    result = run_chain(policies, episodes, seed=seed, nthread=nthread)
-    return {**result.summary(), "seed": seed, "skills": identities}
+    policies, identities = load_skills(chain_class(opening).skills(), config or SkillTrainConfig())
+    result = run_chain(policies, episodes, seed=seed, nthread=nthread, opening=opening)
+    return {**result.summary(), "opening": opening, "seed": seed, "skills": identities}

@@ -6,7 +6,7 @@ that starts every chain is the shipped one."""
 import numpy as np
 import pytest
 
-from sim.chain import LINKS, SKILLS, RallyChain, run_chain
+from sim.chain import DefenceChain, RallyChain, run_chain
 from sim.control import PositionController
 from sim.errors import UserError
 from sim.spec import WorldSpec
@@ -202,17 +202,45 @@ def test_the_rally_chain_names_the_skills_it_lacks():
 
 def test_rally_chain_counts_each_link_given_the_previous_one():
     """The shipped serve, scripted others: the counts hang together (the rates are eval chain's)."""
-    policies = {name: (hover if name.endswith("hover") else chase) for name in SKILLS}
+    policies = {name: (hover if name.endswith("hover") else chase) for name in RallyChain.skills()}
     policies["serve"] = shipped("serve")
     result = run_chain(policies, 24, seed=0, nthread=1, bank_size=32).summary()
     assert result["episodes"] == 24 and sum(result["endings"].values()) == 24
     links = result["links"]
-    assert links["receive"]["given_previous"] == 24
-    for earlier, later in zip(LINKS, LINKS[1:], strict=False):
+    assert list(links) == ["receive", "set", "attack"] and links["receive"]["given_previous"] == 24
+    for earlier, later in zip(list(links), list(links)[1:], strict=False):
         assert links[later]["given_previous"] == links[earlier]["succeeded"]
         assert links[later]["succeeded"] <= links[later]["given_previous"]
     assert links["receive"]["played"] > 0  # the chasing receiver reaches the serve
     assert result["whole_chain_rate"] == links["attack"]["succeeded"] / 24
+
+
+def test_the_defence_chain_starts_after_the_other_teams_attack_with_our_pass():
+    """The other team's shipped set and attack (and the receive and serve they chain), our drones
+    scripted: the passer sees the attack's side flag; the counts hang together."""
+    assert DefenceChain.links() == ("pass", "set", "attack")
+    assert DefenceChain.skills() == ("attack", "set", "receive", "serve", "pass", "pass_hover", "set_hover",
+                                     "attack_hover")
+    policies = {name: shipped(name) for name in Attack.chained + ("attack",)}
+    seen = []
+
+    def passer(obs):
+        seen.append(obs.shape[1])
+        return chase(obs)
+
+    policies.update({"pass": passer, "pass_hover": hover, "set_hover": hover, "attack_hover": hover})
+    chain = DefenceChain(8, policies, seed=0, nthread=1, bank_size=16)
+    q = chain.sim.qpos()
+    assert (q[:, 0] < 0).all() and (q[:, 7] < 0).all() and (q[:, 14] > 3.0).all()  # their setter, attacker; our passer
+    assert (chain.flag.sum(axis=1) == 1.0).all() and chain.referee.touched[:, :2].all()
+    chain.step_chain()
+    assert seen == [Pass.obs_dim]  # 36: the ball-skill observation and the side flag
+    chain.close()
+    result = run_chain(policies, 12, seed=0, nthread=1, bank_size=16, opening="attack").summary()
+    links = result["links"]
+    assert list(links) == ["pass", "set", "attack"] and links["pass"]["given_previous"] == 12
+    assert links["set"]["given_previous"] == links["pass"]["succeeded"]
+    assert sum(result["endings"].values()) == 12
 
 
 def place_on_plan(task, drone_index, ball_index, height, lead=0.08):

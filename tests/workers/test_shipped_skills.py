@@ -48,3 +48,21 @@ def test_eval_chain_reports_each_link_with_the_shipped_skills():
                                                        "attack", "attack_hover"}
     for identity in result["skills"]:
         assert identity["sha256"] == MANIFEST[identity["skill"]]["sha256"]
+
+
+@pytest.mark.slow
+def test_eval_chain_from_the_other_teams_attack_plays_our_pass_first():
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "league.cli", "eval", "chain", "--from", "attack", "--episodes", "8",
+                          "--seed", "3", "--json"], capture_output=True, text=True, check=True, cwd=checkpoint.REPO)
+    result = json.loads(out.stdout)
+    assert result["opening"] == "attack" and list(result["links"]) == ["pass", "set", "attack"]
+    assert result["links"]["pass"]["given_previous"] == 8 and sum(result["endings"].values()) == 8
+    assert {s["skill"] for s in result["skills"]} == {"attack", "set", "receive", "serve", "pass", "pass_hover",
+                                                       "set_hover", "attack_hover"}
+    bad = subprocess.run([sys.executable, "-m", "league.cli", "eval", "chain", "--from", "block"],
+                         capture_output=True, text=True, cwd=checkpoint.REPO)
+    assert bad.returncode == 2 and "invalid choice: 'block'" in bad.stderr
