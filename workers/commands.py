@@ -67,7 +67,8 @@ def _eval_chain(args: argparse.Namespace) -> int:
     from workers.config import load_config
     from workers.skills import evaluate_chain
 
-    result = evaluate_chain(args.episodes, args.seed, load_config("chain", args.config), opening=args.opening)
+    result = evaluate_chain(args.episodes, args.seed, load_config("chain", args.config), opening=args.opening,
+                            bank_size=args.bank_size)
     if args.json:
         print(json.dumps(result))
         return 0
@@ -127,6 +128,8 @@ def register(add) -> None:
     p.add_argument("--from", dest="opening", choices=("serve", "attack"), default="serve",
                    help="the other team's hit the rallies start from: serve (then receive, set, attack) or "
                         "attack (then pass, set, attack)")
+    p.add_argument("--bank-size", type=_positive_int, default=2048,
+                   help="states recorded at each frozen skill's hit, the rallies' starts (default 2048)")
     p.add_argument("--episodes", type=_positive_int, default=500)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--config", help="TOML naming other checkpoints than the shipped ones ([partners])")

@@ -191,15 +191,16 @@ def train_skill(name: str, config: SkillTrainConfig, steps: int, out: Path, log=
 
 
 def evaluate_skill(name: str, path: str | Path, episodes: int, seed: int, config: SkillTrainConfig | None = None,
-                   nthread: int | None = None) -> dict:
+                   nthread: int | None = None, bank_size: int = 2048) -> dict:
     """Runs `episodes` episodes (one per world, deterministic actions) and reports the success
-    rate, the median target error and the counts per failure reason."""
+    rate, the median target error and the counts per failure reason. A chained skill's starts
+    come from banks of `bank_size` states recorded at its partners' hits."""
     task_cls = task_class(name)
     policy, manifest, _ = checkpoint.load(path, skill=name)
     config = config or SkillTrainConfig()
     partners, chained_with = load_partners(task_cls, config)
     task = task_cls(episodes, seed=seed, nthread=nthread, weights=manifest["config"].get("rewards"),
-                    partners=partners)
+                    partners=partners, bank_size=bank_size)
     frozen = FrozenSkill(policy)
     obs = task.reset()
     finished = np.zeros(episodes, dtype=bool)
@@ -232,11 +233,11 @@ def evaluate_skill(name: str, path: str | Path, episodes: int, seed: int, config
 
 
 def evaluate_chain(episodes: int, seed: int, config: SkillTrainConfig | None = None,
-                   nthread: int | None = None, opening: str = "serve") -> dict:
+                   nthread: int | None = None, opening: str = "serve", bank_size: int = 2048) -> dict:
     """The one-sided rally chain (sim.chain) from the other team's `opening` hit, with the shipped
     skills (or config.partners)."""
     from sim.chain import chain_class, run_chain
 
     policies, identities = load_skills(chain_class(opening).skills(), config or SkillTrainConfig())
-    result = run_chain(policies, episodes, seed=seed, nthread=nthread, opening=opening)
+    result = run_chain(policies, episodes, seed=seed, nthread=nthread, opening=opening, bank_size=bank_size)
     return {**result.summary(), "opening": opening, "seed": seed, "skills": identities}

@@ -28,7 +28,7 @@ def test_shipped_chains_name_the_shipped_partners(name):
 @pytest.mark.parametrize("name", sorted(MANIFEST))
 def test_shipped_checkpoint_reaches_nine_tenths_of_its_recorded_success(name):
     entry = MANIFEST[name]
-    result = evaluate_skill(name, checkpoint.REPO / entry["checkpoint"], episodes=50, seed=12345)
+    result = evaluate_skill(name, checkpoint.REPO / entry["checkpoint"], episodes=50, seed=12345, bank_size=256)
     assert result["success_rate"] >= 0.9 * entry["success_rate"], result
 
 
@@ -38,8 +38,9 @@ def test_eval_chain_reports_each_link_with_the_shipped_skills():
     import subprocess
     import sys
 
-    out = subprocess.run([sys.executable, "-m", "league.cli", "eval", "chain", "--episodes", "16", "--seed", "3",
-                          "--json"], capture_output=True, text=True, check=True, cwd=checkpoint.REPO)
+    command = ["eval", "chain", "--episodes", "16", "--seed", "3", "--bank-size", "64", "--json"]
+    out = subprocess.run([sys.executable, "-m", "league.cli", *command], capture_output=True, text=True, check=True,
+                         cwd=checkpoint.REPO)
     result = json.loads(out.stdout)
     assert result["episodes"] == 16 and sum(result["endings"].values()) == 16
     assert [link for link in result["links"]] == ["receive", "set", "attack"]
@@ -56,8 +57,9 @@ def test_eval_chain_from_the_other_teams_attack_plays_our_pass_first():
     import subprocess
     import sys
 
-    out = subprocess.run([sys.executable, "-m", "league.cli", "eval", "chain", "--from", "attack", "--episodes", "8",
-                          "--seed", "3", "--json"], capture_output=True, text=True, check=True, cwd=checkpoint.REPO)
+    command = ["eval", "chain", "--from", "attack", "--episodes", "8", "--seed", "3", "--bank-size", "64", "--json"]
+    out = subprocess.run([sys.executable, "-m", "league.cli", *command], capture_output=True, text=True, check=True,
+                         cwd=checkpoint.REPO)
     result = json.loads(out.stdout)
     assert result["opening"] == "attack" and list(result["links"]) == ["pass", "set", "attack"]
     assert result["links"]["pass"]["given_previous"] == 8 and sum(result["endings"].values()) == 8
