@@ -47,7 +47,6 @@ from sim.tasks import (
     ball_skill_obs,
     position_obs,
     predicted_crossing,
-    record_hit_bank,
 )
 
 SETTER_START = ((1.9, -2.1, 1.7), (2.1, -1.9, 1.9))  # SPEC section 5, SecPass
@@ -89,6 +88,7 @@ class RallyChain(BallTask):
     SOURCE: ClassVar[type[BallTask]] = Serve
     FIRST: ClassVar[type[BallTask]] = Receive  # the first touch: its task, its hover
     FIRST_HOVER: ClassVar[type[BallTask]] = ReceiveHover
+    held = (0,)  # the other team's drones, after its hit
 
     @classmethod
     def links(cls) -> tuple[str, ...]:
@@ -110,18 +110,8 @@ class RallyChain(BallTask):
 
     def setup(self) -> None:
         super().setup()
-        source = self.SOURCE
-        rows, context = record_hit_bank(source, self.policies[source.name], self.bank_size,
-                                        seed=int(self.rng.integers(1 << 31)), clear_of_racket=True,
-                                        partners={name: self.policies[name] for name in source.chained},
-                                        with_context=True)
-        self.bank = self.transplant(rows, source.teams, mirror=True)
-        self.bank_context = context
-        k = len(source.teams)
-        self.held = tuple(range(k))  # the other team, after its hit
-        self.first, self.setter, self.attacker = k, k + 1, k + 2
+        self.setup_source_bank(self.SOURCE)
         b = self.batch
-        self.flag = np.zeros((b, context.shape[1]))  # what the other team's skill was asked (the pass sees it)
         self.touched_by = np.zeros((b, self.n), dtype=bool)  # legal hits of each drone this episode
         self.side = np.zeros(b, dtype=np.int64)
         self.waiting = np.zeros((b, self.n), dtype=bool)  # hit, ball still on the racket
@@ -133,19 +123,12 @@ class RallyChain(BallTask):
 
     def start(self, worlds):
         count = worlds.size
-        pick = self.rng.integers(0, len(self.bank), size=count)
-        rows = self.bank[pick].copy()
-        self.flag[worlds] = self.bank_context[pick]
+        rows = self.start_after_source(worlds)
         qpos, qvel = self.sim.qpos(rows), self.sim.qvel(rows)
-        self.noisy_drone(qpos, qvel, self.first, self.uniform(*self.FIRST.TOUCHER_START, count))
-        self.noisy_drone(qpos, qvel, self.setter, self.uniform(*SETTER_START, count))
-        self.noisy_drone(qpos, qvel, self.attacker, self.uniform(*Attack.ATTACKER_START, count))
-        k = len(self.held)
-        touched = np.zeros((count, self.n), dtype=bool)
-        touched[:, :k] = True  # the other team's drones have played the ball
-        self.referee.set_state(worlds, turn=np.ones(count, dtype=np.int64), touched=touched,
-                               last_team=np.ones(count, dtype=np.int64), ball_x=qpos[:, 7 * self.n],
-                               last_drone=np.full(count, k - 1))
+        first, setter, attacker = self.ours()
+        self.noisy_drone(qpos, qvel, first, self.uniform(*self.FIRST.TOUCHER_START, count))
+        self.noisy_drone(qpos, qvel, setter, self.uniform(*SETTER_START, count))
+        self.noisy_drone(qpos, qvel, attacker, self.uniform(*Attack.ATTACKER_START, count))
         self.side[worlds] = self.rng.integers(0, 2, size=count)
         return rows
 
@@ -165,7 +148,9 @@ class RallyChain(BallTask):
         return drone_states(self.sim.qpos(), self.sim.qvel(), self.sim.act(), self.n)
 
     def ours(self) -> tuple[int, int, int]:
-        return self.first, self.setter, self.attacker
+        """Our first toucher, setter and attacker: after the other team's drones."""
+        k = len(self.SOURCE.teams)
+        return k, k + 1, k + 2
 
     def controls(self) -> np.ndarray:
         """(B, n, 4): every drone's action for this step."""
@@ -240,6 +225,7 @@ class DefenceChain(RallyChain):
     SOURCE = Attack
     FIRST = Pass
     FIRST_HOVER = PassHover
+    held = (0, 1)
 
 
 OPENINGS: dict[str, type[RallyChain]] = {"serve": RallyChain, "attack": DefenceChain}

@@ -137,6 +137,7 @@ class SkillTask:
         self.hover = self.spec.drone.hover_action
         self.bank_size = bank_size
         self.hold = np.zeros((batch, self.n, 3))  # where each drone's episode started (see `held`)
+        self.autopilot = PositionController(self.spec.drone)  # holds drones (`hold_drone`)
         self.setup()
         self.reset_worlds(np.arange(batch))
 
@@ -243,6 +244,13 @@ class SkillTask:
         low, high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
         return low + (high - low) * self.rng.random((count, low.size))
 
+    def record_bank(self, task_cls: type[SkillTask], **options):
+        """`record_hit_bank` of this task's frozen partner `task_cls.name` in its own task, with the
+        partners that task chains in turn (options: clear_of_racket, with_context)."""
+        return record_hit_bank(task_cls, self.partners[task_cls.name], self.bank_size,
+                               seed=int(self.rng.integers(1 << 31)),
+                               partners={name: self.partners[name] for name in task_cls.chained}, **options)
+
     def hold_drone(self, drone: int, worlds: np.ndarray, target: np.ndarray | None = None) -> np.ndarray:
         """PRT actions (N, 4) of the position controller holding `drone` of `worlds` at `target`
         (default: where it is, kept at least 1 m from the net)."""
@@ -254,8 +262,6 @@ class SkillTask:
         quat = self.sim.qpos()[worlds, 7 * drone + 3 : 7 * drone + 7]
         omega = self.sim.qvel()[worlds, 6 * drone + 3 : 6 * drone + 6]
         yaw = np.arctan2(state[:, 14], state[:, 13])  # keep its heading: only the position is held
-        if not hasattr(self, "autopilot"):
-            self.autopilot = PositionController(self.spec.drone)
         return self.autopilot(state[:, :3], quat, state[:, 7:10], omega, target, yaw=yaw)
 
     def drone_faults(self, states: np.ndarray, sensors: np.ndarray, drone: int) -> np.ndarray:
@@ -352,9 +358,7 @@ class ChainedHover(PositionTask):
 
     def setup(self) -> None:
         super().setup()
-        before = {name: self.partners[name] for name in self.preceding_task.chained}
-        self.bank = record_hit_bank(self.preceding_task, self.partners[self.declaration.preceding],
-                                    self.bank_size, seed=int(self.rng.integers(1 << 31)), partners=before)
+        self.bank = self.record_bank(self.preceding_task)
 
     def start(self, worlds):
         rows = self.bank[self.rng.integers(0, len(self.bank), size=worlds.size)]
@@ -385,7 +389,6 @@ class BallTask(SkillTask):
         self.outcome = np.full(self.batch, -1, dtype=np.int64)  # referee reason code at the end
         self.fault_team = np.full(self.batch, -1, dtype=np.int64)
         self.peak = np.zeros(self.batch)
-        self.autopilot = PositionController(self.spec.drone)
 
     def reset_worlds(self, worlds: np.ndarray) -> None:
         super().reset_worlds(worlds)
@@ -401,6 +404,28 @@ class BallTask(SkillTask):
         if done_serving.size:
             full[done_serving, self.trained] = self.hold_drone(self.trained, done_serving)
         return full
+
+    def setup_source_bank(self, source: type[BallTask]) -> None:
+        """The other team's frozen `source` skill plays first: a bank of states just after its hit,
+        clear of its racket, seen from our side (its drones first), with what it was asked."""
+        rows, self.bank_context = self.record_bank(source, clear_of_racket=True, with_context=True)
+        self.bank = self.transplant(rows, source.teams, mirror=True)
+        self.flag = np.zeros((self.batch, self.bank_context.shape[1]))  # what the other team's skill was asked
+        self.source_drones = len(source.teams)
+
+    def start_after_source(self, worlds: np.ndarray) -> np.ndarray:
+        """States (N, nstate) drawn from the source bank for `worlds`, their flags set and the
+        referee told the other team has played the ball (at most one touch each)."""
+        count, k = worlds.size, self.source_drones
+        pick = self.rng.integers(0, len(self.bank), size=count)
+        rows = self.bank[pick].copy()
+        self.flag[worlds] = self.bank_context[pick]
+        touched = np.zeros((count, self.n), dtype=bool)
+        touched[:, :k] = True
+        self.referee.set_state(worlds, turn=np.ones(count, dtype=np.int64), touched=touched,
+                               last_team=np.ones(count, dtype=np.int64), ball_x=self.sim.qpos(rows)[:, 7 * self.n],
+                               last_drone=np.full(count, k - 1))
+        return rows
 
     def ball_obs(self, extra: np.ndarray | None = None) -> np.ndarray:
         """(B, 34 + extra): the ball-skill observation of the trained drone (sim.observations)."""
@@ -746,29 +771,12 @@ class FirstTouch(SendBall):
 
     def setup(self) -> None:
         super().setup()
-        source = self.SOURCE
-        rows, context = record_hit_bank(source, self.partners[source.name], self.bank_size,
-                                        seed=int(self.rng.integers(1 << 31)), clear_of_racket=True,
-                                        partners={name: self.partners[name] for name in source.chained},
-                                        with_context=True)
-        self.bank = self.transplant(rows, source.teams, mirror=True)
-        self.bank_context = context
-        self.flag = np.zeros((self.batch, context.shape[1]))  # what the other team's skill was asked
+        self.setup_source_bank(self.SOURCE)
 
     def start(self, worlds):
-        count = worlds.size
-        pick = self.rng.integers(0, len(self.bank), size=count)
-        rows = self.bank[pick].copy()
-        self.flag[worlds] = self.bank_context[pick]
+        rows = self.start_after_source(worlds)
         qpos, qvel = self.sim.qpos(rows), self.sim.qvel(rows)  # views: edits land in rows
-        me = self.trained
-        self.noisy_drone(qpos, qvel, me, self.uniform(*self.TOUCHER_START, count))
-        k = len(self.SOURCE.teams)
-        touched = np.zeros((count, self.n), dtype=bool)
-        touched[:, :k] = True  # the other team's drones have played the ball (at most one touch each)
-        self.referee.set_state(worlds, turn=np.ones(count, dtype=np.int64), touched=touched,
-                               last_team=np.ones(count, dtype=np.int64), ball_x=qpos[:, 7 * self.n],
-                               last_drone=np.full(count, k - 1))
+        self.noisy_drone(qpos, qvel, self.trained, self.uniform(*self.TOUCHER_START, worlds.size))
         return rows
 
 
@@ -808,9 +816,7 @@ class Set(SendBall):
 
     def setup(self) -> None:
         super().setup()
-        rows = record_hit_bank(Receive, self.partners["receive"], self.bank_size,
-                               seed=int(self.rng.integers(1 << 31)), clear_of_racket=True,
-                               partners={name: self.partners[name] for name in Receive.chained})
+        rows = self.record_bank(Receive, clear_of_racket=True)
         self.bank_ball = ball_rows(rows, Receive.teams)
 
     def start(self, worlds):
@@ -851,8 +857,7 @@ class Attack(BallTask):
 
     def setup(self) -> None:
         super().setup()
-        rows = record_hit_bank(Set, self.partners["set"], self.bank_size, seed=int(self.rng.integers(1 << 31)),
-                               clear_of_racket=True, partners={name: self.partners[name] for name in Set.chained})
+        rows = self.record_bank(Set, clear_of_racket=True)
         self.bank = self.transplant(rows, Set.teams, mirror=False)
         self.side = np.zeros(self.batch, dtype=np.int64)
         self._first_after = np.zeros(self.batch, dtype=bool)
