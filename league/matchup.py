@@ -22,43 +22,69 @@ from league import registry
 from league.matrix import wilson_interval
 from league.models import Population, Run
 from sim.errors import UserError
-from workers import flat
-from workers.rollout import Rollouts
+from sim.options import DEFAULT_POOL
+from workers import flat, highlevel
+from workers.rollout import Rollouts, rally_summary
+
+SIDE_HELP = ("a policy id, a population name, a flat or high-level checkpoint path, "
+             "'bot' (the rule-based Bot) or 'random' (a uniformly random high level)")
+BUILT_IN = {"bot": "the rule-based Bot", "random": "a uniformly random high level"}
 
 
 @dataclass
 class Contender:
     label: str
-    states: list[flat.PolicyState]
+    states: list[dict]  # flat PolicyStates, or high-level specs (workers.hierarchy)
     weights: list[float]
 
 
+def member(kind: str, path: str, sha256: str | None = None) -> dict:
+    """The playable form of a stored policy: a flat PolicyState or a high-level spec."""
+    if kind == "flat":
+        return flat.load(path, sha256)
+    if kind == "high_level":
+        highlevel.load(path, head_sizes=DEFAULT_POOL.head_sizes)  # refuses a bad file now, not on a worker
+        return {"kind": "high_level", "path": str(Path(path).resolve())}
+    raise UserError(f"{path}: a {kind} policy cannot play a matchup; sides are flat or high-level policies")
+
+
+def checkpoint_side(ref: str) -> Contender:
+    manifest, _ = highlevel.read_manifest(ref)
+    kind = manifest.get("kind", "skill" if "skill" in manifest else "unknown")
+    if kind == "skill":
+        raise UserError(f"{ref} is a checkpoint of the skill {manifest['skill']!r}; a side is " + SIDE_HELP)
+    return Contender(f"{kind} checkpoint {ref}", [member(kind, ref)], [1.0])
+
+
 def resolve(ref: str, engine_factory: Callable[[], sa.Engine]) -> Contender:
-    """A side from a checkpoint path, a policy id, or a population name (newest run first)."""
+    """A side from a built-in name, a checkpoint path, a policy id, or a population name (newest run first)."""
+    if ref in BUILT_IN:
+        return Contender(BUILT_IN[ref], [{"kind": ref}], [1.0])
     if Path(ref).is_file():
-        return Contender(f"checkpoint {ref}", [flat.load(ref)], [1.0])
+        return checkpoint_side(ref)
+    if Path(ref).exists():
+        raise UserError(f"{ref} is a directory, not a checkpoint file; a side is " + SIDE_HELP)
     from league.db import read_session
 
     engine = engine_factory()
     with read_session(engine) as s:
         if ref.isdigit():
             policy = registry.get_policy(s, int(ref))
-            if policy.kind != "flat" or policy.checkpoint_path is None:
-                raise UserError(f"policy {ref} is a {policy.kind} policy without a flat checkpoint; "
-                                f"eval matchup plays flat policies")
-            return Contender(f"policy {ref} ({policy.name})", [flat.load(policy.checkpoint_path,
-                                                                          policy.checkpoint_sha256)], [1.0])
+            if policy.checkpoint_path is None:
+                raise UserError(f"policy {ref} is a {policy.kind} policy without a checkpoint")
+            return Contender(f"policy {ref} ({policy.name})",
+                             [member(policy.kind, policy.checkpoint_path, policy.checkpoint_sha256)], [1.0])
         population = s.scalars(sa.select(Population).join(Run).where(Population.name == ref)
                                .order_by(Run.id.desc())).first()
         if population is None:
-            raise UserError(f"{ref!r} is neither a checkpoint file, a policy id, nor a population name")
+            raise UserError(f"{ref!r} is not a side: a side is " + SIDE_HELP)
         members = [m.policy for m in population.members]
         if not members:
             raise UserError(f"population {ref!r} has no members")
         strategy = registry.latest_meta_strategy(s, population.id)
         ids = [p.id for p in members]
         weights = list(strategy.weights) if strategy and strategy.policy_ids == ids else [1 / len(ids)] * len(ids)
-        states = [flat.load(p.checkpoint_path, p.checkpoint_sha256) for p in members]
+        states = [member(p.kind, p.checkpoint_path, p.checkpoint_sha256) for p in members]
         return Contender(f"population {ref} (run {population.run_id}, {len(ids)} members)", states, weights)
 
 
@@ -70,18 +96,25 @@ def side_summary(wins: int, draws: int, losses: int) -> dict[str, Any]:
 
 
 def play_matchup(a: Contender, b: Contender, episodes: int, seeds: int, seed: int, games: int,
-                 on_seed: Callable[[dict[str, Any]], None] = lambda _: None) -> dict[str, Any]:
-    rollouts = Rollouts(min(games, episodes))
+                 on_seed: Callable[[dict[str, Any]], None] = lambda _: None,
+                 replays: str | Path | None = None, nthread: int = 1) -> dict[str, Any]:
+    """`episodes` per seed; with `replays`, an MCAP file of every point in that folder."""
+    rollouts = Rollouts(min(games, episodes), nthread=nthread)
     per_seed, faults = [], Counter()
-    total = Counter()
+    total, rally = Counter(), Counter()
+    files: list[str] = []
     for k in range(seeds):
-        out = rollouts.play(a.states, a.weights, b.states, b.weights, episodes, seed + k)
+        replay = None if replays is None else {"dir": str(replays), "rate": 1.0,
+                                               "metadata": {"side_a": a.label, "side_b": b.label}}
+        out = rollouts.play(a.states, a.weights, b.states, b.weights, episodes, seed + k, replay=replay)
+        rally.update(out["rally"])
+        files += [r["path"] for r in out["replays"]]
         w, d, l = out["wins"], out["draws"], out["losses"]
         total.update({"w": w, "d": d, "l": l})
         faults.update(out["fault_counts"])
         row = {"seed": seed + k, "a": side_summary(w, d, l), "b": side_summary(l, d, w),
                "by_schedule": out["by_schedule"], "a_picks": out["a_picks"], "b_picks": out["b_picks"],
-               "env_steps": out["env_steps"], "wall_s": round(out["wall_s"], 2)}
+               "rally": rally_summary(out["rally"]), "env_steps": out["env_steps"], "wall_s": round(out["wall_s"], 2)}
         per_seed.append(row)
         on_seed(row)
     rates = [r["a"]["win_rate"] for r in per_seed]
@@ -92,4 +125,6 @@ def play_matchup(a: Contender, b: Contender, episodes: int, seeds: int, seed: in
                     "a": side_summary(total["w"], total["d"], total["l"]),
                     "b": side_summary(total["l"], total["d"], total["w"])},
         "fault_counts": dict(sorted(faults.items())),
+        "rally": rally_summary(dict(rally)),
+        **({"replays": {"dir": str(replays), "files": len(files)}} if replays is not None else {}),
     }

@@ -17,6 +17,8 @@ from typing import Any
 from sim.errors import UserError
 
 AddCommand = Callable[[str | None, str, str], argparse.ArgumentParser]
+SIDE_HELP = ("policy id, population name, flat or high-level checkpoint path, 'bot' (the rule-based Bot) or "
+             "'random' (a uniformly random high level)")
 PROGRESS_EVERY_S = 2.0  # structured progress lines when not a terminal
 
 
@@ -43,14 +45,19 @@ def register(add: AddCommand) -> None:
     run.set_defaults(func=run_command)
 
     matchup = add("eval", "matchup", "head-to-head: wins, draws, losses with 95%% intervals per seed and averaged")
-    matchup.add_argument("a", help="policy id, population name, or flat checkpoint path")
-    matchup.add_argument("b", help="policy id, population name, or flat checkpoint path")
+    matchup.add_argument("a", help=SIDE_HELP)
+    matchup.add_argument("b", help=SIDE_HELP)
     matchup.add_argument("--episodes", type=_positive_int, default=500, help="episodes per seed (default 500)")
     matchup.add_argument("--seeds", type=_positive_int, default=3, help="seeds (default 3)")
     matchup.add_argument("--seed", type=int, default=0, help="first seed")
     matchup.add_argument("--games", type=_positive_int, default=32, help="games stepped together")
     matchup.add_argument("--db", help="database URL for policy ids and population names")
-    matchup.add_argument("--json", action="store_true", help="print one JSON object")
+    matchup.add_argument("--replays", metavar="DIR", help="write an MCAP replay of every point played into DIR")
+    matchup.add_argument("--threads", type=_positive_int, default=1, help="MuJoCo threads (default 1)")
+    matchup.add_argument("--json", action="store_true",
+                         help="print one JSON object (with `rally`: hits and net crossings per point, the "
+                              "share of points lost by a drone fault, the share with an attack over the net by both "
+                              "teams)")
     matchup.set_defaults(func=matchup_command)
 
 
@@ -152,7 +159,8 @@ def matchup_command(args: argparse.Namespace) -> int:
                       f"win rate {r['win_rate']:.3f} [{r['ci95'][0]:.3f}, {r['ci95'][1]:.3f}]", force=True)
 
     try:
-        report = play_matchup(a, b, args.episodes, args.seeds, args.seed, args.games, on_seed)
+        report = play_matchup(a, b, args.episodes, args.seeds, args.seed, args.games, on_seed,
+                              replays=args.replays, nthread=args.threads)
     finally:
         progress.close()
     if args.json:
@@ -164,6 +172,12 @@ def matchup_command(args: argparse.Namespace) -> int:
     avg = report["average"]
     print(f"  all:     A {_counts(avg['a'])}   B {_counts(avg['b'])}")
     print(f"  A's win rate over seeds {avg['a_win_rate_mean']:.3f} +- {avg['a_win_rate_std']:.3f}")
+    r = report["rally"]
+    print(f"rallies: {r['hits_per_point']:.2f} hits and {r['net_crossings_per_point']:.2f} net crossings per point, "
+          f"{r['drone_fault_share']:.3f} of points lost by a drone fault, {r['second_attack_share']:.3f} with an "
+          f"attack over the net by both teams")
+    if args.replays:
+        print(f"replays: {report['replays']['files']} MCAP files in {args.replays}")
     print("fault reasons (a: side A at fault, b: side B, bare: a draw):")
     for reason, count in report["fault_counts"].items():
         print(f"  {reason}: {count}")

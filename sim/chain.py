@@ -29,7 +29,7 @@ from typing import ClassVar
 import numpy as np
 
 from sim.errors import UserError
-from sim.observations import drone_states
+from sim.observations import ball_skill_obs, drone_states, position_obs
 from sim.referee import Reason
 from sim.tasks import (
     Attack,
@@ -44,8 +44,6 @@ from sim.tasks import (
     Set,
     SetHover,
     _code,
-    ball_skill_obs,
-    position_obs,
     predicted_crossing,
 )
 

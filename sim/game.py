@@ -49,6 +49,7 @@ class GameStep:
     records: list[EpisodeRecord] = field(default_factory=list)  # finished points, batch order
     diverged: np.ndarray | None = None  # (B,) bool: the physics blew up; the game was reset as a draw
     final_qpos: np.ndarray | None = None  # (B, nq): qpos at the end of the step, before any auto-reset
+    on_racket: np.ndarray | None = None  # (B,) bool: the ball touches a racket at the step's last substep
 
     @property
     def events(self) -> np.ndarray:
@@ -135,10 +136,12 @@ class VolleyballGame:
             judged.reason[out.diverged] = REASON_CODE[Reason.PHYSICS_DIVERGED]
         records = judged.records()
         final_qpos = self.sim.qpos(out.states[:, -1]).copy()
+        on_racket = (out.sensors[:, -1, self.sim.layout.ball_racket] > 0).any(axis=1)
         if self.auto_reset and done.any():
             self.reset_games(np.flatnonzero(done))
         return GameStep(view=self._observe(), hits=judged.hits, crossed=judged.crossed, reset=done & self.auto_reset,
-                        done=done, judged=judged, records=records, diverged=out.diverged, final_qpos=final_qpos)
+                        done=done, judged=judged, records=records, diverged=out.diverged, final_qpos=final_qpos,
+                        on_racket=on_racket & ~done)
 
     def _observe(self) -> TeamView:
         ref = self.referee

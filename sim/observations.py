@@ -108,25 +108,19 @@ def high_level_obs(view: TeamView) -> np.ndarray:
     )
 
 
-def ball_skill_obs(view: TeamView, rows: np.ndarray, team: np.ndarray, slot: np.ndarray,
-                   extra: np.ndarray | None = None) -> np.ndarray:
-    """(N, 34 + extra): ball-skill observations of drone `slot` (team order) of `team` in games `rows`.
-
-    `extra` (N, k) is appended: the side one-hot (k = 2) or ball minus serve target (k = 3).
-    """
-    state = view.drones[rows, team, slot]  # (N, 23)
-    ball = view.ball_pos[rows, team]
-    parts = [state, ball, ball - state[:, :3], view.ball_vel[rows, team], _one_hot(view.may_hit[rows, team, slot])]
-    if extra is not None:
-        parts.append(extra)
-    return np.concatenate(parts, -1)
-
-
-def hover_obs(view: TeamView, rows: np.ndarray, team: np.ndarray, slot: np.ndarray, target: np.ndarray,
-              target_heading: np.ndarray | None = None) -> np.ndarray:
-    """(N, 26): Hover/GoTo observations; target (N, 3) and heading (N, 3) in the team's frame."""
-    state = view.drones[rows, team, slot]
+def position_obs(state: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """(N, 26) Hover / GoTo observation from 23-dim drone states (N, 23) and targets (N, 3), both in
+    the team's frame; the target heading is the team's +x."""
     heading = state[:, 13:16]
-    if target_heading is None:
-        target_heading = np.broadcast_to([1.0, 0.0, 0.0], heading.shape)
+    target_heading = np.broadcast_to([1.0, 0.0, 0.0], heading.shape)
     return np.concatenate([target - state[:, :3], state[:, 3:], target_heading - heading], -1)
+
+
+def ball_skill_obs(state: np.ndarray, ball: np.ndarray, vel: np.ndarray, may_hit: np.ndarray,
+                   extra: np.ndarray | None = None) -> np.ndarray:
+    """(N, 34 + extra) ball-skill observation, all in the team's frame: drone state (N, 23), ball
+    position, ball minus drone, ball velocity, may-hit one-hot (N,) bool, then `extra` (N, k): the
+    side one-hot (k = 2) or ball minus serve target (k = 3). Every skill, in its training task and
+    in the live game, is fed through this one function."""
+    parts = [state, ball, ball - state[:, :3], vel, np.stack([may_hit, ~may_hit], -1).astype(float)]
+    return np.concatenate(parts if extra is None else [*parts, extra], -1)

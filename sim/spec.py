@@ -93,6 +93,9 @@ class Drone:
         return self.frame_half[2] + self.racket_gap + self.racket_half_height
 
 
+HOVER_ACTION = round(Drone().hover_action, 3)  # +0.242: the PRT action that holds a drone in the air
+
+
 @dataclass(frozen=True)
 class Contact:
     """Contact parameters, chosen by measurement (`hcsp sim calibrate`, SPEC section 13).

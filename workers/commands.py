@@ -100,6 +100,14 @@ def _bench_rollout(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_hierarchy(args: argparse.Namespace) -> int:
+    from workers.bench_hierarchy import bench_hierarchy
+
+    result = bench_hierarchy(batch=args.batch, nthread=args.threads, seconds=args.seconds)
+    print(json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items()))
+    return 0
+
+
 def register(add) -> None:
     from workers import replay_commands
 
@@ -149,3 +157,11 @@ def register(add) -> None:
     p.add_argument("--rounds", type=_positive_int, default=8, help="calls per worker")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_bench_rollout)
+
+    p = add("bench", "hierarchy", "the live game, Bot against Bot (both teams' controllers and skill inference), "
+                                  "against bare mujoco.rollout of the same world and batch")
+    p.add_argument("--batch", type=_positive_int, default=256, help="games stepped together (default 256)")
+    p.add_argument("--threads", type=_positive_int, help="MuJoCo threads (default: the CPU count)")
+    p.add_argument("--seconds", type=float, default=6.0, help="measuring time, split over interleaved rounds")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_bench_hierarchy)

@@ -11,6 +11,7 @@ from pathlib import Path
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from sim.errors import UserError
+from sim.spec import HOVER_ACTION
 from sim.tomlfiles import problems, read_toml
 
 # Learning rates that differ from 5e-4 in the paper's skill table.
@@ -36,7 +37,7 @@ class PPOConfig(_Strict):
     max_grad_norm: float = Field(10.0, gt=0)
     value_coef: float = Field(1.0, gt=0)
     init_std: float = Field(0.3, gt=0)
-    action_offset: float = 0.242  # added to the mean: an untrained policy starts at hover thrust
+    action_offset: float = HOVER_ACTION  # added to the mean: an untrained policy starts at hover thrust
     obs_clip: float = Field(10.0, gt=0)
 
 

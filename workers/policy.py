@@ -111,10 +111,22 @@ class SkillPolicy(nn.Module):
 
 
 class FrozenSkill:
-    """A trained skill as a plain callable obs (N, d) -> deterministic actions (N, 4)."""
+    """A trained skill as a plain callable obs (N, d) -> deterministic actions (N, 4).
+
+    Only the actor runs (no critic, no log-probabilities), in inference mode, with the
+    normaliser's statistics cast once: the same float32 operations as `SkillPolicy.act`'s mean,
+    so the actions are the same, at less cost per call (the live game calls it every step)."""
 
     def __init__(self, policy: SkillPolicy) -> None:
         self.policy = policy.eval()
+        norm = policy.obs_norm
+        self.mean = norm.mean.to(torch.float32)
+        self.std = torch.sqrt(norm.var.to(torch.float32) + 1e-8)
+        self.clip = policy.obs_clip
+        self.offset = policy.action_offset
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        return self.policy.act(obs, deterministic=True)[0]
+        with torch.inference_mode():
+            x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))
+            x = ((x - self.mean) / self.std).clamp(-self.clip, self.clip)
+            return (self.policy.actor(x) + self.offset).numpy().astype(np.float64)

@@ -261,6 +261,14 @@ class EpisodeRecorder:
             self.begin(np.flatnonzero(step.reset))
         return finished
 
+    def decisions(self, games: np.ndarray, teams: np.ndarray, roles: list[dict[str, Any]]) -> None:
+        """High-level decisions made before the next step, in recorded worlds (`/decisions`)."""
+        dt = self.game.spec.physics.control_dt
+        for g, team, chosen in zip(games, teams, roles, strict=True):
+            writer = self.writers.get(int(g))
+            if writer is not None:
+                writer.decision(writer.last_step_s + dt, int(team), chosen)
+
     def close(self) -> list[tuple[Path, dict[str, str]]]:
         """Closes the episodes still running (no outcome yet)."""
         out = [(w.path, w.finish(None)) for w in self.writers.values()]

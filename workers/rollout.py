@@ -21,13 +21,17 @@ from typing import Any
 import numpy as np
 import torch
 
-from sim.game import VolleyballGame
-from sim.referee import EpisodeRecord
+from sim.game import GameStep, VolleyballGame
+from sim.referee import EpisodeRecord, Reason
+from sim.spec import HOVER_ACTION
 from workers.flat import ACT_DIM, OBS_DIM, TEAM, PolicyState, drone_obs, from_state
+from workers.hierarchy import HighLevel, TeamController, high_level_from_spec, is_high_level, load_pool_skills
 from workers.policy import SkillPolicy
 from workers.replay import EpisodeRecorder
 
-HOVER = 0.242  # PRT thrust that holds a drone in the air (PPOConfig.action_offset)
+# Points that a drone lost (SPEC section 4), for the rally statistics of a matchup
+DRONE_FAULTS = frozenset({Reason.DRONE_LOW, Reason.DRONE_CROSSED_NET, Reason.WRONG_HIT, Reason.OUT_OF_TURN})
+Player = SkillPolicy | HighLevel
 
 
 def schedule(episodes: int) -> tuple[np.ndarray, np.ndarray]:
@@ -44,6 +48,45 @@ def fault_key(record: EpisodeRecord, a_team: int) -> str:
     return f"{'a' if record.team == a_team else 'b'}:{record.reason}"
 
 
+class RallyCounter:
+    """Per game, what happened in the current point; totals over the points counted."""
+
+    def __init__(self, batch: int) -> None:
+        self.crossings = np.zeros(batch, dtype=np.int64)
+        self.attacked = np.zeros((batch, 2), dtype=bool)  # the team's attacker sent the ball over the net
+        self.totals = {"points": 0, "hits": 0, "net_crossings": 0, "drone_faults": 0, "second_attacks": 0}
+
+    def reset(self, games: np.ndarray) -> None:
+        self.crossings[games] = 0
+        self.attacked[games] = False
+
+    def step(self, step: GameStep, game: VolleyballGame) -> None:
+        crossed = np.flatnonzero(step.crossed)
+        if crossed.size == 0:
+            return
+        self.crossings[crossed] += 1
+        live = crossed[~step.done[crossed]]  # (the referee of a finished point is already reset)
+        sender = 1 - game.referee.ball_side[live]  # the ball left this team's half
+        by_attacker = game.referee.last_drone[live] == sender * TEAM + 2  # Att is the third of a team
+        self.attacked[live[by_attacker], sender[by_attacker]] = True
+
+    def count(self, game: int, record: EpisodeRecord) -> None:
+        t = self.totals
+        t["points"] += 1
+        t["hits"] += sum(record.touches)
+        t["net_crossings"] += int(self.crossings[game])
+        t["drone_faults"] += record.reason in DRONE_FAULTS
+        t["second_attacks"] += bool(self.attacked[game].all())
+
+
+def rally_summary(totals: dict[str, int]) -> dict[str, float | int]:
+    """Per-point rates of `RallyCounter.totals` (summed over seeds)."""
+    n = max(totals["points"], 1)
+    return {"points": totals["points"], "hits_per_point": totals["hits"] / n,
+            "net_crossings_per_point": totals["net_crossings"] / n, "drone_fault_share": totals["drone_faults"] / n,
+            "second_attack_share": totals["second_attacks"] / n}
+
+
 class Rollouts:
     def __init__(self, batch: int, nthread: int = 1, torch_threads: int = 1) -> None:
         torch.set_num_threads(torch_threads)
@@ -52,36 +95,58 @@ class Rollouts:
         self.busy_s = 0.0  # time inside play/collect, for the waiting fraction
         self.steps = 0
         self._train: dict[str, Any] | None = None
+        self._controller: TeamController | None = None  # for high-level sides, made on first use
 
     def load(self) -> dict[str, float | int]:
         return {"busy_s": self.busy_s, "steps": self.steps}
 
-    def _act(self, policies: list[SkillPolicy], keys: np.ndarray, obs: np.ndarray) -> np.ndarray:
-        """Actions (B, 6, 4) where team t of game g is played by policies[keys[g, t]]."""
-        actions = np.full((self.batch, 2, TEAM, ACT_DIM), HOVER)
-        for k in np.unique(keys):
+    def controller(self) -> TeamController:
+        """The hierarchical team controller of this worker's games, with the shipped skill pool."""
+        if self._controller is None:
+            skills, _ = load_pool_skills()
+            self._controller = TeamController(self.batch, skills)
+        return self._controller
+
+    def _act(self, players: list[Player], keys: np.ndarray, view) -> np.ndarray:
+        """Actions (B, 6, 4) where team t of game g is played by players[keys[g, t]]: a flat policy
+        acts for each of its drones, a high level through the team controller."""
+        actions = np.full((self.batch, 2, TEAM, ACT_DIM), HOVER_ACTION)
+        high = np.array([isinstance(p, HighLevel) for p in players])
+        flat_obs = None
+        for k in np.unique(keys[~high[keys]]):
             rows = keys == k
-            act = policies[k].act(obs[rows].reshape(-1, OBS_DIM))[0]
+            flat_obs = drone_obs(view) if flat_obs is None else flat_obs
+            act = players[k].act(flat_obs[rows].reshape(-1, OBS_DIM))[0]
             actions[rows] = act.reshape(-1, TEAM, ACT_DIM)
+        if high.any():
+            seats = np.where(high[keys], keys, -1)
+            led = self.controller().act(view, seats, [p if h else None for p, h in zip(players, high, strict=True)])
+            actions[seats >= 0] = led.reshape(self.batch, 2, TEAM, ACT_DIM)[seats >= 0]
         return np.clip(actions, -1.0, 1.0).reshape(self.batch, 2 * TEAM, ACT_DIM)
 
-    def play(self, side_a: list[PolicyState], weights_a: list[float], side_b: list[PolicyState],
+    def play(self, side_a: list[PolicyState | dict], weights_a: list[float], side_b: list[PolicyState | dict],
              weights_b: list[float], episodes: int, seed: int, replay: dict[str, Any] | None = None) -> dict[str, Any]:
-        """Play ``episodes`` episodes; counts from side A's point of view. With ``replay``
-        ({"dir", "rate", "metadata"}) a share of the episodes is logged to MCAP files there
-        (returned under "replays" with their metadata)."""
+        """Play ``episodes`` episodes; counts from side A's point of view. A side's members are flat
+        `PolicyState`s or high-level specs (`workers.hierarchy`: bot, random, a checkpoint). With
+        ``replay`` ({"dir", "rate", "metadata"}) a share of the episodes is logged to MCAP files
+        there (returned under "replays" with their metadata). "rally" counts the points' hits, net
+        crossings, drone faults and second attacks (both teams attacked over the net)."""
         start = time.perf_counter()
         rng = np.random.default_rng(seed)
         torch.manual_seed(seed)
-        policies = [from_state(s) for s in (*side_a, *side_b)]
+        players: list[Player] = [high_level_from_spec(s, seed=seed + i) if is_high_level(s) else from_state(s)
+                                 for i, s in enumerate((*side_a, *side_b))]
+        hierarchical = [p for p in players if isinstance(p, HighLevel)]
+        controller = self.controller() if hierarchical else None
         pa, pb = np.asarray(weights_a, float), np.asarray(weights_b, float)
         seats, a_serves = schedule(episodes)
         game, batch = self.game, self.batch
         game.reset(seed=seed)
         a_team = np.zeros(batch, dtype=np.int64)
-        pick = np.zeros((batch, 2), dtype=np.int64)  # policy index per game and team
+        pick = np.zeros((batch, 2), dtype=np.int64)  # player index per game and team
         episode = np.full(batch, -1)  # the scheduled episode each game plays (-1: none left)
         next_episode = 0
+        rally = RallyCounter(batch)
 
         def assign(games: np.ndarray) -> None:
             nonlocal next_episode
@@ -96,6 +161,11 @@ class Rollouts:
             pick[games, a_team[games]] = a_choice
             pick[games, 1 - a_team[games]] = b_choice
             game.reset_games(games, serving=np.where(a_serves[ids], a_team[games], 1 - a_team[games]))
+            rally.reset(games)
+            if controller is not None:
+                controller.new_points(games, game.serving[games])
+                for player in hierarchical:
+                    player.new_points(np.concatenate([games * 2, games * 2 + 1]))
             if recorder is not None:
                 recorder.begin(games, {int(g): {"episode": int(e), "side_a_team": int(a_team[g])}
                                        for g, e in zip(games, ids, strict=True)})
@@ -111,11 +181,17 @@ class Rollouts:
         counts: Counter[str] = Counter()
         faults: Counter[str] = Counter()
         by_schedule: Counter[str] = Counter()
-        picks = np.zeros(len(policies), dtype=np.int64)  # episodes each policy played
+        picks = np.zeros(len(players), dtype=np.int64)  # episodes each player played
         finished, steps = 0, 0
         while finished < episodes:
-            actions = self._act(policies, pick, drone_obs(view))
+            actions = self._act(players, pick, view)
+            if recorder is not None and controller is not None:
+                for games, teams, choices in controller.last_decisions:
+                    recorder.decisions(games, teams, [controller.describe(c) for c in choices])
             step = game.step(actions)
+            rally.step(step, game)
+            if controller is not None:
+                controller.observe(step, game.serving)
             if recorder is not None:
                 for path, meta in recorder.step(step, actions):
                     logged.append({"path": str(path), "meta": meta})
@@ -132,9 +208,11 @@ class Rollouts:
                 seat_serve = f"seat{a_team[g]}_{'serve' if a_serves[episode[g]] else 'receive'}"
                 by_schedule[f"{seat_serve}_{outcome}"] += 1
                 picks[pick[g]] += 1
+                rally.count(g, record)
                 finished += 1
                 episode[g] = -1
                 replay.append(g)
+            rally.reset(ended)
             if replay:
                 assign(np.asarray(replay))
                 view = game._observe()
@@ -146,7 +224,7 @@ class Rollouts:
         return {"replays": logged, "wins": counts["wins"], "draws": counts["draws"], "losses": counts["losses"],
                 "fault_counts": dict(sorted(faults.items())), "by_schedule": dict(sorted(by_schedule.items())),
                 "a_picks": picks[: len(side_a)].tolist(), "b_picks": picks[len(side_a):].tolist(),
-                "episodes": episodes, "seed": seed, "env_steps": steps, "wall_s": busy}
+                "rally": rally.totals, "episodes": episodes, "seed": seed, "env_steps": steps, "wall_s": busy}
 
     def collect(self, learner: PolicyState, opponents: list[PolicyState], weights: list[float], steps: int,
                 seed: int, reset: bool) -> dict[str, Any]:
@@ -176,7 +254,7 @@ class Rollouts:
             obs = drone_obs(view)  # (B, 2, 3, 103)
             own = obs[rows, seat].reshape(envs, OBS_DIM)
             x, act, lp, value = policy.sample(own)
-            full = np.full((batch, 2, TEAM, ACT_DIM), HOVER)
+            full = np.full((batch, 2, TEAM, ACT_DIM), HOVER_ACTION)
             full[rows, seat] = act.reshape(batch, TEAM, ACT_DIM)
             for k in np.unique(opponent):
                 games = np.flatnonzero(opponent == k)

@@ -12,11 +12,10 @@ from sim.observations import (
     HIGH_LEVEL,
     HOVER,
     SERVE,
-    ball_skill_obs,
     build_view,
     high_level_obs,
-    hover_obs,
 )
+from sim.options import skill_obs
 from sim.pettingzoo_env import VolleyballParallelEnv
 from sim.referee import REASONS
 
@@ -109,14 +108,14 @@ def test_observation_dims_and_layouts(game):
     rows = np.arange(game.batch)
     team = game.serving
     slot = np.zeros(game.batch, dtype=int)
-    obs = ball_skill_obs(view, rows, team, slot)
+    obs = skill_obs("receive", view, rows, team, slot)
     assert obs.shape == (game.batch, BALL_SKILL)
     np.testing.assert_allclose(obs[:, 26:29], obs[:, 23:26] - obs[:, 0:3])  # ball minus drone
     assert (obs[:, 32:34] == [1.0, 0.0]).all()  # the server may hit
-    assert ball_skill_obs(view, rows, team, slot, np.tile([1.0, 0.0], (game.batch, 1))).shape[1] == BALL_SKILL_SIDE
-    assert ball_skill_obs(view, rows, team, slot, np.zeros((game.batch, 3))).shape[1] == SERVE
+    assert skill_obs("attack", view, rows, team, slot, side=np.zeros(game.batch, int)).shape[1] == BALL_SKILL_SIDE
+    assert skill_obs("serve", view, rows, team, slot).shape[1] == SERVE
     target = np.tile([4.5, 0.0, 2.0], (game.batch, 1))
-    h = hover_obs(view, rows, team, slot, target)
+    h = skill_obs("serve_hover", view, rows, team, slot, target=target)
     assert h.shape == (game.batch, HOVER)
     np.testing.assert_allclose(h[:, :3], target - view.drones[rows, team, 0, :3])
     # quaternion w >= 0, unit heading and up vectors, throttles at hover

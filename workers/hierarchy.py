@@ -1,0 +1,311 @@
+"""Live 3v3 play with the skill pool: the hierarchical team controller and its high levels.
+
+A high level (`HighLevel`) chooses, for the (game, team) seats it plays, one option per role head
+(`sim.options`); it is asked only at events (a point's start, any racket hit, the ball crossing
+the net). `TeamController` keeps every seat's choices for B games and both teams, applies the
+serve override, and turns choices into PRT actions each 50 Hz step: only each drone's active
+skill runs, and drones that run the same skill (across games and both teams) share one forward
+pass of that skill.
+
+High levels here: `Bot` (the paper's rule-based baseline), `RandomHighLevel` (uniform over each
+head's options: Stage II's first population member) and `LearnedHighLevel` (a `HighLevelPolicy`
+checkpoint). A side of a matchup names one by a picklable spec: {"kind": "bot"}, {"kind":
+"random"} or {"kind": "high_level", "path": ...}; flat policies stay `PolicyState`s.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from sim.errors import UserError
+from sim.game import GameStep
+from sim.observations import TeamView, high_level_obs
+from sim.options import DEFAULT_POOL, RECEIVER_READY, SERVE_POST, SkillPool, skill_obs
+from sim.spec import HOVER_ACTION, ROLES
+from sim.tasks import predicted_crossing
+from workers import checkpoint, highlevel
+from workers.policy import FrozenSkill
+
+Policy = Callable[[np.ndarray], np.ndarray]
+TEAM = len(ROLES)
+
+# The 100-dim team observation (sim.observations.high_level_obs)
+BALL_POS, BALL_VEL = slice(78, 81), slice(81, 84)
+OWN_TOUCHED = slice(84, 90, 2)  # [touched, not touched] pairs: own FirstPass, SecPass, Att
+OWN_HALF = 96
+IN_SERVE = 98
+PASS_HEIGHT = 1.0  # where the Bot reads the side a ball comes down on
+
+
+class HighLevel:
+    """Chooses one option per role head for the seats it plays. `seats` (N,) identify (game, team)
+    pairs (game * 2 + team) for high levels that keep memory per seat."""
+
+    kind: str = "high_level"
+
+    def choose(self, obs: np.ndarray, seats: np.ndarray) -> np.ndarray:
+        """(N, heads) option indices for team observations obs (N, 100)."""
+        raise NotImplementedError
+
+    def new_points(self, seats: np.ndarray) -> None:
+        """The points of these seats ended; new ones begin."""
+
+
+class RandomHighLevel(HighLevel):
+    """Uniformly random over each head's options (every option is legal at every event)."""
+
+    kind = "random"
+
+    def __init__(self, pool: SkillPool = DEFAULT_POOL, seed: int = 0) -> None:
+        self.sizes = np.asarray(pool.head_sizes)
+        self.rng = np.random.default_rng(seed)
+
+    def choose(self, obs, seats):
+        return self.rng.integers(0, self.sizes, size=(len(obs), len(self.sizes)))
+
+
+class Bot(HighLevel):
+    """The rule-based baseline, from the team observation alone.
+
+    With no touch of its own team yet: FirstPass passes when the ball is in its half or will come
+    down there (ballistic prediction), toward the side it comes down on, and otherwise waits at
+    the middle (goto middle); SecPass and Att go to their posts (so they do while their team
+    serves). After its FirstPass's touch:
+    SecPass sets. After SecPass's touch: Att attacks, alternating left and right per seat (left
+    first in each game). Drones that have played hover at their posts. The serve override plays the
+    serve and the receive."""
+
+    kind = "bot"
+
+    def __init__(self, pool: SkillPool = DEFAULT_POOL) -> None:
+        idx = pool.index
+        self.fp = {k: idx(0, k) for k in ("goto_middle", "pass_left", "pass_right", "hover")}
+        self.sp = {k: idx(1, k) for k in ("goto", "set", "hover")}
+        self.att = {k: idx(2, k) for k in ("goto", "attack_left", "attack_right", "hover")}
+        self.attacks = np.zeros(0, dtype=np.int64)  # attacks chosen per seat (the side alternates)
+        self.attacking = np.zeros(0, dtype=bool)  # the seat's current choice is an attack
+
+    def _grow(self, seats: np.ndarray) -> None:
+        need = int(seats.max()) + 1 if seats.size else 0
+        if need > self.attacks.size:
+            self.attacks = np.concatenate([self.attacks, np.zeros(need - self.attacks.size, dtype=np.int64)])
+            self.attacking = np.concatenate([self.attacking, np.zeros(need - self.attacking.size, dtype=bool)])
+
+    def choose(self, obs, seats):
+        seats = np.asarray(seats, dtype=np.int64)
+        self._grow(seats)
+        n = len(obs)
+        # the serve is not a first touch: until the ball crosses, the serving team just waits
+        touched = (obs[:, OWN_TOUCHED] > 0.5) & (obs[:, IN_SERVE] < 0.5)[:, None]  # (N, 3)
+        ball, vel = obs[:, BALL_POS], obs[:, BALL_VEL]
+        down, _ = predicted_crossing(ball, vel, PASS_HEIGHT)
+        coming = (obs[:, OWN_HALF] > 0.5) | (down[:, 0] > 0.0)
+        fp = np.where(coming, np.where(down[:, 1] > 0.0, self.fp["pass_left"], self.fp["pass_right"]),
+                      self.fp["goto_middle"])
+        sp = np.full(n, self.sp["goto"])
+        att = np.full(n, self.att["goto"])
+        after_fp = touched[:, 0] & ~touched[:, 1] & ~touched[:, 2]
+        after_sp = touched[:, 1] & ~touched[:, 2]
+        after_att = touched[:, 2]
+        fp = np.where(touched.any(axis=1), self.fp["hover"], fp)
+        sp = np.where(after_fp, self.sp["set"], np.where(after_sp | after_att, self.sp["hover"], sp))
+        new_attack = after_sp & ~self.attacking[seats]
+        self.attacks[seats[new_attack]] += 1
+        side = (self.attacks[seats] - 1) % 2
+        att = np.where(after_sp, np.where(side == 0, self.att["attack_left"], self.att["attack_right"]), att)
+        att = np.where(after_att, self.att["hover"], att)
+        self.attacking[seats] = after_sp
+        return np.stack([fp, sp, att], -1)
+
+    def new_points(self, seats):
+        seats = np.asarray(seats, dtype=np.int64)
+        self._grow(seats)
+        self.attacking[seats] = False
+
+
+class LearnedHighLevel(HighLevel):
+    """A `HighLevelPolicy` checkpoint, sampling its heads (seeded)."""
+
+    kind = "high_level"
+
+    def __init__(self, policy: highlevel.HighLevelPolicy, seed: int = 0, deterministic: bool = False) -> None:
+        self.policy = policy
+        self.deterministic = deterministic
+        self.generator = torch.Generator().manual_seed(seed)
+
+    def choose(self, obs, seats):
+        return self.policy.choose(obs, self.deterministic, self.generator)
+
+
+HIGH_LEVEL_KINDS = ("bot", "random", "high_level")
+
+
+def is_high_level(spec: Mapping[str, Any]) -> bool:
+    return spec.get("kind") in HIGH_LEVEL_KINDS
+
+
+def high_level_from_spec(spec: Mapping[str, Any], pool: SkillPool = DEFAULT_POOL, seed: int = 0) -> HighLevel:
+    kind = spec.get("kind")
+    if kind == "bot":
+        return Bot(pool)
+    if kind == "random":
+        return RandomHighLevel(pool, seed=seed)
+    if kind == "high_level":
+        policy, _ = highlevel.load(spec["path"], head_sizes=pool.head_sizes)
+        return LearnedHighLevel(policy, seed=seed)
+    raise UserError(f"unknown high-level kind {kind!r}; known: {list(HIGH_LEVEL_KINDS)}")
+
+
+def load_pool_skills(pool: SkillPool = DEFAULT_POOL, paths: Mapping[str, str | Path] | None = None
+                     ) -> tuple[dict[str, Policy], list[dict[str, str]]]:
+    """The frozen skills a pool plays (shipped checkpoints unless `paths` names others) and their
+    identities (skill, sha256)."""
+    skills, identities = {}, []
+    for name in pool.skills():
+        path = Path(paths[name]) if paths and name in paths else checkpoint.shipped_checkpoint(name)
+        policy, _, _ = checkpoint.load(path, skill=name)
+        skills[name] = FrozenSkill(policy)
+        identities.append({"skill": name, "sha256": checkpoint.file_sha256(path)})
+    return skills, identities
+
+
+class TeamController:
+    """Both teams' drones in B games, driven by the high levels of the seats it controls.
+
+    Per step: `observe(step)` takes the game's step (hits, crossings, resets); `act(view, ...)`
+    asks each seat's high level where an event happened (or a point began), then returns the
+    PRT actions (B, 6, 4) of the controlled seats (others hover open-loop)."""
+
+    def __init__(self, batch: int, skills: Mapping[str, Policy], pool: SkillPool = DEFAULT_POOL) -> None:
+        missing = [name for name in pool.skills() if name not in skills]
+        if missing:
+            raise UserError(f"the skill pool plays {list(pool.skills())}; missing: {missing}")
+        self.batch, self.pool = batch, pool
+        self.names = pool.skills()
+        self.skills = [skills[name] for name in self.names]
+        sid = {name: i for i, name in enumerate(self.names)}
+        width = max(pool.head_sizes)
+        # per role and option: skill id, target, side
+        self.option_skill = np.zeros((TEAM, width), dtype=np.int64)
+        self.option_target = np.zeros((TEAM, width, 3))
+        self.option_side = np.zeros((TEAM, width), dtype=np.int64)
+        for r, head in enumerate(pool.heads):
+            for k, option in enumerate(head):
+                self.option_skill[r, k] = sid[option.skill]
+                self.option_target[r, k] = option.target or (0.0, 0.0, 0.0)
+                self.option_side[r, k] = option.side or 0
+        self.sid = sid
+        self.choice = np.zeros((batch, 2, TEAM), dtype=np.int64)
+        self.pending = np.ones(batch, dtype=bool)  # an event since the last decision
+        self.hit_open = np.zeros(batch, dtype=bool)  # a racket hit whose ball is still on the racket
+        self.serve_on = np.ones(batch, dtype=bool)  # the serve override holds
+        self.served = np.zeros(batch, dtype=bool)  # the server has hit
+        self.serving = np.zeros(batch, dtype=np.int64)
+        self.decisions = 0  # high-level calls made (rows asked)
+        self.last_skill = np.zeros((batch, 2, TEAM), dtype=np.int64)
+        self.last_decisions: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+
+    # ------------------------------------------------------------------------------ events
+    def new_points(self, games: np.ndarray, serving: np.ndarray) -> None:
+        """Points began in `games` with `serving` teams: the override holds again, and heads decide."""
+        games = np.asarray(games, dtype=np.int64)
+        self.serve_on[games] = True
+        self.served[games] = False
+        self.hit_open[games] = False
+        self.serving[games] = serving
+        self.pending[games] = True
+
+    def observe(self, step: GameStep, serving: np.ndarray) -> None:
+        """After a game step: the serve's progress, and which games had an event. `serving` (B,) is
+        the game's serving team after the step (new points where it reset)."""
+        legal = step.judged.legal_hits > 0  # (B, 6) world order
+        rows = np.arange(self.batch)
+        server = TEAM * self.serving
+        self.served |= legal[rows, server]
+        receiving = 1 - self.serving
+        by_receivers = legal.reshape(self.batch, 2, TEAM)[rows, receiving].any(axis=1)
+        self.serve_on &= ~by_receivers
+        # A hit is an event once the ball has left the racket: then its flight is known (the
+        # skills chained after a hit were trained from that moment on, from banks recorded there).
+        self.hit_open |= (step.hits > 0).any(axis=1)
+        left = self.hit_open & ~step.on_racket
+        self.hit_open &= step.on_racket
+        self.pending |= step.reset | step.crossed | left
+        ended = np.flatnonzero(step.reset)
+        if ended.size:
+            self.new_points(ended, serving[ended])
+
+    def decide(self, view: TeamView, seat_player: np.ndarray, players: list[HighLevel | None]
+               ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Asks the high level of each controlled seat of the games with an event; returns
+        (games, teams, choices) of the decisions made."""
+        made = []
+        games = np.flatnonzero(self.pending)
+        if games.size == 0:
+            return made
+        obs = None
+        for k, player in enumerate(players):
+            if player is None:
+                continue
+            g, t = np.nonzero(seat_player[games] == k)
+            if g.size == 0:
+                continue
+            g = games[g]
+            if obs is None:
+                obs = high_level_obs(view)
+            choices = np.asarray(player.choose(obs[g, t], g * 2 + t), dtype=np.int64)
+            sizes = np.asarray(self.pool.head_sizes)
+            if choices.shape != (g.size, TEAM) or (choices < 0).any() or (choices >= sizes).any():
+                raise UserError(f"{player.kind} high level chose {choices.shape} options outside heads {list(sizes)}")
+            self.choice[g, t] = choices
+            self.decisions += g.size
+            made.append((g, t, choices))
+        self.pending[games] = False
+        return made
+
+    # ------------------------------------------------------------------------------ skills
+    def assignments(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per game, team and role: the skill id, its target (team frame) and side, after the
+        serve override."""
+        roles = np.arange(TEAM)[None, None, :]
+        skill = self.option_skill[roles, self.choice]  # (B, 2, 3)
+        target = self.option_target[roles, self.choice].copy()
+        side = self.option_side[roles, self.choice]
+        on = np.flatnonzero(self.serve_on)
+        if on.size:
+            server, receiver = self.serving[on], 1 - self.serving[on]
+            served = self.served[on]
+            skill[on, server, 0] = np.where(served, self.sid["serve_hover"], self.sid["serve"])
+            target[on, server, 0] = SERVE_POST
+            skill[on, receiver, 0] = np.where(served, self.sid["receive"], self.sid["goto"])
+            target[on, receiver, 0] = RECEIVER_READY
+        return skill, target, side
+
+    def act(self, view: TeamView, seat_player: np.ndarray | None = None,
+            players: list[HighLevel | None] | None = None) -> np.ndarray:
+        """(B, 6, 4) PRT actions. `seat_player` (B, 2) names each seat's entry in `players`
+        (None entries and seats of -1 are not controlled: they get the hover action)."""
+        if seat_player is None:
+            seat_player = np.zeros((self.batch, 2), dtype=np.int64)
+        self.last_decisions = self.decide(view, seat_player, players) if players is not None else []
+        controlled = seat_player >= 0
+        if players is not None:
+            controlled &= np.asarray([p is not None for p in players])[np.maximum(seat_player, 0)]
+        skill, target, side = self.assignments()
+        self.last_skill = skill
+        actions = np.full((self.batch, 2, TEAM, 4), HOVER_ACTION)
+        live = np.broadcast_to(controlled[:, :, None], skill.shape)
+        for s in np.unique(skill[live]):
+            g, t, r = np.nonzero(live & (skill == s))
+            obs = skill_obs(self.names[s], view, g, t, r, target[g, t, r], side[g, t, r])
+            actions[g, t, r] = self.skills[s](obs)
+        return np.clip(actions, -1.0, 1.0).reshape(self.batch, 2 * TEAM, 4)
+
+    def describe(self, choices: np.ndarray) -> dict[str, str]:
+        """Option names of one seat's choices (3,), for replays."""
+        return {ROLES[r]: self.pool.heads[r][int(c)].name for r, c in enumerate(choices)}

@@ -1,0 +1,112 @@
+"""The learned high level's network and its checkpoints (SPEC section 6; trained in Stage II).
+
+One centralised policy per team: a shared MLP trunk [256, 128, 128] over the 100-dim team
+observation feeds one categorical head per role (sizes from the skill pool it was built for:
+6, 3, 4 for the shipped pool), beside a centralised critic. A checkpoint is one file holding
+{"manifest_json", "weights"}, loaded with `weights_only=True`; its manifest says it is a
+`high_level` policy, its head sizes and hidden sizes, and the skill pool it plays (each skill by
+sha256), so that a checkpoint built for another pool is refused by name.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from sim.errors import UserError
+from sim.observations import HIGH_LEVEL
+from workers.checkpoint import code_version, weights_sha256
+from workers.policy import RunningNorm, mlp
+
+KIND = "high_level"
+FORMAT = 1
+HIDDEN = (256, 128, 128)
+
+
+class HighLevelPolicy(nn.Module):
+    def __init__(self, head_sizes: tuple[int, ...] = (6, 3, 4), hidden: tuple[int, ...] = HIDDEN,
+                 obs_dim: int = HIGH_LEVEL) -> None:
+        super().__init__()
+        self.head_sizes, self.hidden, self.obs_dim = tuple(head_sizes), tuple(hidden), obs_dim
+        self.trunk = nn.Sequential(mlp(obs_dim, list(hidden[:-1]), hidden[-1], layer_norm=True), nn.ELU())
+        self.heads = nn.ModuleList(nn.Linear(hidden[-1], k) for k in head_sizes)
+        self.critic = mlp(obs_dim, list(hidden), 1, layer_norm=True)
+        self.obs_norm = RunningNorm(obs_dim)
+        with torch.no_grad():  # near-uniform choices at the start
+            for head in self.heads:
+                head.weight.mul_(0.01)
+                head.bias.zero_()
+
+    def logits(self, obs: torch.Tensor) -> list[torch.Tensor]:
+        x = self.obs_norm.normalize(obs).clamp(-10.0, 10.0)
+        z = self.trunk(x)
+        return [head(z) for head in self.heads]
+
+    @torch.no_grad()
+    def choose(self, obs: np.ndarray, deterministic: bool = False,
+               generator: torch.Generator | None = None) -> np.ndarray:
+        """(N, heads) option indices for team observations (N, 100)."""
+        logits = self.logits(torch.as_tensor(obs, dtype=torch.float32))
+        if deterministic:
+            picks = [z.argmax(-1) for z in logits]
+        else:
+            picks = [torch.multinomial(torch.softmax(z, -1), 1, generator=generator).squeeze(-1) for z in logits]
+        return torch.stack(picks, -1).numpy().astype(np.int64)
+
+
+def save(path: str | Path, policy: HighLevelPolicy, pool: dict[str, Any], meta: dict[str, Any] | None = None) -> dict:
+    """Writes a high-level checkpoint atomically; `pool` names the skill pool (options and sha256s)."""
+    weights = policy.state_dict()
+    manifest = {"format": FORMAT, "kind": KIND, "obs_dim": policy.obs_dim, "head_sizes": list(policy.head_sizes),
+                "hidden": list(policy.hidden), "pool": pool, "weights_sha256": weights_sha256(weights),
+                "code_version": code_version(), "meta": meta or {}}
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save({"manifest_json": json.dumps(manifest, sort_keys=True), "weights": weights}, tmp)
+    os.replace(tmp, path)
+    return manifest
+
+
+def read_manifest(path: str | Path) -> tuple[dict, dict]:
+    """The manifest and payload of any hcsp checkpoint file (skill, flat or high level)."""
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"checkpoint not found: {path}")
+    try:  # (PyTorch's own message suggests weights_only=False: never passed on)
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except (RuntimeError, ValueError, EOFError, TypeError, IndexError, pickle.UnpicklingError):
+        raise UserError(f"{path} is not an hcsp checkpoint (not a PyTorch file of plain tensors)") from None
+    try:
+        manifest = json.loads(payload["manifest_json"])
+    except (KeyError, TypeError, ValueError, IndexError):
+        raise UserError(f"{path} is not an hcsp checkpoint (it has no JSON manifest)") from None
+    if not isinstance(manifest, dict):
+        raise UserError(f"{path} is not an hcsp checkpoint (its manifest is not an object)")
+    return manifest, payload
+
+
+def load(path: str | Path, head_sizes: tuple[int, ...] | None = None) -> tuple[HighLevelPolicy, dict]:
+    """A high-level policy and its manifest; refuses another kind, or other head sizes when given."""
+    manifest, payload = read_manifest(path)
+    kind = manifest.get("kind", "skill" if "skill" in manifest else None)
+    if kind != KIND or manifest.get("format") != FORMAT:
+        raise UserError(f"{path}: a {kind!r} checkpoint (format {manifest.get('format')}), "
+                        f"not a high-level policy of format {FORMAT}")
+    try:
+        policy = HighLevelPolicy(tuple(manifest["head_sizes"]), tuple(manifest["hidden"]), manifest["obs_dim"])
+        policy.load_state_dict(payload["weights"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise UserError(f"{path}: the weights do not fit the declared high-level network ({exc})") from None
+    if weights_sha256(policy.state_dict()) != manifest.get("weights_sha256"):
+        raise UserError(f"{path}: weights do not match their recorded sha256 (corrupted file?)")
+    if head_sizes is not None and tuple(manifest["head_sizes"]) != tuple(head_sizes):
+        raise UserError(f"{path}: built for heads {manifest['head_sizes']}, the skill pool has {list(head_sizes)}")
+    return policy.eval(), manifest
