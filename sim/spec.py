@@ -1,4 +1,4 @@
-"""Every number of the task that the simulator needs, in one place (../shared/SPEC.md, sections 1-3).
+"""Every number of the task that the simulator needs, in one place (world, drone, action spaces).
 
 Other modules refer to these; nothing else hard-codes a court size, a mass or a rate.
 """

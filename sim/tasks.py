@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
@@ -24,7 +25,7 @@ from sim.control import PositionController
 from sim.errors import UserError
 from sim.frames import TEAM_SIGN, euler_to_quat, mirror_quat
 from sim.game import ANGLE_NOISE, BALL_START, SERVER_START, VELOCITY_NOISE
-from sim.observations import BALL_SKILL, HOVER, SERVE, drone_states
+from sim.observations import BALL_SKILL, HOVER, SERVE, ball_skill_obs, drone_states, position_obs
 from sim.referee import Reason, Referee
 from sim.spec import WorldSpec
 
@@ -34,6 +35,7 @@ ALL = slice(None)
 GRAVITY = 9.81
 UPRIGHT = 0.9  # up-vector z above this counts as upright (about 25 degrees of tilt)
 PARK_BALL = (-3.0, 0.0, 0.1)  # where tasks without a ball leave it, at rest on the ground
+REPO = Path(__file__).resolve().parents[1]
 RESTITUTION = 0.8  # ball-racket, as calibrated (SPEC section 1; `hcsp sim calibrate`)
 
 
@@ -54,21 +56,6 @@ def predicted_crossing(pos: np.ndarray, vel: np.ndarray, height: float) -> tuple
     reaches = disc >= 0.0
     t = np.where(reaches, (vz + np.sqrt(np.maximum(disc, 0.0))) / GRAVITY, np.maximum(vz, 0.0) / GRAVITY)
     return pos[..., :2] + vel[..., :2] * t[..., None], reaches
-
-
-def position_obs(state: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """(N, 26) Hover / GoTo observation from 23-dim drone states (N, 23) and targets (N, 3)."""
-    heading = state[:, 13:16]
-    target_heading = np.broadcast_to([1.0, 0.0, 0.0], heading.shape)
-    return np.concatenate([target - state[:, :3], state[:, 3:], target_heading - heading], -1)
-
-
-def ball_skill_obs(state: np.ndarray, ball: np.ndarray, vel: np.ndarray, may_hit: np.ndarray,
-                   extra: np.ndarray | None = None) -> np.ndarray:
-    """(N, 34 + extra) ball-skill observation: drone state, ball, ball minus drone, ball velocity,
-    may-hit one-hot, then `extra` (a side flag, a serve target)."""
-    parts = [state, ball, ball - state[:, :3], vel, np.stack([may_hit, ~may_hit], -1).astype(float)]
-    return np.concatenate(parts if extra is None else [*parts, extra], -1)
 
 
 def hover_reward(distance: np.ndarray, up_z: np.ndarray, spin_z: np.ndarray, scale: float) -> np.ndarray:
@@ -225,9 +212,12 @@ class SkillTask:
         return q[:, 7 * self.n : 7 * self.n + 3], v[:, 6 * self.n : 6 * self.n + 3]
 
     def noisy_drone(self, qpos: np.ndarray, qvel: np.ndarray, drone: int, pos: np.ndarray,
-                    angle_noise: float = ANGLE_NOISE, velocity_noise: float = VELOCITY_NOISE) -> None:
+                    angle_noise: float = ANGLE_NOISE, velocity_noise: float = VELOCITY_NOISE,
+                    yaw_noise: float | None = None) -> None:
         count = pos.shape[0]
         angles = self.rng.uniform(-angle_noise, angle_noise, size=(count, 3))
+        if yaw_noise is not None:
+            angles[:, 2] = self.rng.uniform(-yaw_noise, yaw_noise, size=count)
         qpos[:, 7 * drone : 7 * drone + 3] = pos
         qpos[:, 7 * drone + 3 : 7 * drone + 7] = euler_to_quat(angles[:, 0], angles[:, 1], angles[:, 2])
         qvel[:, 6 * drone : 6 * drone + 6] = self.rng.uniform(-velocity_noise, velocity_noise, size=(count, 6))
@@ -273,6 +263,12 @@ class SkillTask:
         return low | across
 
 
+def heading_reward(state: np.ndarray) -> np.ndarray:
+    """(N,) 1 for a drone facing the team's +x (the posts' heading), falling off with the yaw (rad)."""
+    yaw = np.arctan2(state[:, 14], state[:, 13])
+    return 1.0 / (1.0 + (yaw / 0.2) ** 2)
+
+
 class PositionTask(SkillTask):
     """Hover and GoTo: hold or reach a position, upright and still (SPEC: 26-dim observation)."""
 
@@ -280,7 +276,7 @@ class PositionTask(SkillTask):
     scale: ClassVar[float] = 3.0
     success_radius: ClassVar[float] = 0.3
     judged_last_s: ClassVar[float] = 1.0  # success needs the drone there over this final window
-    default_weights = {"hover": 1.0, "effort": 0.0, "fault": -10.0}
+    default_weights = {"hover": 1.0, "effort": 0.0, "heading": 0.0, "fault": -10.0}
 
     def setup(self) -> None:
         self.target = np.zeros((self.batch, 3))
@@ -300,6 +296,7 @@ class PositionTask(SkillTask):
         terms = {
             "hover": w["hover"] * hover_reward(distance, up_z, spin_z, self.scale),
             "effort": w["effort"] * np.exp(-effort),
+            "heading": w["heading"] * heading_reward(state),
             "fault": w["fault"] * fault,
         }
         window = round(self.judged_last_s * self.spec.physics.control_hz)
@@ -329,7 +326,10 @@ class GoTo(PositionTask):
     scale = 1.0
     success_radius = 0.2
     judged_last_s = 0.02  # one control step: "within 0.2 m of the target after 4 s"
-    default_weights = {"hover": 1.0, "effort": 0.1, "fault": -10.0}
+    # heading: not in the paper. Between ball skills a drone waits under GoTo, and the ball skills
+    # were trained from starts yawed at most 0.1 rad: a GoTo that let the yaw drift (measured in the
+    # live game: -20 degrees at the attacker's post, -14 at the setter's) weakened every attack.
+    default_weights = {"hover": 1.0, "effort": 0.1, "heading": 1.0, "fault": -10.0}
     REGION = ((1.0, -2.8, 0.8), (5.8, 2.8, 3.0))
 
     def start(self, worlds):
@@ -773,10 +773,13 @@ class FirstTouch(SendBall):
         super().setup()
         self.setup_source_bank(self.SOURCE)
 
+    YAW_NOISE: ClassVar[float | None] = None  # the toucher's start yaw, U(+-YAW_NOISE) (default: as roll, pitch)
+
     def start(self, worlds):
         rows = self.start_after_source(worlds)
         qpos, qvel = self.sim.qpos(rows), self.sim.qvel(rows)  # views: edits land in rows
-        self.noisy_drone(qpos, qvel, self.trained, self.uniform(*self.TOUCHER_START, worlds.size))
+        self.noisy_drone(qpos, qvel, self.trained, self.uniform(*self.TOUCHER_START, worlds.size),
+                         yaw_noise=self.YAW_NOISE)
         return rows
 
 
@@ -814,10 +817,18 @@ class Set(SendBall):
                        "quality": 150.0, "quality_wide": 60.0, "apex": 100.0, "success": 100.0}
     WIDE = 0.5
 
+    # The counter-attack: a share of the episodes starts from balls just after the frozen Pass's hit.
+    # Pass chains after Attack, which chains after Set, so these balls cannot be played live here:
+    # they are a recorded bank (qpos `q` (N, 7), qvel `v` (N, 6), team 0's frame, clear of the
+    # passer's racket), shipped beside the skills with its provenance in `PASS_BALLS_INFO`.
+    PASS_BALLS: ClassVar[str] = "checkpoints/skills/banks/set_pass_balls.npz"
+    PASS_SHARE: ClassVar[float] = 0.5
+
     def setup(self) -> None:
         super().setup()
         rows = self.record_bank(Receive, clear_of_racket=True)
         self.bank_ball = ball_rows(rows, Receive.teams)
+        self.pass_ball = load_ball_bank(REPO / self.PASS_BALLS) if self.PASS_SHARE > 0 else None
 
     def start(self, worlds):
         count = worlds.size
@@ -825,6 +836,10 @@ class Set(SendBall):
         self.noisy_drone(qpos, qvel, 0, self.uniform(*self.DRONE_START, count))
         pick = self.rng.integers(0, len(self.bank_ball[0]), size=count)
         qpos[:, 7:14], qvel[:, 6:12] = self.bank_ball[0][pick], self.bank_ball[1][pick]
+        if self.pass_ball is not None:
+            passed = np.flatnonzero(self.rng.random(count) < self.PASS_SHARE)
+            pick = self.rng.integers(0, len(self.pass_ball[0]), size=passed.size)
+            qpos[passed, 7:14], qvel[passed, 6:12] = self.pass_ball[0][pick], self.pass_ball[1][pick]
         self.referee.start(worlds, np.zeros(count, dtype=np.int64), ball_x=qpos[:, 7])
         self.referee.in_serve[worlds] = False
         return self.sim.make_states(qpos, qvel, act)
@@ -959,6 +974,11 @@ class Pass(FirstTouch):
     trained = 2
     chained = ("attack", *Attack.chained)
     held = (0, 1)  # the other team's setter and attacker, after the attack
+    # In a rally the passer waits wherever its last position skill left it: measured in the live
+    # game, at (4.5, 0, 1.45) and yawed 33 degrees (the position skills hold position, not heading),
+    # where a passer trained from (4, 0, 1) at yaw +-0.1 rad touched 2% of attacks.
+    TOUCHER_START = ((3.8, -0.3, 0.9), (4.7, 0.3, 1.6))
+    YAW_NOISE = 0.7
 
     SOURCE = Attack
 
@@ -971,6 +991,18 @@ _REASONS = tuple(Reason)
 
 def _code(reason: Reason) -> int:
     return _REASONS.index(reason)
+
+
+def load_ball_bank(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """A recorded bank of ball states: qpos (N, 7) and qvel (N, 6)."""
+    try:
+        with np.load(path) as data:
+            q, v = data["q"], data["v"]
+    except (OSError, KeyError, ValueError) as exc:
+        raise UserError(f"{path}: not a ball bank with arrays q (N, 7) and v (N, 6): {exc}") from None
+    if q.ndim != 2 or q.shape[1] != 7 or v.shape != (q.shape[0], 6) or not len(q):
+        raise UserError(f"{path}: a ball bank needs q (N, 7) and v (N, 6); got {q.shape} and {v.shape}")
+    return q, v
 
 
 def record_hit_bank(task_cls: type[SkillTask], policy: Policy, size: int, seed: int = 0,
