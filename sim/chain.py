@@ -28,9 +28,10 @@ from typing import ClassVar
 
 import numpy as np
 
+from sim.ballistics import predicted_crossing
 from sim.errors import UserError
 from sim.observations import ball_skill_obs, drone_states, position_obs
-from sim.referee import Reason
+from sim.referee import REASON_CODE, REASONS, Reason
 from sim.tasks import (
     Attack,
     AttackHover,
@@ -43,8 +44,6 @@ from sim.tasks import (
     Serve,
     Set,
     SetHover,
-    _code,
-    predicted_crossing,
 )
 
 SETTER_START = ((1.9, -2.1, 1.7), (2.1, -1.9, 1.9))  # SPEC section 5, SecPass
@@ -206,7 +205,7 @@ class RallyChain(BallTask):
         self.set_on |= self.judged[self.FIRST.name] | self.touched_by[:, setter]
         done = judged.done | out.diverged | (self.t >= self.max_steps)
         attacked = done & self.touched_by[:, attacker]
-        landed = (judged.reason == _code(Reason.BALL_LANDED)) & (judged.fault_team == 1)
+        landed = (judged.reason == REASON_CODE[Reason.BALL_LANDED]) & (judged.fault_team == 1)
         right = np.sign(judged.ball_at_end[:, 1]) == np.sign(Attack.ANCHORS[self.side][:, 1])
         self.judged["attack"] |= attacked
         self.ok["attack"] |= attacked & landed & right
@@ -244,7 +243,6 @@ def run_chain(policies: Mapping[str, Policy], episodes: int, seed: int = 0, nthr
     chain = cls(episodes, policies, seed=seed, nthread=nthread, bank_size=bank_size)
     result = ChainResult(episodes, cls.links())
     finished = np.zeros(episodes, dtype=bool)
-    reasons = tuple(Reason)
     while not finished.all():
         ended = chain.step_chain()
         ended = ended[~finished[ended]]
@@ -259,7 +257,7 @@ def run_chain(policies: Mapping[str, Policy], episodes: int, seed: int = 0, nthr
             result.errors.setdefault(name, []).extend(misses[played & np.isfinite(misses)].tolist())
             previous = previous & ok
         for code in chain.ending[ended]:
-            why = "time_limit" if code < 0 else reasons[code].value
+            why = "time_limit" if code < 0 else REASONS[code].value
             result.endings[why] = result.endings.get(why, 0) + 1
         finished[ended] = True
         chain.reset_worlds(ended)

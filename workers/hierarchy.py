@@ -22,12 +22,12 @@ from typing import Any
 import numpy as np
 import torch
 
+from sim.ballistics import predicted_crossing
 from sim.errors import UserError
 from sim.game import GameStep
 from sim.observations import TeamView, high_level_obs
 from sim.options import DEFAULT_POOL, RECEIVER_READY, SERVE_POST, SkillPool, skill_obs
 from sim.spec import HOVER_ACTION, ROLES
-from sim.tasks import predicted_crossing
 from workers import checkpoint, highlevel
 from workers.policy import FrozenSkill
 

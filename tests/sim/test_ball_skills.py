@@ -162,8 +162,8 @@ def test_attack_after_hit_quality_is_paid_once_on_the_predicted_landing():
     states = np.repeat(task.sim.state[:, None], task.sim.substeps, axis=1)
     sensors = np.zeros((2, task.sim.substeps, task.sim.model.nsensordata))
     terms, _, _ = task.judge(states, sensors)
-    assert terms["quality"][0] == pytest.approx(task.weights["quality"], rel=1e-3)
-    assert terms["quality"][1] < 0.1 * task.weights["quality"]
+    assert terms["quality"][0] == pytest.approx(1.0, rel=1e-3)  # terms are unweighted
+    assert terms["quality"][1] < 0.1
     assert terms["toward"].tolist() == [1.0, 1.0]
     terms, _, _ = task.judge(states, sensors)  # the next step pays nothing more
     assert terms["quality"].sum() == 0.0

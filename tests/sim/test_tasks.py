@@ -44,8 +44,8 @@ def test_serve_after_hit_term_pays_for_the_predicted_landing_not_the_ball_positi
     t_fall = np.sqrt(2 * 2.9 / 9.81)
     terms, _, _ = _serve_terms(task, np.array([[3.0, 0.0, 3.0], [3.0, 0.0, 3.0]]),
                                np.array([[-8.0 / t_fall, 0.0, 0.0], [8.0 / t_fall, 0.0, 0.0]]), hit=True)
-    assert terms["anchor"][0] == pytest.approx(16.0, rel=1e-6)
-    assert terms["anchor"][1] < 0.2
+    assert terms["anchor"][0] == pytest.approx(1.0, rel=1e-6)  # terms are unweighted: Serve weighs anchor 16
+    assert terms["anchor"][1] < 0.2 / 16.0
     assert terms["dist_to_ball"].tolist() == [0.0, 0.0]  # a before-hit term, off after the hit
     task.close()
 
@@ -56,10 +56,13 @@ def test_serve_before_hit_terms():
     q[0, 0:3] = [3.5, 0.0, 3.5]  # too close to the net (x < 4) and too high (z > 3)
     drone = q[0, 0:3].copy()
     terms, _, _ = _serve_terms(task, drone + [0.0, 0.0, 1.0], np.zeros((1, 3)), hit=False)
-    assert terms["dist_to_ball"][0] == pytest.approx(0.16 / 2.0)
-    assert terms["near_net"][0] == -150.0
-    assert terms["altitude"][0] == pytest.approx(-0.5)
+    assert terms["dist_to_ball"][0] == pytest.approx(1.0 / 2.0)  # unweighted (0.16 in the reward)
+    assert terms["near_net"][0] == 1.0  # weighed -150
+    assert terms["altitude"][0] == pytest.approx(0.5)  # 0.5 m above the bound, weighed -1
     assert terms["anchor"][0] == 0.0
+    reward = task.weigh(terms)[0]
+    assert reward == pytest.approx(0.16 / 2.0 - 150.0 - 0.5 + sum(
+        task.weights[k] * terms[k][0] for k in terms if k not in ("dist_to_ball", "near_net", "altitude")))
     task.close()
 
 
@@ -168,8 +171,9 @@ def test_set_after_hit_terms_measure_the_descent_through_3_6_m():
     states = np.repeat(task.sim.state[:, None], task.sim.substeps, axis=1)
     sensors = np.zeros((2, task.sim.substeps, task.sim.model.nsensordata))
     terms, done, success = task.judge(states, sensors)
-    assert terms["anchor"][0] == pytest.approx(10.0, rel=1e-6) and terms["anchor"][1] < 0.5
-    assert terms["anchor_wide"][0] == pytest.approx(10.0, rel=1e-6)
+    assert terms["anchor"][0] == pytest.approx(1.0, rel=1e-6) and terms["anchor"][1] < 0.05  # unweighted
+    assert terms["anchor_wide"][0] == pytest.approx(1.0, rel=1e-6)
+    assert task.weigh(terms)[0] >= 20.0 - 1e-6  # each weighed 10
     assert not done.any()
     task.close()
 

@@ -1,380 +1,33 @@
-"""Stage I skill tasks, the world side: batched single-drone environments (SPEC section 7).
-
-A task declares only what differs from the others: the drones its world holds, how an episode
-starts, which frozen skills play inside it (policy chaining), its reward terms (weights in
-`weights`, overridable from config), when it ends and its success test. `SkillTask` does the
-rest: stepping, auto-reset, episode statistics.
-
-Frozen partner skills are callables `obs (N, d) -> actions (N, 4)` supplied by the caller
-(`workers` wraps trained networks), so this module needs neither torch nor a checkpoint.
-A chained task starts its episodes from a bank of states recorded at the moment the preceding
-frozen skill hit the ball (SPEC section 13: episodes started from a bank of post-serve states).
-"""
+"""Ball tasks: Serve, Receive, Pass, Set and Attack (the paper's three reward phases: before the
+hit, after it, the end), with their racket plans."""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
 
+from sim.ballistics import (
+    GRAVITY,
+    RESTITUTION,
+    descent_velocity,
+    predicted_crossing,
+    predicted_landing,
+    racket_speed,
+    unit,
+)
 from sim.batch import BatchSim
-from sim.control import PositionController
-from sim.errors import UserError
-from sim.frames import TEAM_SIGN, euler_to_quat, mirror_quat
-from sim.game import ANGLE_NOISE, BALL_START, SERVER_START, VELOCITY_NOISE
-from sim.observations import BALL_SKILL, HOVER, SERVE, ball_skill_obs, drone_states, position_obs
-from sim.referee import Reason, Referee
+from sim.frames import TEAM_SIGN, mirror_quat
+from sim.game import BALL_START, SERVER_START
+from sim.observations import BALL_SKILL, SERVE, ball_skill_obs, drone_states
+from sim.referee import REASON_CODE, REASONS, Reason, Referee
 from sim.spec import WorldSpec
+from sim.tasks.banks import ball_rows, load_ball_bank
+from sim.tasks.base import ALL, SkillTask, Worlds
 
-Policy = Callable[[np.ndarray], np.ndarray]
-Worlds = np.ndarray | slice  # indices of some of a task's worlds
-ALL = slice(None)
-GRAVITY = 9.81
-UPRIGHT = 0.9  # up-vector z above this counts as upright (about 25 degrees of tilt)
-PARK_BALL = (-3.0, 0.0, 0.1)  # where tasks without a ball leave it, at rest on the ground
-REPO = Path(__file__).resolve().parents[1]
-RESTITUTION = 0.8  # ball-racket, as calibrated (SPEC section 1; `hcsp sim calibrate`)
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-6)
-
-
-def predicted_landing(pos: np.ndarray, vel: np.ndarray, radius: float) -> np.ndarray:
-    """Where a ballistic ball (..., 3) at pos with vel first comes down to z = radius: (..., 2)."""
-    return predicted_crossing(pos, vel, radius)[0]
-
-
-def predicted_crossing(pos: np.ndarray, vel: np.ndarray, height: float) -> tuple[np.ndarray, np.ndarray]:
-    """Where a ballistic ball comes down through `height`: xy (..., 2), and whether it reaches it
-    at all (..., bool). A ball whose apex stays below `height` is placed at its apex."""
-    vz = vel[..., 2]
-    disc = vz**2 + 2.0 * GRAVITY * (pos[..., 2] - height)
-    reaches = disc >= 0.0
-    t = np.where(reaches, (vz + np.sqrt(np.maximum(disc, 0.0))) / GRAVITY, np.maximum(vz, 0.0) / GRAVITY)
-    return pos[..., :2] + vel[..., :2] * t[..., None], reaches
-
-
-def hover_reward(distance: np.ndarray, up_z: np.ndarray, spin_z: np.ndarray, scale: float) -> np.ndarray:
-    """SPEC: scale * (r_pose + r_pose * (r_up + r_spin))."""
-    r_pose = 1.0 / (1.0 + (1.2 * distance) ** 2)
-    r_up = ((up_z + 1.0) / 2.0) ** 2
-    r_spin = 1.0 / (1.0 + spin_z**4)
-    return scale * (r_pose + r_pose * (r_up + r_spin))
-
-
-@dataclass
-class TaskStep:
-    obs: np.ndarray  # (B, obs_dim): after auto-reset where an episode ended
-    final_obs: np.ndarray  # (B, obs_dim): before the auto-reset (to bootstrap timed-out episodes)
-    reward: np.ndarray  # (B,)
-    done: np.ndarray  # (B,) bool: the episode ended (terminated or timed out)
-    timeout: np.ndarray  # (B,) bool: it ended by its time limit (bootstrap the value there)
-    success: np.ndarray  # (B,) bool, valid where done
-    error: np.ndarray  # (B,) float: target error (m) of finished episodes, nan where none
-    failure: list[str]  # per finished episode (batch order): why it failed, or "success"
-    terms: dict[str, np.ndarray]  # the reward terms, (B,) each
-
-
-def ball_rows(rows: np.ndarray, source_teams: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
-    """The ball's qpos (N, 7) and qvel (N, 6) in full-physics states of a world with `source_teams`."""
-    one = BatchSim(1, WorldSpec(teams=source_teams), nthread=1)
-    k = len(source_teams)
-    q, v = one.qpos(rows)[:, 7 * k : 7 * k + 7].copy(), one.qvel(rows)[:, 6 * k : 6 * k + 6].copy()
-    one.close()
-    return q, v
-
-
-class SkillTask:
-    """B worlds of one Stage I task for the drone `trained` (index in the world)."""
-
-    name: ClassVar[str]
-    obs_dim: ClassVar[int]
-    teams: ClassVar[tuple[int, ...]] = (0,)
-    trained: ClassVar[int] = 0
-    chained: ClassVar[tuple[str, ...]] = ()  # frozen skills that play inside the task
-    # Drones a position controller holds where their episode started: the frozen partners, after
-    # their hit (left to hover open-loop, the other team's attacker flew on over the net into the passer)
-    held: ClassVar[tuple[int, ...]] = ()
-    episode_s: ClassVar[float] = 5.0
-    default_weights: ClassVar[dict[str, float]] = {}
-
-    def __init__(self, batch: int, seed: int = 0, nthread: int | None = None,
-                 weights: Mapping[str, float] | None = None, partners: Mapping[str, Policy] | None = None,
-                 bank_size: int = 2048) -> None:
-        unknown = set(weights or {}) - set(self.default_weights)
-        if unknown:
-            raise UserError(f"unknown reward weights for {self.name}: {sorted(unknown)}; "
-                            f"known: {sorted(self.default_weights)}")
-        missing = set(self.chained) - set(partners or {})
-        if missing:
-            raise UserError(f"{self.name} chains the frozen skills {list(self.chained)}; missing: {sorted(missing)}")
-        self.weights = {**self.default_weights, **(weights or {})}
-        self.partners = dict(partners or {})
-        self.batch = batch
-        self.rng = np.random.default_rng(seed)
-        self.sim = BatchSim(batch, WorldSpec(teams=self.teams), nthread=nthread)
-        self.spec = self.sim.spec
-        self.n = self.spec.n_drones
-        self.max_steps = round(self.episode_s * self.spec.physics.control_hz)
-        self.t = np.zeros(batch, dtype=np.int64)
-        self.hover = self.spec.drone.hover_action
-        self.bank_size = bank_size
-        self.hold = np.zeros((batch, self.n, 3))  # where each drone's episode started (see `held`)
-        self.autopilot = PositionController(self.spec.drone)  # holds drones (`hold_drone`)
-        self.setup()
-        self.reset_worlds(np.arange(batch))
-
-    # ---------------------------------------------------------------- what a task declares
-    def setup(self) -> None:
-        """Per-task arrays and banks, before the first reset."""
-
-    def start(self, worlds: np.ndarray) -> np.ndarray:
-        """Full-physics states (N, nstate) for new episodes in `worlds`; set per-world task state."""
-        raise NotImplementedError
-
-    def observe(self) -> np.ndarray:
-        raise NotImplementedError
-
-    def judge(self, states: np.ndarray, sensors: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
-        """After a control step: reward terms (already weighted), terminated (B,), success (B,)."""
-        raise NotImplementedError
-
-    def finish(self, worlds: np.ndarray, success: np.ndarray) -> tuple[np.ndarray, list[str]]:
-        """Target errors (N,) and failure names (N,) of the episodes that ended in `worlds`."""
-        return np.full(len(worlds), np.nan), ["success" if s else "failed" for s in success]
-
-    def context(self, worlds: np.ndarray) -> np.ndarray:
-        """(N, k): what the episodes in `worlds` were asked to do, for a skill chained after this one
-        (Attack: its side, which the other team's Pass observes)."""
-        return np.zeros((len(worlds), 0))
-
-    # ---------------------------------------------------------------------- shared machinery
-    def reset_worlds(self, worlds: np.ndarray) -> None:
-        if worlds.size == 0:
-            return
-        self.sim.set_states(worlds, self.start(worlds))
-        self.hold[worlds] = self.sim.qpos()[worlds, : 7 * self.n].reshape(worlds.size, self.n, 7)[:, :, :3]
-        self.t[worlds] = 0
-
-    def reset(self) -> np.ndarray:
-        self.reset_worlds(np.arange(self.batch))
-        return self.observe()
-
-    def actions_for(self, action: np.ndarray) -> np.ndarray:
-        """(B, n, 4): the trained drone's action, the `held` drones held at their starts, the
-        others hover open-loop."""
-        full = np.full((self.batch, self.n, 4), self.hover)
-        full[:, self.trained] = action
-        everyone = np.arange(self.batch)
-        for drone in self.held:
-            full[:, drone] = self.hold_drone(drone, everyone, self.hold[:, drone])
-        return full
-
-    def step(self, action: np.ndarray) -> TaskStep:
-        action = np.asarray(action, dtype=np.float64)
-        if action.shape != (self.batch, 4):
-            raise UserError(f"{self.name}: actions must have shape {(self.batch, 4)}, got {action.shape}")
-        out = self.sim.step(np.clip(self.actions_for(action), -1.0, 1.0))
-        self.t += 1
-        terms, terminated, success = self.judge(out.states, out.sensors)
-        terminated = terminated | out.diverged
-        success = success & ~out.diverged
-        timeout = ~terminated & (self.t >= self.max_steps)
-        done = terminated | timeout
-        reward = sum(terms.values()) if terms else np.zeros(self.batch)
-        ended = np.flatnonzero(done)
-        error = np.full(self.batch, np.nan)
-        failure: list[str] = []
-        final = self.observe()
-        if ended.size:
-            error[ended], failure = self.finish(ended, success[ended])
-            self.reset_worlds(ended)
-            obs = self.observe()
-        else:
-            obs = final
-        return TaskStep(obs, final, reward, done, timeout, success, error, failure, terms)
-
-    def close(self) -> None:
-        self.sim.close()
-
-    # ------------------------------------------------------------------------------ helpers
-    def drone_state(self, drone: int | None = None) -> np.ndarray:
-        """(B, 23) world-frame state of one drone (team 0's frame: Stage I worlds are team 0's)."""
-        states = drone_states(self.sim.qpos(), self.sim.qvel(), self.sim.act(), self.n)
-        return states[:, self.trained if drone is None else drone]
-
-    def ball(self) -> tuple[np.ndarray, np.ndarray]:
-        q, v = self.sim.qpos(), self.sim.qvel()
-        return q[:, 7 * self.n : 7 * self.n + 3], v[:, 6 * self.n : 6 * self.n + 3]
-
-    def noisy_drone(self, qpos: np.ndarray, qvel: np.ndarray, drone: int, pos: np.ndarray,
-                    angle_noise: float = ANGLE_NOISE, velocity_noise: float = VELOCITY_NOISE,
-                    yaw_noise: float | None = None) -> None:
-        count = pos.shape[0]
-        angles = self.rng.uniform(-angle_noise, angle_noise, size=(count, 3))
-        if yaw_noise is not None:
-            angles[:, 2] = self.rng.uniform(-yaw_noise, yaw_noise, size=count)
-        qpos[:, 7 * drone : 7 * drone + 3] = pos
-        qpos[:, 7 * drone + 3 : 7 * drone + 7] = euler_to_quat(angles[:, 0], angles[:, 1], angles[:, 2])
-        qvel[:, 6 * drone : 6 * drone + 6] = self.rng.uniform(-velocity_noise, velocity_noise, size=(count, 6))
-
-    def blank(self, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        qpos = np.zeros((count, self.sim.model.nq))
-        qvel = np.zeros((count, self.sim.model.nv))
-        qpos[:, 7 * self.n : 7 * self.n + 3] = PARK_BALL
-        qpos[:, 7 * self.n + 3] = 1.0
-        act = np.full((count, self.sim.model.nu), (self.hover + 1.0) / 2.0)
-        return qpos, qvel, act
-
-    def uniform(self, low, high, count: int) -> np.ndarray:
-        low, high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
-        return low + (high - low) * self.rng.random((count, low.size))
-
-    def record_bank(self, task_cls: type[SkillTask], **options):
-        """`record_hit_bank` of this task's frozen partner `task_cls.name` in its own task, with the
-        partners that task chains in turn (options: clear_of_racket, with_context)."""
-        return record_hit_bank(task_cls, self.partners[task_cls.name], self.bank_size,
-                               seed=int(self.rng.integers(1 << 31)),
-                               partners={name: self.partners[name] for name in task_cls.chained}, **options)
-
-    def hold_drone(self, drone: int, worlds: np.ndarray, target: np.ndarray | None = None) -> np.ndarray:
-        """PRT actions (N, 4) of the position controller holding `drone` of `worlds` at `target`
-        (default: where it is, kept at least 1 m from the net)."""
-        state = drone_states(self.sim.qpos(), self.sim.qvel(), self.sim.act(), self.n)[worlds, drone]
-        if target is None:
-            target = state[:, :3].copy()
-            side = 1.0 if self.teams[drone] == 0 else -1.0
-            target[:, 0] = side * np.maximum(side * target[:, 0], 1.0)
-        quat = self.sim.qpos()[worlds, 7 * drone + 3 : 7 * drone + 7]
-        omega = self.sim.qvel()[worlds, 6 * drone + 3 : 6 * drone + 6]
-        yaw = np.arctan2(state[:, 14], state[:, 13])  # keep its heading: only the position is held
-        return self.autopilot(state[:, :3], quat, state[:, 7:10], omega, target, yaw=yaw)
-
-    def drone_faults(self, states: np.ndarray, sensors: np.ndarray, drone: int) -> np.ndarray:
-        """(B,) the drone went below 0.3 m, touched the ground, or crossed the net, in any substep."""
-        q = states[:, :, self.sim.offsets["qpos"].start + 7 * drone :][:, :, :3]
-        low = (q[..., 2] < 0.3).any(axis=1) | (sensors[:, :, self.sim.layout.drone_ground.start + drone] > 0).any(1)
-        team = self.teams[drone]
-        across = (q[..., 0] < 0).any(axis=1) if team == 0 else (q[..., 0] > 0).any(axis=1)
-        return low | across
-
-
-def heading_reward(state: np.ndarray) -> np.ndarray:
-    """(N,) 1 for a drone facing the team's +x (the posts' heading), falling off with the yaw (rad)."""
-    yaw = np.arctan2(state[:, 14], state[:, 13])
-    return 1.0 / (1.0 + (yaw / 0.2) ** 2)
-
-
-class PositionTask(SkillTask):
-    """Hover and GoTo: hold or reach a position, upright and still (SPEC: 26-dim observation)."""
-
-    obs_dim = HOVER
-    scale: ClassVar[float] = 3.0
-    success_radius: ClassVar[float] = 0.3
-    judged_last_s: ClassVar[float] = 1.0  # success needs the drone there over this final window
-    default_weights = {"hover": 1.0, "effort": 0.0, "heading": 0.0, "fault": -10.0}
-
-    def setup(self) -> None:
-        self.target = np.zeros((self.batch, 3))
-        self.good_steps = np.zeros(self.batch, dtype=np.int64)
-        self.faulted = np.zeros(self.batch, dtype=bool)
-
-    def observe(self) -> np.ndarray:
-        return position_obs(self.drone_state(), self.target)
-
-    def judge(self, states, sensors):
-        state = self.drone_state()
-        distance = np.linalg.norm(self.target - state[:, :3], axis=1)
-        up_z, spin_z = state[:, 18], state[:, 12]
-        fault = self.drone_faults(states, sensors, self.trained)
-        effort = self.sim.act()[:, 4 * self.trained : 4 * self.trained + 4].sum(axis=1)
-        w = self.weights
-        terms = {
-            "hover": w["hover"] * hover_reward(distance, up_z, spin_z, self.scale),
-            "effort": w["effort"] * np.exp(-effort),
-            "heading": w["heading"] * heading_reward(state),
-            "fault": w["fault"] * fault,
-        }
-        window = round(self.judged_last_s * self.spec.physics.control_hz)
-        in_window = self.t > self.max_steps - window
-        good = (distance < self.success_radius) & (up_z > UPRIGHT)
-        self.good_steps = np.where(in_window & good, self.good_steps + 1, self.good_steps)
-        self.faulted = fault
-        success = ~fault & (self.t >= self.max_steps) & (self.good_steps >= window)
-        return terms, fault, success
-
-    def finish(self, worlds, success):
-        distance = np.linalg.norm(self.target[worlds] - self.drone_state()[worlds, :3], axis=1)
-        names = ["success" if s else ("drone_fault" if f else "off_target")
-                 for s, f in zip(success, self.faulted[worlds], strict=True)]
-        return distance, names
-
-    def reset_worlds(self, worlds: np.ndarray) -> None:
-        super().reset_worlds(worlds)
-        self.good_steps[worlds] = 0
-
-
-class GoTo(PositionTask):
-    """Fly from anywhere in the own half to a random target; judged at 4 s (SPEC 7 and issue 5)."""
-
-    name = "goto"
-    episode_s = 4.0
-    scale = 1.0
-    success_radius = 0.2
-    judged_last_s = 0.02  # one control step: "within 0.2 m of the target after 4 s"
-    # heading: not in the paper. Between ball skills a drone waits under GoTo, and the ball skills
-    # were trained from starts yawed at most 0.1 rad: a GoTo that let the yaw drift (measured in the
-    # live game: -20 degrees at the attacker's post, -14 at the setter's) weakened every attack.
-    default_weights = {"hover": 1.0, "effort": 0.1, "heading": 1.0, "fault": -10.0}
-    REGION = ((1.0, -2.8, 0.8), (5.8, 2.8, 3.0))
-
-    def start(self, worlds):
-        count = worlds.size
-        qpos, qvel, act = self.blank(count)
-        self.noisy_drone(qpos, qvel, 0, self.uniform(*self.REGION, count), angle_noise=0.3, velocity_noise=1.0)
-        self.target[worlds] = self.uniform(*self.REGION, count)
-        return self.sim.make_states(qpos, qvel, act)
-
-
-@dataclass(frozen=True)
-class HoverAfter:
-    """Declares one hover skill: the post and the ball skill whose hit it follows."""
-
-    name: str
-    preceding: str
-    post: tuple[float, float, float]
-
-
-class ChainedHover(PositionTask):
-    """Hover at a post for 5 s after the preceding frozen skill's hit, started from a bank of
-    states recorded at that hit. One subclass per preceding skill (see `hover_task`)."""
-
-    declaration: ClassVar[HoverAfter]
-    preceding_task: ClassVar[type[SkillTask]]
-
-    def setup(self) -> None:
-        super().setup()
-        self.bank = self.record_bank(self.preceding_task)
-
-    def start(self, worlds):
-        rows = self.bank[self.rng.integers(0, len(self.bank), size=worlds.size)]
-        self.target[worlds] = self.declaration.post
-        return rows
-
-
-def hover_task(declaration: HoverAfter, preceding_task: type[SkillTask]) -> type[ChainedHover]:
-    return type(
-        f"{declaration.name.title().replace('_', '')}Task",
-        (ChainedHover,),
-        {"name": declaration.name, "chained": (declaration.preceding, *preceding_task.chained),
-         "declaration": declaration,
-         "preceding_task": preceding_task, "teams": preceding_task.teams, "trained": preceding_task.trained,
-         "held": tuple(d for d in range(len(preceding_task.teams)) if d != preceding_task.trained)},
-    )
+REPO = Path(__file__).resolve().parents[2]
+FLEW_BADLY = (REASON_CODE[Reason.DRONE_CROSSED_NET], REASON_CODE[Reason.DRONE_LOW])  # a drone fault of one's own
 
 
 class BallTask(SkillTask):
@@ -446,18 +99,16 @@ class BallTask(SkillTask):
         height = state[:, 2] + drone.racket_z + drone.racket_half_height + self.spec.ball.radius
         at, reaches = predicted_crossing(ball, vel, height)
         miss = np.linalg.norm(at - state[:, :2], axis=1) + np.where(reaches, 0.0, np.maximum(height - ball[:, 2], 0))
-        v_in = np.concatenate([vel[:, :2], -np.sqrt(np.maximum(vel[:, 2:3] ** 2 + 2.0 * GRAVITY
-                                                               * (ball[:, 2:3] - height[:, None]), 0.0))], -1)
+        v_in = descent_velocity(ball, vel, height)
         normal, v_out = self.plan_bounce(at, height, v_in, worlds)
-        push = (np.einsum("bi,bi->b", v_out, normal) + RESTITUTION * np.einsum("bi,bi->b", v_in, normal))
-        return miss, normal, push / (1.0 + RESTITUTION)
+        return miss, normal, racket_speed(v_in, v_out, normal)
 
     def plan_bounce(self, at: np.ndarray, height: np.ndarray, v_in: np.ndarray, worlds: Worlds = ALL
                     ) -> tuple[np.ndarray, np.ndarray]:
         """The unit racket normal (N, 3) turning `v_in` into `desired_velocity`, and that velocity
         (a frictionless bounce changes the ball's velocity along the normal only: n ~ v_out - v_in)."""
         v_out = self.desired_velocity(at, height, worlds)
-        return _unit(v_out - v_in), v_out
+        return unit(v_out - v_in), v_out
 
     def hit_step(self, judged) -> tuple[np.ndarray, np.ndarray]:
         """Records this step's first legal hit of the trained drone; returns it and the steps
@@ -469,35 +120,33 @@ class BallTask(SkillTask):
 
     def approach_terms(self, state: np.ndarray, ball: np.ndarray, hit_now: np.ndarray, before: np.ndarray) -> dict:
         """The paper's before-hit terms: close to the ball, the hit itself, altitude and tilt bounds."""
-        w = self.weights
         d_ball = np.linalg.norm(ball - state[:, :3], axis=1)
         tilt = np.arccos(np.clip(state[:, 18], -1, 1))
         yaw = np.abs(np.arctan2(state[:, 14], state[:, 13]))
         low, high = self.ALTITUDE
         return {
-            "dist_to_ball": w["dist_to_ball"] * before / (1.0 + d_ball**2),
-            "hit": w["hit"] * hit_now,
-            "altitude": w["altitude"] * before * (np.maximum(state[:, 2] - high, 0) + np.maximum(low - state[:, 2], 0)),
-            "tilt": w["tilt"] * before * (np.maximum(tilt - self.MAX_TILT, 0) + np.maximum(yaw - 0.5, 0)),
+            "dist_to_ball": before / (1.0 + d_ball**2),
+            "hit": hit_now,
+            "altitude": before * (np.maximum(state[:, 2] - high, 0) + np.maximum(low - state[:, 2], 0)),
+            "tilt": before * (np.maximum(tilt - self.MAX_TILT, 0) + np.maximum(yaw - 0.5, 0)),
         }
 
     def racket_terms(self, states, sensors, state, ball, vel, hit_now, before) -> dict:
         """Not in the paper: where to be and how to hold the racket before the hit (racket_plan),
         and a hit on the racket's centre (rim hits glance off; Receive learnt them)."""
-        centre = self.weights["centre"] * hit_now * self.racket_centring(states, sensors, self.trained)
+        centre = hit_now * self.racket_centring(states, sensors, self.trained)
         return {**self.plan_terms(state, ball, vel, before), "centre": centre}
 
     def plan_terms(self, state: np.ndarray, ball: np.ndarray, vel: np.ndarray, before: np.ndarray) -> dict:
         """The racket plan's shaping terms (weights intercept, aim, push), before the hit."""
-        w = self.weights
         miss, normal, push = self.racket_plan(state, ball, vel)
         near = before / (1.0 + np.linalg.norm(ball - state[:, :3], axis=1) ** 2)
         alignment = np.clip(np.einsum("bi,bi->b", state[:, 16:19], normal), 0.0, 1.0)
         speed = np.einsum("bi,bi->b", state[:, 7:10], normal)
         return {
-            "intercept": w["intercept"] * before / (1.0 + (3.0 * miss) ** 2),
-            "aim": w["aim"] * near * alignment**8,
-            "push": w.get("push", 0.0) * near / (1.0 + (speed - push) ** 2),
+            "intercept": before / (1.0 + (3.0 * miss) ** 2),
+            "aim": near * alignment**8,
+            "push": near / (1.0 + (speed - push) ** 2),
         }
 
     def racket_centring(self, states: np.ndarray, sensors: np.ndarray, drone: int) -> np.ndarray:
@@ -571,7 +220,6 @@ class Serve(BallTask):
 
     def judge(self, states, sensors):
         judged = self.referee.step(states, sensors)
-        w = self.weights
         state = self.drone_state()
         ball, vel = self.ball()
         hit_now, before = self.hit_step(judged)
@@ -580,26 +228,25 @@ class Serve(BallTask):
         d_anchor = np.linalg.norm(landing - self.anchor, axis=1)
         done = judged.done
         reason = judged.reason
-        landed_there = done & (reason == _code(Reason.BALL_LANDED)) & (judged.fault_team == 1)
+        landed_there = done & (reason == REASON_CODE[Reason.BALL_LANDED]) & (judged.fault_team == 1)
         success = landed_there & (judged.touches[:, 0] == 1)
-        wrong = done & (reason == _code(Reason.WRONG_HIT))
-        ground = done & (reason == _code(Reason.DRONE_LOW))
+        wrong = done & (reason == REASON_CODE[Reason.WRONG_HIT])
+        ground = done & (reason == REASON_CODE[Reason.DRONE_LOW])
         # not in the paper: the serve episode runs on until the ball lands, and a drone that flew
         # after its own serve across the net (or into the ground) must lose more than it gained
-        drone_fault = done & (judged.fault_team == 0) & (
-            (reason == _code(Reason.DRONE_CROSSED_NET)) | (reason == _code(Reason.DRONE_LOW)))
+        drone_fault = done & (judged.fault_team == 0) & np.isin(reason, FLEW_BADLY)
         terms = {
             **self.approach_terms(state, ball, hit_now, before),
-            "near_net": w["near_net"] * (before & (state[:, 0] < 4.0)),
-            "anchor": w["anchor"] * self.hit * ~hit_now / (1.0 + (1.2 * d_anchor) ** 2),
+            "near_net": (before & (state[:, 0] < 4.0)),
+            "anchor": self.hit * ~hit_now / (1.0 + (1.2 * d_anchor) ** 2),
             # not in the paper: a wide term, so that a serve landing 10 m off still feels its gradient
             # (the narrow term alone is flat there; SPEC section 13 saw the same in Receive)
-            "anchor_wide": w["anchor_wide"] * self.hit * ~hit_now / (1.0 + (0.25 * d_anchor) ** 2),
-            "in_side": w["in_side"] * success,
-            "high_ball": w["high_ball"] * (done & self.hit & (self.peak > 3.0)),
-            "ground": w["ground"] * ground,
-            "wrong_hit": w["wrong_hit"] * wrong,
-            "drone_fault": w["drone_fault"] * drone_fault,
+            "anchor_wide": self.hit * ~hit_now / (1.0 + (0.25 * d_anchor) ** 2),
+            "in_side": success,
+            "high_ball": (done & self.hit & (self.peak > 3.0)),
+            "ground": ground,
+            "wrong_hit": wrong,
+            "drone_fault": drone_fault,
         }
         self.outcome = np.where(done, reason, self.outcome)
         self.fault_team = np.where(done, judged.fault_team, self.fault_team)
@@ -608,8 +255,8 @@ class Serve(BallTask):
 
     def finish(self, worlds, success):
         error = np.linalg.norm(self._landing[worlds] - self.anchor[worlds], axis=1)
-        landed = self.outcome[worlds] == _code(Reason.BALL_LANDED)
-        error = np.where(landed | (self.outcome[worlds] == _code(Reason.BALL_OUT)), error, np.nan)
+        landed = self.outcome[worlds] == REASON_CODE[Reason.BALL_LANDED]
+        error = np.where(landed | (self.outcome[worlds] == REASON_CODE[Reason.BALL_OUT]), error, np.nan)
         names = []
         for s, code, team, hit in zip(success, self.outcome[worlds], self.fault_team[worlds], self.hit[worlds],
                                       strict=True):
@@ -618,7 +265,7 @@ class Serve(BallTask):
             elif code < 0:
                 names.append("time_limit" if hit else "no_hit")
             else:
-                names.append(f"{_REASONS[code]}" + ("" if team != 1 else "_opponent"))
+                names.append(f"{REASONS[code]}" + ("" if team != 1 else "_opponent"))
         return error, names
 
 
@@ -674,7 +321,7 @@ class SendBall(BallTask):
         best = best_out = best_gap = None
         for apex in self.STILL_APEXES:
             v_out = self.desired_velocity(at, height, worlds, apex)
-            normal = _unit(v_out - v_in)
+            normal = unit(v_out - v_in)
             into = -np.einsum("bi,bi->b", v_in, normal)
             gap = np.abs(np.einsum("bi,bi->b", v_out, normal) / np.maximum(into, 1e-6) - RESTITUTION)
             if best is None:
@@ -687,7 +334,6 @@ class SendBall(BallTask):
 
     def judge(self, states, sensors):
         judged = self.referee.step(states, sensors)
-        w = self.weights
         team = self.teams[self.trained]
         state = self.drone_state()
         ball, vel = self.ball()
@@ -708,21 +354,21 @@ class SendBall(BallTask):
         success = came_down & (miss <= self.SUCCESS_RADIUS) & (judged.touches[:, team] == 1) & ~referee_done
         done = referee_done | came_down
         own_fault = referee_done & (judged.fault_team == team)
-        drone_fault = own_fault & ((reason == _code(Reason.DRONE_CROSSED_NET)) | (reason == _code(Reason.DRONE_LOW)))
+        drone_fault = own_fault & np.isin(reason, FLEW_BADLY)
         narrow, wide = 1.0 / (1.0 + (1.2 * d_target) ** 2), 1.0 / (1.0 + (self.WIDE * d_target) ** 2)
         terms = {
             **self.approach_terms(state, ball, hit_now, before),
             **self.racket_terms(states, sensors, state, ball, vel, hit_now, before),
-            "anchor": w["anchor"] * after * narrow,
-            "anchor_wide": w["anchor_wide"] * after * wide,
+            "anchor": after * narrow,
+            "anchor_wide": after * wide,
             # one step after the hit the ball is in free flight: its descent point is known
-            "quality": w["quality"] * (after & self._first_after) * narrow,
-            "quality_wide": w["quality_wide"] * (after & self._first_after) * wide,
-            "apex": w["apex"] * apex_now / (1.0 + 2.0 * np.abs(self.peak - self.APEX)),
-            "success": w["success"] * success,
-            "ground": w["ground"] * (own_fault & (reason == _code(Reason.DRONE_LOW))),
-            "wrong_hit": w["wrong_hit"] * (own_fault & (reason == _code(Reason.WRONG_HIT))),
-            "drone_fault": w["drone_fault"] * drone_fault,
+            "quality": (after & self._first_after) * narrow,
+            "quality_wide": (after & self._first_after) * wide,
+            "apex": apex_now / (1.0 + 2.0 * np.abs(self.peak - self.APEX)),
+            "success": success,
+            "ground": (own_fault & (reason == REASON_CODE[Reason.DRONE_LOW])),
+            "wrong_hit": (own_fault & (reason == REASON_CODE[Reason.WRONG_HIT])),
+            "drone_fault": drone_fault,
         }
         self._first_after = hit_now.copy()
         self.outcome = np.where(referee_done, reason, np.where(came_down, -2, self.outcome))
@@ -740,7 +386,7 @@ class SendBall(BallTask):
             elif code < 0:
                 names.append("time_limit" if hit else "no_hit")
             else:
-                names.append(_REASONS[code].value)
+                names.append(REASONS[code].value)
         return self.error[worlds], names
 
     def reset_worlds(self, worlds: np.ndarray) -> None:
@@ -906,7 +552,6 @@ class Attack(BallTask):
 
     def judge(self, states, sensors):
         judged = self.referee.step(states, sensors)
-        w = self.weights
         state = self.drone_state()
         ball, vel = self.ball()
         hit_now, before = self.hit_step(judged)
@@ -915,25 +560,25 @@ class Attack(BallTask):
         d_anchor = np.linalg.norm(predicted_landing(ball, vel, self.spec.ball.radius) - anchor, axis=1)
         done, reason, fault_team = judged.done, judged.reason, judged.fault_team
         end = judged.ball_at_end[:, :2]
-        landed = done & (reason == _code(Reason.BALL_LANDED)) & (fault_team == 1) & self.hit
+        landed = done & (reason == REASON_CODE[Reason.BALL_LANDED]) & (fault_team == 1) & self.hit
         right_side = np.sign(end[:, 1]) == np.sign(anchor[:, 1])
         success = landed & right_side
         own = done & (fault_team == 0)
-        drone_fault = own & ((reason == _code(Reason.DRONE_CROSSED_NET)) | (reason == _code(Reason.DRONE_LOW)))
+        drone_fault = own & np.isin(reason, FLEW_BADLY)
         terms = {
             **self.approach_terms(state, ball, hit_now, before),
             **self.racket_terms(states, sensors, state, ball, vel, hit_now, before),
-            "hit_height": w["hit_height"] * hit_now / (1.0 + 2.0 * np.abs(ball[:, 2] - self.HIT_HEIGHT)),
-            "quality": w["quality"] * first_after / (1.0 + (1.2 * d_anchor) ** 2),
-            "quality_wide": w["quality_wide"] * first_after / (1.0 + (self.WIDE * d_anchor) ** 2),
-            "toward": w["toward"] * first_after * (vel[:, 0] < 0),
-            "downward": w["downward"] * first_after * (vel[:, 2] < 0),
-            "landed": w["landed"] * landed,
-            "success": w["success"] * success,
-            "net": w["net"] * (own & (reason == _code(Reason.BALL_IN_NET))),
-            "ground": w["ground"] * (own & (reason == _code(Reason.DRONE_LOW))),
-            "wrong_hit": w["wrong_hit"] * (own & (reason == _code(Reason.WRONG_HIT))),
-            "drone_fault": w["drone_fault"] * drone_fault,
+            "hit_height": hit_now / (1.0 + 2.0 * np.abs(ball[:, 2] - self.HIT_HEIGHT)),
+            "quality": first_after / (1.0 + (1.2 * d_anchor) ** 2),
+            "quality_wide": first_after / (1.0 + (self.WIDE * d_anchor) ** 2),
+            "toward": first_after * (vel[:, 0] < 0),
+            "downward": first_after * (vel[:, 2] < 0),
+            "landed": landed,
+            "success": success,
+            "net": (own & (reason == REASON_CODE[Reason.BALL_IN_NET])),
+            "ground": (own & (reason == REASON_CODE[Reason.DRONE_LOW])),
+            "wrong_hit": (own & (reason == REASON_CODE[Reason.WRONG_HIT])),
+            "drone_fault": drone_fault,
         }
         self._first_after = hit_now.copy()
         self.outcome = np.where(done, reason, self.outcome)
@@ -943,7 +588,7 @@ class Attack(BallTask):
         return terms, done, success
 
     def finish(self, worlds, success):
-        landed = np.isin(self.outcome[worlds], [_code(Reason.BALL_LANDED), _code(Reason.BALL_OUT)])
+        landed = np.isin(self.outcome[worlds], [REASON_CODE[Reason.BALL_LANDED], REASON_CODE[Reason.BALL_OUT]])
         error = np.linalg.norm(self._landing[worlds] - self.ANCHORS[self.side[worlds]], axis=1)
         names = []
         for s, code, team, hit, wrong in zip(success, self.outcome[worlds], self.fault_team[worlds], self.hit[worlds],
@@ -955,7 +600,7 @@ class Attack(BallTask):
             elif code < 0:
                 names.append("time_limit" if hit else "no_hit")
             else:
-                names.append(_REASONS[code].value + ("" if team != 1 else "_opponent"))
+                names.append(REASONS[code].value + ("" if team != 1 else "_opponent"))
         return np.where(landed & self.hit[worlds], error, np.nan), names
 
     def reset_worlds(self, worlds: np.ndarray) -> None:
@@ -984,83 +629,3 @@ class Pass(FirstTouch):
 
     def observe(self):
         return self.ball_obs(self.flag)
-
-
-_REASONS = tuple(Reason)
-
-
-def _code(reason: Reason) -> int:
-    return _REASONS.index(reason)
-
-
-def load_ball_bank(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """A recorded bank of ball states: qpos (N, 7) and qvel (N, 6)."""
-    try:
-        with np.load(path) as data:
-            q, v = data["q"], data["v"]
-    except (OSError, KeyError, ValueError) as exc:
-        raise UserError(f"{path}: not a ball bank with arrays q (N, 7) and v (N, 6): {exc}") from None
-    if q.ndim != 2 or q.shape[1] != 7 or v.shape != (q.shape[0], 6) or not len(q):
-        raise UserError(f"{path}: a ball bank needs q (N, 7) and v (N, 6); got {q.shape} and {v.shape}")
-    return q, v
-
-
-def record_hit_bank(task_cls: type[SkillTask], policy: Policy, size: int, seed: int = 0,
-                    batch: int = 256, max_episodes: int = 20, clear_of_racket: bool = False,
-                    partners: Mapping[str, Policy] | None = None, with_context: bool = False):
-    """Full-physics states (size, nstate) at the moment `policy` (frozen, deterministic) hits the
-    ball in `task_cls`'s episodes: the starts of the hover (or next skill) trained after it.
-    With `with_context`, also each state's `task.context` row: (states, context).
-
-    With `clear_of_racket` a state is taken at the first step after the hit in which the ball no
-    longer touches the racket (for a skill played against the ball in flight: otherwise the
-    ongoing contact would count as a second touch)."""
-    task = task_cls(batch, seed=seed, nthread=None, partners=partners, bank_size=size)  # its own bank, if chained
-    rows: list[np.ndarray] = []
-    contexts: list[np.ndarray] = []
-    obs = task.reset()
-    steps = 0
-    waiting = np.zeros(batch, dtype=bool)  # hit, still on the racket
-    racket = task.sim.layout.ball_racket.start + task.trained
-    limit = max_episodes * task.max_steps  # each world gets this many episodes to hit
-    while sum(len(r) for r in rows) < size and steps < limit:
-        before = task.hit.copy()
-        out = task.step(policy(obs))
-        obs = out.obs
-        steps += 1
-        hit_now = task.hit & ~before & ~out.done
-        if clear_of_racket:
-            waiting = (waiting | hit_now) & ~out.done
-            clear = waiting & (task.sim.last_sensors[:, :, racket] == 0).all(axis=1)
-            waiting &= ~clear
-            new = np.flatnonzero(clear & ~hit_now)
-        else:
-            new = np.flatnonzero(hit_now)
-        if new.size:
-            rows.append(task.sim.state[new].copy())
-            contexts.append(task.context(new))
-    task.close()
-    if not rows:
-        raise UserError(f"the frozen {task_cls.name} policy never hit the ball in {steps} steps: cannot chain")
-    states = np.concatenate(rows)[:size]
-    return (states, np.concatenate(contexts)[:size]) if with_context else states
-
-
-# Hover posts (SPEC section 7), one declaration each: the post and the skill whose hit it follows.
-ServeHover = hover_task(HoverAfter("serve_hover", "serve", (4.5, 0.0, 2.0)), Serve)
-ReceiveHover = hover_task(HoverAfter("receive_hover", "receive", (4.5, 0.0, 1.5)), Receive)
-SetHover = hover_task(HoverAfter("set_hover", "set", (1.5, -2.0, 1.0)), Set)
-AttackHover = hover_task(HoverAfter("attack_hover", "attack", (1.5, 0.0, 2.5)), Attack)
-PassHover = hover_task(HoverAfter("pass_hover", "pass", (4.5, 0.0, 1.5)), Pass)
-
-TASKS: dict[str, type[SkillTask]] = {
-    t.name: t for t in (GoTo, Serve, ServeHover, Receive, ReceiveHover, Set, SetHover, Attack, AttackHover,
-                        Pass, PassHover)
-}
-
-
-def task_class(name: str) -> type[SkillTask]:
-    try:
-        return TASKS[name]
-    except KeyError:
-        raise UserError(f"unknown skill {name!r}; known: {sorted(TASKS)}") from None
