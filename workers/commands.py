@@ -7,6 +7,8 @@ import json
 import shutil
 from pathlib import Path
 
+from sim.errors import UserError
+
 
 def _positive_int(text: str) -> int:
     value = int(text)
@@ -108,6 +110,31 @@ def _bench_hierarchy(args: argparse.Namespace) -> int:
     return 0
 
 
+def _opponent(text: str) -> dict:
+    if text in ("bot", "random"):
+        return {"kind": text}
+    from sim.options import DEFAULT_POOL
+    from workers import highlevel
+
+    highlevel.load(text, head_sizes=DEFAULT_POOL.head_sizes)  # a bad file is an error now, naming it
+    return {"kind": "high_level", "path": str(Path(text).resolve())}
+
+
+def _train_high_level(args: argparse.Namespace) -> int:
+    from workers.mappo import HighLevelPPOConfig
+    from workers.stage2 import train_high_level
+
+    if not args.lr > 0:
+        raise UserError(f"--lr must be a positive number, got {args.lr}")
+    opponents = [_opponent(o) for o in (args.opponent or ["random"])]
+    result = train_high_level(opponents, args.steps, Path(args.out), games=args.games,
+                              rollout_steps=args.rollout_steps, seed=args.seed,
+                              reallocation=not args.no_reallocation, ppo=HighLevelPPOConfig(lr=args.lr),
+                              nthread=args.threads)
+    print(json.dumps(result))
+    return 0
+
+
 def register(add) -> None:
     from workers import replay_commands
 
@@ -119,6 +146,21 @@ def register(add) -> None:
     p.add_argument("--envs", type=_positive_int, help="parallel worlds (default from the config: 512)")
     p.add_argument("--out", help="output folder (default runs/skills/NAME)")
     p.set_defaults(func=_train)
+
+    p = add("train", "high-level", "train a high level by MAPPO with sample reallocation against fixed opponents "
+                                  "(resumes from OUT/last.pt)")
+    p.add_argument("--opponent", action="append", metavar="SIDE",
+                   help="bot, random or a high-level checkpoint; repeat for a uniform mixture (default: random)")
+    p.add_argument("--steps", type=_positive_int, default=2_000_000, help="environment steps (default 2e6)")
+    p.add_argument("--games", type=_positive_int, default=64, help="games stepped together (default 64)")
+    p.add_argument("--rollout-steps", type=_positive_int, default=200, help="control steps per update (default 200)")
+    p.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (default 1e-4)")
+    p.add_argument("--no-reallocation", action="store_true",
+                   help="the ablation: every control step is a transition repeating the last choice")
+    p.add_argument("--threads", type=_positive_int, default=1, help="MuJoCo threads (default 1)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="runs/high_level", help="output folder (default runs/high_level)")
+    p.set_defaults(func=_train_high_level)
 
     p = add("eval", "skill", "success rate, median target error and failure counts of a skill checkpoint")
     p.add_argument("name")

@@ -142,6 +142,24 @@ class LearnedHighLevel(HighLevel):
         return self.policy.choose(obs, self.deterministic, self.generator)
 
 
+class LearningHighLevel(HighLevel):
+    """The learner's side in Stage II: samples its heads and opens a transition per decision
+    (`workers.mappo.PendingTransitions`, one seat per game). With `record` off, decisions are
+    made but not recorded (the collector then records every control step)."""
+
+    kind = "learner"
+
+    def __init__(self, policy: highlevel.HighLevelPolicy, pending, seed: int = 0, record: bool = True) -> None:
+        self.policy, self.pending, self.record = policy, pending, record
+        self.generator = torch.Generator().manual_seed(seed)
+
+    def choose(self, obs, seats):
+        actions, logp, values = self.policy.act(obs, self.generator)
+        if self.record:
+            self.pending.decide(np.asarray(seats) // 2, obs, actions, logp, values)
+        return actions
+
+
 HIGH_LEVEL_KINDS = ("bot", "random", "high_level")
 
 

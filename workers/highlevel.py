@@ -39,15 +39,46 @@ class HighLevelPolicy(nn.Module):
         self.heads = nn.ModuleList(nn.Linear(hidden[-1], k) for k in head_sizes)
         self.critic = mlp(obs_dim, list(hidden), 1, layer_norm=True)
         self.obs_norm = RunningNorm(obs_dim)
+        self.value_norm = RunningNorm(1)
         with torch.no_grad():  # near-uniform choices at the start
             for head in self.heads:
                 head.weight.mul_(0.01)
                 head.bias.zero_()
 
     def logits(self, obs: torch.Tensor) -> list[torch.Tensor]:
-        x = self.obs_norm.normalize(obs).clamp(-10.0, 10.0)
-        z = self.trunk(x)
+        z = self.trunk(self.features(obs))
         return [head(z) for head in self.heads]
+
+    def features(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.obs_norm.normalize(obs).clamp(-10.0, 10.0)
+
+    def evaluate(self, obs: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """For the update: log-probabilities of `actions` (N, heads) summed over heads, the heads'
+        summed entropy, and the normalised value, for raw observations (N, 100)."""
+        x = self.features(obs)
+        z = self.trunk(x)
+        dists = [torch.distributions.Categorical(logits=head(z)) for head in self.heads]
+        logp = sum(d.log_prob(actions[:, k]) for k, d in enumerate(dists))
+        entropy = sum(d.entropy() for d in dists)
+        return logp, entropy, self.critic(x).squeeze(-1)
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, generator: torch.Generator | None = None
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For collection: sampled choices (N, heads), their log-probabilities (N,) and the
+        denormalised values (N,)."""
+        raw = torch.as_tensor(obs, dtype=torch.float32)
+        logits = self.logits(raw)
+        picks = torch.stack([torch.multinomial(torch.softmax(z, -1), 1, generator=generator).squeeze(-1)
+                             for z in logits], -1)
+        logp, _, value = self.evaluate(raw, picks)
+        value = self.value_norm.denormalize(value.unsqueeze(-1).to(torch.float64)).squeeze(-1)
+        return picks.numpy().astype(np.int64), logp.numpy(), value.numpy()
+
+    @torch.no_grad()
+    def values(self, obs: np.ndarray) -> np.ndarray:
+        x = self.features(torch.as_tensor(obs, dtype=torch.float32))
+        return self.value_norm.denormalize(self.critic(x).to(torch.float64)).squeeze(-1).numpy()
 
     @torch.no_grad()
     def choose(self, obs: np.ndarray, deterministic: bool = False,

@@ -25,7 +25,14 @@ from sim.game import GameStep, VolleyballGame
 from sim.referee import EpisodeRecord, Reason
 from sim.spec import HOVER_ACTION
 from workers.flat import ACT_DIM, OBS_DIM, TEAM, PolicyState, drone_obs, from_state
-from workers.hierarchy import HighLevel, TeamController, high_level_from_spec, is_high_level, load_pool_skills
+from workers.hierarchy import (
+    HighLevel,
+    LearningHighLevel,
+    TeamController,
+    high_level_from_spec,
+    is_high_level,
+    load_pool_skills,
+)
 from workers.policy import SkillPolicy
 from workers.replay import EpisodeRecorder
 
@@ -225,6 +232,78 @@ class Rollouts:
                 "fault_counts": dict(sorted(faults.items())), "by_schedule": dict(sorted(by_schedule.items())),
                 "a_picks": picks[: len(side_a)].tolist(), "b_picks": picks[len(side_a):].tolist(),
                 "rally": rally.totals, "episodes": episodes, "seed": seed, "env_steps": steps, "wall_s": busy}
+
+    def collect_high_level(self, learner: dict[str, Any], opponents: list[dict], weights: list[float], steps: int,
+                           seed: int, reset: bool, reallocation: bool = True, win_reward: float = 20.0,
+                           hit_reward: float = 2.0, gamma: float = 0.995) -> dict[str, Any]:
+        """``steps`` control steps of the live game with the learning high level in seat g % 2 of
+        game g, against opponents (high-level specs) drawn per point with ``weights``. Reward:
+        ``win_reward`` x (+1 for a won point, -1 for a lost one) + ``hit_reward`` per legal hit of
+        the learner's team. Returns the event transitions (`workers.mappo.EventBatch`, one per
+        decision; with ``reallocation`` off one per control step, repeating the last choice) and
+        the points' outcomes. ``learner`` is {"head_sizes", "weights"} of a `HighLevelPolicy`."""
+        from sim.observations import high_level_obs
+        from workers.highlevel import HighLevelPolicy
+        from workers.mappo import PendingTransitions
+
+        start = time.perf_counter()
+        game, batch = self.game, self.batch
+        policy = HighLevelPolicy(tuple(learner["head_sizes"]))
+        policy.load_state_dict(learner["weights"])
+        policy.eval()
+        controller = self.controller()
+        rows = np.arange(batch)
+        seat = rows % 2  # the learner's team in each game
+        if reset or self._train is None or "pending" not in self._train:
+            rng = np.random.default_rng(seed)
+            torch.manual_seed(seed)
+            view = game.reset(seed=seed)
+            controller.new_points(rows, game.serving.copy())
+            self._train = {"rng": rng, "view": view, "opponent": rng.choice(len(opponents), size=batch, p=weights),
+                           "pending": PendingTransitions(batch, gamma)}
+        state = self._train
+        rng, view, opponent, pending = state["rng"], state["view"], state["opponent"], state["pending"]
+        pending.gamma = gamma
+        others = [high_level_from_spec(spec, seed=seed + 1 + k) for k, spec in enumerate(opponents)]
+        learner_hl = LearningHighLevel(policy, pending, seed=seed, record=reallocation)
+        players: list[HighLevel | None] = [learner_hl, *others]
+        outcomes: Counter[str] = Counter()
+        team_hits = np.zeros((batch, 2, TEAM), dtype=bool)
+        team_hits[rows, seat] = True
+        for _ in range(steps):
+            seats = np.zeros((batch, 2), dtype=np.int64)
+            seats[rows, 1 - seat] = 1 + opponent
+            actions = controller.act(view, seats, players)
+            if not reallocation:  # every control step is a transition repeating the seat's last choice
+                obs = high_level_obs(view)[rows, seat]
+                choice = controller.choice[rows, seat]
+                logp, _, value = policy.evaluate(torch.as_tensor(obs, dtype=torch.float32), torch.as_tensor(choice))
+                value = policy.value_norm.denormalize(value.detach().unsqueeze(-1).double()).squeeze(-1)
+                pending.decide(rows, obs, choice, logp.detach().numpy(), value.numpy())
+            step = game.step(actions)
+            hits = step.judged.legal_hits.reshape(batch, 2, TEAM)
+            reward = hit_reward * (hits * team_hits).sum(axis=(1, 2))
+            won = step.done & (step.judged.winner == seat)
+            lost = step.done & (step.judged.winner == 1 - seat)
+            reward = reward + win_reward * (won.astype(float) - lost.astype(float))
+            pending.add_reward(rows, reward)
+            controller.observe(step, game.serving)
+            ended = np.flatnonzero(step.done)
+            if ended.size:
+                pending.end_points(ended)
+                outcomes.update({"wins": int(won.sum()), "losses": int(lost.sum()),
+                                 "draws": int(ended.size - won.sum() - lost.sum())})
+                opponent[ended] = rng.choice(len(opponents), size=ended.size, p=weights)
+                for player in players:
+                    player.new_points(np.concatenate([ended * 2, ended * 2 + 1]))
+            view = step.view
+        state["view"] = view
+        events = pending.cut(policy.values(high_level_obs(view)[rows, seat]))
+        busy = time.perf_counter() - start
+        self.busy_s += busy
+        self.steps += steps * batch
+        return {"events": events, "wins": outcomes["wins"], "draws": outcomes["draws"], "losses": outcomes["losses"],
+                "env_steps": steps * batch, "wall_s": busy}
 
     def collect(self, learner: PolicyState, opponents: list[PolicyState], weights: list[float], steps: int,
                 seed: int, reset: bool) -> dict[str, Any]:

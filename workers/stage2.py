@@ -1,0 +1,111 @@
+"""Stage II's learner on one machine: a high level trained by MAPPO against fixed opponents.
+
+`hcsp train high-level` runs it: collect event transitions in the live game against opponents
+drawn per point (high-level specs: the Bot, a random high level, checkpoints), update, repeat;
+progress (JSON lines off a terminal), TensorBoard scalars and `progress.jsonl` in OUT, a
+checkpoint every few minutes, resumed from `OUT/last.pt`. The win rate against the opponents is
+counted over the points of the last updates (draws as half).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections import deque
+from pathlib import Path
+
+import torch
+from tqdm import tqdm
+
+from sim.options import DEFAULT_POOL
+from workers import highlevel
+from workers.hierarchy import load_pool_skills
+from workers.mappo import HighLevelPPO, HighLevelPPOConfig
+from workers.rollout import Rollouts
+
+WINDOW = 20  # updates over which the win rate is counted
+
+
+def pool_identity() -> dict:
+    """The skill pool a high level is built for: its options and each skill's sha256."""
+    _, identities = load_pool_skills(DEFAULT_POOL)
+    return {"heads": DEFAULT_POOL.describe(), "skills": identities}
+
+
+def train_high_level(opponents: list[dict], steps: int, out: Path, games: int = 64, rollout_steps: int = 200,
+                     seed: int = 0, reallocation: bool = True, ppo: HighLevelPPOConfig | None = None,
+                     nthread: int = 1, checkpoint_every_s: float = 180.0, log=print) -> dict:
+    torch.set_num_threads(1)
+    torch.manual_seed(seed)
+    out.mkdir(parents=True, exist_ok=True)
+    config = ppo or HighLevelPPOConfig()
+    policy = highlevel.HighLevelPolicy(DEFAULT_POOL.head_sizes)
+    learner = HighLevelPPO(policy, config, seed=seed)
+    last = out / "last.pt"
+    done_steps, wall_before, transitions = 0, 0.0, 0
+    if last.exists():
+        loaded, manifest = highlevel.load(last, head_sizes=DEFAULT_POOL.head_sizes)
+        policy.load_state_dict(loaded.state_dict())
+        meta = manifest["meta"]
+        done_steps, wall_before, transitions = meta["steps"], meta["wall_time_s"], meta["transitions"]
+        log(f"resuming the high level from {last} at {done_steps} steps")
+    pool = pool_identity()
+    rollouts = Rollouts(games, nthread=nthread)
+    weights = [1.0 / len(opponents)] * len(opponents)
+    from torch.utils.tensorboard import SummaryWriter
+
+    writer = SummaryWriter(str(out / "tb"))
+    recent: deque[tuple[int, int, int]] = deque(maxlen=WINDOW)
+    start, last_save = time.perf_counter(), time.perf_counter()
+    first = done_steps
+    history = out / "progress.jsonl"
+
+    def save() -> dict:
+        meta = {"steps": done_steps, "wall_time_s": wall_before + time.perf_counter() - start,
+                "transitions": transitions, "opponents": opponents, "reallocation": reallocation,
+                "win_rate": win_rate()}
+        return highlevel.save(last, policy, pool, meta)
+
+    def win_rate() -> float | None:
+        w, d, l = (sum(r[i] for r in recent) for i in range(3))
+        return (w + 0.5 * d) / (w + d + l) if w + d + l else None
+
+    bar = tqdm(total=steps, initial=min(done_steps, steps), unit="step", unit_scale=True, dynamic_ncols=True,
+               disable=not sys.stderr.isatty(), desc="high level")
+    updates = 0
+    try:
+        while done_steps < steps:
+            state = {"head_sizes": list(policy.head_sizes), "weights": policy.state_dict()}
+            got = rollouts.collect_high_level(state, opponents, weights, rollout_steps, seed=seed + updates,
+                                              reset=updates == 0, reallocation=reallocation, gamma=config.gamma)
+            losses = learner.update(got["events"])
+            updates += 1
+            done_steps += got["env_steps"]
+            transitions += len(got["events"])
+            recent.append((got["wins"], got["draws"], got["losses"]))
+            elapsed = time.perf_counter() - start
+            summary = {"steps": done_steps, "transitions": transitions, "win_rate": win_rate(),
+                       "steps_per_s": (done_steps - first) / max(elapsed, 1e-9), **losses,
+                       "wall_time_s": wall_before + elapsed}
+            for key, value in summary.items():
+                if isinstance(value, (int, float)):
+                    writer.add_scalar(f"high_level/{key}", value, done_steps)
+            with history.open("a") as f:
+                f.write(json.dumps({k: round(v, 5) if isinstance(v, float) else v for k, v in summary.items()}) + "\n")
+            bar.update(got["env_steps"])
+            bar.set_postfix(win=f"{summary['win_rate']:.3f}" if summary["win_rate"] is not None else "-")
+            if bar.disable and updates % 5 == 0:
+                eta = (steps - done_steps) / max(summary["steps_per_s"], 1e-9)
+                log(json.dumps({"high_level": str(out), "steps": done_steps, "eta_s": round(eta),
+                                "win_rate": summary["win_rate"], "transitions": transitions}))
+            if time.perf_counter() - last_save > checkpoint_every_s:
+                save()
+                last_save = time.perf_counter()
+    finally:
+        bar.close()
+        writer.close()
+        manifest = save()
+    return {"checkpoint": str(last), "steps": done_steps, "transitions": transitions, "win_rate": win_rate(),
+            "wall_time_s": round(manifest["meta"]["wall_time_s"], 1),
+            "steps_per_s": round((done_steps - first) / max(time.perf_counter() - start, 1e-9), 1)}
