@@ -10,7 +10,7 @@ average of the population.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -38,6 +38,9 @@ class WorkersSection(_Strict):
 
 class PopulationSection(_Strict):
     name: str = "flat"
+    # flat: policies over every drone (the baselines); high_level: hierarchical strategies over
+    # the frozen shipped skill pool (Stage II), starting from a uniformly random high level
+    kind: Literal["flat", "high_level"] = "flat"
     solver: str = "psro_nash"
     size: int = Field(3, ge=2)
 
@@ -52,6 +55,31 @@ class TrainSection(_Strict):
     iterations: int = Field(10, ge=1)  # PPO updates per trained policy
     rollout_steps: int = Field(64, ge=1)  # control steps per worker per update
     ppo: PPOConfig = PPOConfig()
+
+
+class HighLevelSection(_Strict):
+    """A high-level best response (Stage II, SPEC section 8): MAPPO with sample reallocation in the
+    live game against opponents drawn per point from the population's meta-strategy. It joins the
+    population when its win rate against that mixture, over its last update's points, reaches
+    `threshold` after at least `min_steps`, or when it reaches `max_steps`."""
+
+    threshold: float = Field(0.9, gt=0.0, le=1.0)
+    min_steps: int = Field(1_638_400, ge=1)  # environment steps (control steps x games)
+    max_steps: int = Field(163_840_000, ge=1)
+    rollout_steps: int = Field(200, ge=1)  # control steps per worker per update
+    lr: float = Field(1e-4, gt=0.0, allow_inf_nan=False)
+    epochs: int = Field(4, ge=1)
+    minibatches: int = Field(4, ge=1)
+    reallocation: bool = True  # off: every control step is a transition (the paper's ablation)
+    win_reward: float = Field(20.0, allow_inf_nan=False)  # c1, per won (+) or lost (-) point
+    hit_reward: float = Field(2.0, allow_inf_nan=False)  # c2, per legal hit of the learner's team
+    gamma: float = Field(0.995, gt=0.0, le=1.0)
+
+    @model_validator(mode="after")
+    def _steps_in_order(self) -> HighLevelSection:
+        if self.max_steps < self.min_steps:
+            raise ValueError(f"max_steps {self.max_steps} is below min_steps {self.min_steps}")
+        return self
 
 
 class EvaluationSection(_Strict):
@@ -82,6 +110,7 @@ class LeagueConfig(_Strict):
     workers: WorkersSection = WorkersSection()
     population: PopulationSection = PopulationSection()
     train: TrainSection = TrainSection()
+    high_level: HighLevelSection = HighLevelSection()
     evaluation: EvaluationSection = EvaluationSection()
     replays: ReplaysSection = ReplaysSection()
     jobs: JobsSection = JobsSection()

@@ -37,9 +37,9 @@ from league.db import database_url, make_engine, read_session, upgrade, with_ret
 from league.matrix import load_counts
 from league.models import Job, MatchResult, NashEvaluation, Policy, Run
 from league.nash_averaging import evaluate
+from league.planner import Snapshot, plan
 from league.replays import register_replay
 from league.results import Side, record_result
-from league.solvers import solve
 from sim.errors import UserError
 from workers import flat
 from workers.learner import remote_learner
@@ -175,59 +175,36 @@ class Coordinator:
             jobs.heartbeat(self.engine, job_id, self.name)
 
     def _plan(self) -> None:
-        """Decide the next stage from the database alone and enqueue its jobs (one transaction)."""
+        """Read the database's state, let the planner decide the next stage, and apply its
+        decision (jobs, meta-strategy, run status) in the same transaction."""
         c = self.config
 
         def attempt() -> str:
             with write_session(self.engine) as s:
                 failed = s.execute(sa.select(Job.id, Job.kind, Job.error).where(
                     Job.run_id == self.run_id, Job.state == "failed")).all()
-                if failed:
-                    registry.get_run(s, self.run_id).status = "failed"
-                    self.error = "; ".join(f"job {i} ({kind}) failed for good: {error}" for i, kind, error in failed)
-                    return "failed"
                 members = registry.member_ids(s, self.population_id)
-                counts = load_counts(s, members)
-                target = c.evaluation.episodes * c.evaluation.seeds
-                short = [(int(counts.episodes[i, j]), members[i], members[j])
-                         for i in range(len(members)) for j in range(i + 1, len(members))
-                         if counts.episodes[i, j] < target]
-                if short:
-                    spent = s.scalar(sa.select(sa.func.coalesce(sa.func.sum(MatchResult.episodes), 0))
-                                     .where(MatchResult.run_id == self.run_id))
-                    queued = 0
-                    for played, a, b in sorted(short):  # the least-played cells first
-                        for k in range(played // c.evaluation.episodes, c.evaluation.seeds):
-                            if spent + c.evaluation.episodes > c.evaluation.budget_episodes:
-                                break
-                            spent += c.evaluation.episodes
-                            queued += 1
-                            jobs.enqueue(s, "matchup", {"a": a, "b": b, "episodes": c.evaluation.episodes,
-                                                        "seed": c.run.seed + k}, run_id=self.run_id,
-                                         priority=-played, max_attempts=c.jobs.max_attempts)
-                    if queued:
-                        return "evaluate"
-                    registry.get_run(s, self.run_id).status = "failed"
-                    self.error = (f"evaluation.budget_episodes {c.evaluation.budget_episodes} is spent ({spent} "
-                                  f"episodes played) with {len(short)} matrix cells short of {target} episodes")
-                    return "failed"
                 strategy = registry.latest_meta_strategy(s, self.population_id)
-                if members and (strategy is None or strategy.policy_ids != members):
-                    weights = solve(c.population.solver, counts.payoff()) if len(members) > 1 else [1.0]
+                snapshot = Snapshot(
+                    failed=[tuple(row) for row in failed], members=members, counts=load_counts(s, members),
+                    spent_episodes=s.scalar(sa.select(sa.func.coalesce(sa.func.sum(MatchResult.episodes), 0))
+                                            .where(MatchResult.run_id == self.run_id)),
+                    strategy_ids=None if strategy is None else list(strategy.policy_ids),
+                    nash_done=s.scalar(sa.select(NashEvaluation.id).where(NashEvaluation.run_id == self.run_id))
+                    is not None,
+                    population_id=self.population_id)
+                decision = plan(c, snapshot)
+                for job in decision.jobs:
+                    jobs.enqueue(s, job.kind, job.payload, run_id=self.run_id, priority=job.priority,
+                                 max_attempts=c.jobs.max_attempts)
+                if decision.strategy is not None:
                     registry.record_meta_strategy(s, self.population_id, len(members), c.population.solver,
-                                                  list(weights))
-                    return "solved"
-                if len(members) < c.population.size:
-                    jobs.enqueue(s, "train_flat", {"generation": len(members)}, run_id=self.run_id,
-                                 max_attempts=c.jobs.max_attempts)
-                    return "train"
-                done = s.scalar(sa.select(NashEvaluation.id).where(NashEvaluation.run_id == self.run_id))
-                if c.evaluation.nash_average and done is None:
-                    jobs.enqueue(s, "nash_average", {"population_id": self.population_id}, run_id=self.run_id,
-                                 max_attempts=c.jobs.max_attempts)
-                    return "nash_average"
-                registry.get_run(s, self.run_id).status = "done"
-                return "done"
+                                                  decision.strategy)
+                if decision.status is not None:
+                    registry.get_run(s, self.run_id).status = decision.status
+                if decision.error is not None:
+                    self.error = decision.error
+                return decision.stage
 
         stage = with_retry(attempt)
         if stage == "solved":
