@@ -34,6 +34,7 @@ from ray.exceptions import RayError
 from league import jobs, registry
 from league.config import LeagueConfig
 from league.db import database_url, make_engine, read_session, upgrade, with_retry, write_session
+from league.matchup import member
 from league.matrix import load_counts
 from league.models import Job, MatchResult, NashEvaluation, Policy, Run
 from league.nash_averaging import evaluate
@@ -41,12 +42,18 @@ from league.planner import Snapshot, plan
 from league.replays import register_replay
 from league.results import Side, record_result
 from sim.errors import UserError
+from sim.options import DEFAULT_POOL
+from sim.spec import ROLES
 from workers import flat
-from workers.learner import remote_learner
+from workers.highlevel import HighLevelPolicy
+from workers.highlevel import save_content_addressed as save_high_level
+from workers.learner import HighLevelLearner, remote_learner
 from workers.rollout import remote_worker
+from workers.stage2 import pool_identity
 
 NAMESPACE = "hcsp"
-KINDS = ("train_flat", "matchup", "nash_average")
+KINDS = ("train_flat", "train_high_level", "seed_random", "matchup", "nash_average")
+TRAINING_KINDS = ("train_flat", "train_high_level")
 PROBE_EVERY_S = 1.0  # how often to ask a failed worker whether it is back
 
 
@@ -63,13 +70,17 @@ def open_engine(url: str | None, busy_timeout_s: float) -> sa.Engine:
 
 @dataclass
 class Training:
-    """A `train_flat` job in flight: the learner and the iteration's collect tasks."""
+    """A training job in flight (`train_flat`, or a high-level best response): the learner and
+    the iteration's collect tasks."""
 
     job_id: int
     generation: int
     learner: Any
-    opponents: Any  # ObjectRef of the opponents' PolicyStates
+    opponents: Any  # ObjectRef of the opponents' PolicyStates, or the high-level specs
     weights: list[float]
+    kind: str = "train_flat"
+    started: float = field(default_factory=time.monotonic)
+    last: dict[str, Any] = field(default_factory=dict)  # the last update's statistics
     iteration: int = 0
     collecting: set[Any] = field(default_factory=set)
     collected: list[Any] = field(default_factory=list)
@@ -112,6 +123,8 @@ class Coordinator:
                     run = registry.create_run(s, self.config.run.name, self.config.model_dump(mode="json"))
                     p = self.config.population
                     registry.create_population(s, run.id, p.name, p.solver)
+                    if p.kind == "high_level":
+                        register_skill_pool(s, run.id)
                 run.status = "running" if run.status != "done" else run.status
                 population = next((p for p in run.populations if p.name == self.config.population.name), None)
                 if population is None:
@@ -226,6 +239,10 @@ class Coordinator:
                 self._start_matchup(job)
             elif job.kind == "train_flat":
                 self._start_training(job)
+            elif job.kind == "train_high_level":
+                self._start_high_level_training(job)
+            elif job.kind == "seed_random":
+                self._seed_random(job)
             else:
                 self._nash_average(job)
 
@@ -262,13 +279,14 @@ class Coordinator:
 
     # ---------------------------------------------------------------------------- matchups
     def _side(self, policy_id: int) -> Any:
-        """An ObjectRef of the one-policy side [PolicyState] (a top-level argument, which Ray
-        resolves before the task runs), loaded from the registered checkpoint once."""
+        """An ObjectRef of the one-policy side [PolicyState or high-level spec] (a top-level
+        argument, which Ray resolves before the task runs), loaded from the registered checkpoint
+        once."""
         if policy_id not in self.states:
             with read_session(self.engine) as s:
                 policy = registry.get_policy(s, policy_id)
-                path, sha = policy.checkpoint_path, policy.checkpoint_sha256
-            self.states[policy_id] = ray.put([flat.load(path, sha)])
+                side = member(policy.kind, policy.checkpoint_path, policy.checkpoint_sha256, policy.meta)
+            self.states[policy_id] = ray.put([side])
         return self.states[policy_id]
 
     def _start_matchup(self, job: Job) -> None:
@@ -338,9 +356,16 @@ class Coordinator:
         t = self.training
         state = t.learner.state.remote()
         self.idle.clear()
+        h = self.config.high_level
         for k, worker in enumerate(self.workers):
             seed = self.config.run.seed + 1000 * t.generation + k
-            ref = worker.collect.remote(state, t.opponents, t.weights, self.config.train.rollout_steps, seed, reset)
+            if t.kind == "train_high_level":
+                ref = worker.collect_high_level.remote(state, t.opponents, t.weights, h.rollout_steps,
+                                                       seed + 100 * t.iteration, reset, h.reallocation,
+                                                       h.win_reward, h.hit_reward, h.gamma)
+            else:
+                ref = worker.collect.remote(state, t.opponents, t.weights, self.config.train.rollout_steps, seed,
+                                            reset)
             self.pending[ref] = ("collect", k, t.job_id)
             t.collecting.add(ref)
         t.collected = []
@@ -355,6 +380,16 @@ class Coordinator:
                 self.pending[t.learner.update.remote(*t.collected)] = ("update", None, t.job_id)
             return
         t.iteration += 1
+        t.last = value
+        if t.kind == "train_high_level":
+            h = self.config.high_level
+            steps, rate = value["env_steps"], value["win_rate"]
+            joins = steps >= h.max_steps or (steps >= h.min_steps and rate is not None and rate >= h.threshold)
+            if not joins:
+                self._collect(reset=False)
+                return
+            self._finish_high_level_training(t, value)
+            return
         if t.iteration < self.config.train.iterations:
             self._collect(reset=False)
             return
@@ -384,6 +419,72 @@ class Coordinator:
         self.training = None
         self.idle = set(range(len(self.workers)))
         self.completed += 1
+
+    # ------------------------------------------------------------------ Stage II high levels
+    def _start_high_level_training(self, job: Job) -> None:
+        """A best response against the population's current meta-strategy (opponents drawn per point)."""
+        generation = int(job.payload["generation"])
+        with read_session(self.engine) as s:
+            members = registry.member_ids(s, self.population_id)
+            strategy = registry.latest_meta_strategy(s, self.population_id)
+        if not members or strategy is None or strategy.policy_ids != members:
+            jobs.fail(self.engine, job.id, self.name, "a best response needs the population's meta-strategy")
+            return
+        opponents = [ray.get(self._side(pid))[0] for pid in members]
+        if self.learner is None:
+            self.learner = remote_learner(cls=HighLevelLearner).remote()
+        h = self.config.high_level
+        self.learner.reset.remote(list(DEFAULT_POOL.head_sizes), {"lr": h.lr, "epochs": h.epochs,
+                                                                  "minibatches": h.minibatches, "gamma": h.gamma},
+                                  seed=self.config.run.seed + generation)
+        self.training = Training(job.id, generation, self.learner, opponents, list(strategy.weights),
+                                 kind="train_high_level")
+        self._collect(reset=True)
+
+    def _finish_high_level_training(self, t: Training, stats: dict[str, Any]) -> None:
+        state = ray.get(t.learner.state.remote())
+        policy = HighLevelPolicy(tuple(state["head_sizes"]))
+        policy.load_state_dict(state["weights"])
+        with read_session(self.engine) as s:
+            pool = registry.latest_skill_pool(s, self.run_id)
+            pool_version = None if pool is None else pool.version
+            parent = (registry.member_ids(s, self.population_id) or [None])[-1]
+        meta = {"run": self.config.run.name, "generation": t.generation, "env_steps": stats["env_steps"],
+                "transitions": stats["transitions"], "updates": stats["updates"], "win_rate": stats["win_rate"],
+                "wall_time_s": round(time.monotonic() - t.started, 1), "skill_pool_version": pool_version,
+                "reallocation": self.config.high_level.reallocation}
+        path, sha = save_high_level(policy, self.artifacts, pool_identity(), meta)
+        name = f"{self.config.population.name}-{t.generation}-job{t.job_id}"
+        policy_id = self._register_member(name, kind="high_level", stage=2, parent_id=parent, checkpoint_path=str(path),
+                                          checkpoint_sha256=sha, meta={**meta, "job_id": t.job_id})
+        jobs.finish(self.engine, t.job_id, self.name, {"policy_id": policy_id, "checkpoint": str(path),
+                                                       "env_steps": stats["env_steps"], "win_rate": stats["win_rate"]})
+        self.training = None
+        self.idle = set(range(len(self.workers)))
+        self.completed += 1
+
+    def _seed_random(self, job: Job) -> None:
+        """The population's first member: a uniformly random legal high level (no training)."""
+        with read_session(self.engine) as s:
+            pool = registry.latest_skill_pool(s, self.run_id)
+        name = f"{self.config.population.name}-0-random"
+        policy_id = self._register_member(name, kind="high_level", stage=2, meta={
+            "builtin": "random", "generation": 0, "skill_pool_version": None if pool is None else pool.version})
+        jobs.finish(self.engine, job.id, self.name, {"policy_id": policy_id})
+        self.completed += 1
+
+    def _register_member(self, name: str, **policy: Any) -> int:
+        """Registers a policy (once: a redone job finds it) and makes it a member of the population."""
+        def attempt() -> int:
+            with write_session(self.engine) as s:
+                row = s.scalars(sa.select(Policy).where(Policy.run_id == self.run_id, Policy.name == name)).first()
+                if row is None:
+                    row = registry.register_policy(s, self.run_id, name, **policy)
+                if row.id not in registry.member_ids(s, self.population_id):
+                    registry.add_member(s, self.population_id, row.id)
+                return row.id
+
+        return with_retry(attempt)
 
     # ------------------------------------------------------------------------- Nash average
     def _nash_average(self, job: Job) -> None:
@@ -422,6 +523,22 @@ class Coordinator:
                 "env_steps_per_s": round(self.env_steps / elapsed, 1) if elapsed > 0 else 0.0,
                 "eta_s": 0.0 if self.finished else eta, "elapsed_s": round(elapsed, 1),
                 "requeued_at_start": self.requeued}
+
+
+def register_skill_pool(s: Any, run_id: int) -> None:
+    """The shipped skills (policies of kind `skill`, stage 1, by checkpoint and sha256) and the
+    skill pool version whose options they fill, for a run of high-level policies."""
+    from workers import checkpoint
+
+    ids: dict[str, int] = {}
+    for skill in DEFAULT_POOL.skills():
+        path = checkpoint.shipped_checkpoint(skill)
+        ids[skill] = registry.register_policy(s, run_id, f"skill-{skill}", "skill", skill=skill, stage=1,
+                                              checkpoint_path=str(path),
+                                              checkpoint_sha256=checkpoint.file_sha256(path)).id
+    options = [registry.PoolOption(role, k, option.skill, ids[option.skill])
+               for role, head in zip(ROLES, DEFAULT_POOL.heads, strict=True) for k, option in enumerate(head)]
+    registry.add_skill_pool_version(s, run_id, options)
 
 
 def start(config: LeagueConfig, db_url: str) -> Any:

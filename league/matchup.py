@@ -38,8 +38,14 @@ class Contender:
     weights: list[float]
 
 
-def member(kind: str, path: str, sha256: str | None = None) -> dict:
-    """The playable form of a stored policy: a flat PolicyState or a high-level spec."""
+def member(kind: str, path: str | None, sha256: str | None = None, meta: dict | None = None) -> dict:
+    """The playable form of a stored policy: a flat PolicyState or a high-level spec (a built-in
+    high level, the random one, has no checkpoint)."""
+    builtin = (meta or {}).get("builtin")
+    if kind == "high_level" and builtin in BUILT_IN:
+        return {"kind": builtin}
+    if path is None:
+        raise UserError(f"a {kind} policy without a checkpoint cannot play a matchup")
     if kind == "flat":
         return flat.load(path, sha256)
     if kind == "high_level":
@@ -70,10 +76,8 @@ def resolve(ref: str, engine_factory: Callable[[], sa.Engine]) -> Contender:
     with read_session(engine) as s:
         if ref.isdigit():
             policy = registry.get_policy(s, int(ref))
-            if policy.checkpoint_path is None:
-                raise UserError(f"policy {ref} is a {policy.kind} policy without a checkpoint")
-            return Contender(f"policy {ref} ({policy.name})",
-                             [member(policy.kind, policy.checkpoint_path, policy.checkpoint_sha256)], [1.0])
+            return Contender(f"policy {ref} ({policy.name})", [member(policy.kind, policy.checkpoint_path,
+                                                                      policy.checkpoint_sha256, policy.meta)], [1.0])
         population = s.scalars(sa.select(Population).join(Run).where(Population.name == ref)
                                .order_by(Run.id.desc())).first()
         if population is None:
@@ -84,7 +88,7 @@ def resolve(ref: str, engine_factory: Callable[[], sa.Engine]) -> Contender:
         strategy = registry.latest_meta_strategy(s, population.id)
         ids = [p.id for p in members]
         weights = list(strategy.weights) if strategy and strategy.policy_ids == ids else [1 / len(ids)] * len(ids)
-        states = [member(p.kind, p.checkpoint_path, p.checkpoint_sha256) for p in members]
+        states = [member(p.kind, p.checkpoint_path, p.checkpoint_sha256, p.meta) for p in members]
         return Contender(f"population {ref} (run {population.run_id}, {len(ids)} members)", states, weights)
 
 

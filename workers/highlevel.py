@@ -10,9 +10,12 @@ sha256), so that a checkpoint built for another pool is refused by name.
 
 from __future__ import annotations
 
+import hashlib
+import io
 import json
 import os
 import pickle
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -92,18 +95,42 @@ class HighLevelPolicy(nn.Module):
         return torch.stack(picks, -1).numpy().astype(np.int64)
 
 
-def save(path: str | Path, policy: HighLevelPolicy, pool: dict[str, Any], meta: dict[str, Any] | None = None) -> dict:
-    """Writes a high-level checkpoint atomically; `pool` names the skill pool (options and sha256s)."""
+def _payload(policy: HighLevelPolicy, pool: dict[str, Any], meta: dict[str, Any] | None) -> tuple[dict, dict]:
     weights = policy.state_dict()
     manifest = {"format": FORMAT, "kind": KIND, "obs_dim": policy.obs_dim, "head_sizes": list(policy.head_sizes),
                 "hidden": list(policy.hidden), "pool": pool, "weights_sha256": weights_sha256(weights),
                 "code_version": code_version(), "meta": meta or {}}
+    return {"manifest_json": json.dumps(manifest, sort_keys=True), "weights": weights}, manifest
+
+
+def save(path: str | Path, policy: HighLevelPolicy, pool: dict[str, Any], meta: dict[str, Any] | None = None) -> dict:
+    """Writes a high-level checkpoint atomically; `pool` names the skill pool (options and sha256s)."""
+    payload, manifest = _payload(policy, pool, meta)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save({"manifest_json": json.dumps(manifest, sort_keys=True), "weights": weights}, tmp)
+    torch.save(payload, tmp)
     os.replace(tmp, path)
     return manifest
+
+
+def save_content_addressed(policy: HighLevelPolicy, artifact_dir: str | Path, pool: dict[str, Any],
+                           meta: dict[str, Any] | None = None) -> tuple[Path, str]:
+    """Stores a checkpoint as ARTIFACTS/high_level/<sha256>.pt (the same bytes, the same file);
+    returns its path and sha256."""
+    payload, _ = _payload(policy, pool, meta)
+    buffer = io.BytesIO()  # in memory: torch.save into a file writes its name into the archive
+    torch.save(payload, buffer)
+    data = buffer.getvalue()
+    sha = hashlib.sha256(data).hexdigest()
+    folder = Path(artifact_dir) / KIND
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{sha}.pt"
+    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+    os.replace(tmp, path)  # atomic: a reader never sees half a checkpoint
+    return path, sha
 
 
 def read_manifest(path: str | Path) -> tuple[dict, dict]:

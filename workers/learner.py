@@ -1,4 +1,5 @@
-"""The Learner: PPO updates of one flat policy from the trajectories of many RolloutWorkers.
+"""The Learners: PPO updates of one flat policy (or MAPPO updates of one high level) from the
+trajectories of many RolloutWorkers.
 
 Trajectories (from `Rollouts.collect`) are joined along the environment axis. Workers act with
 a copy of the policy and do not keep its observation statistics; the Learner takes them in from
@@ -49,11 +50,47 @@ class Learner:
         return {**stats, "updates": self.updates, "env_steps": self.env_steps}
 
 
-def remote_learner(num_cpus: float = 0):
+class HighLevelLearner:
+    """MAPPO updates of one high level (Stage II's best response) from the event transitions of
+    many RolloutWorkers (`Rollouts.collect_high_level`); `reset` starts the next one."""
+
+    def __init__(self, torch_threads: int = 1) -> None:
+        torch.set_num_threads(torch_threads)
+
+    def reset(self, head_sizes: list[int], ppo: dict[str, Any], seed: int) -> None:
+        from workers.highlevel import HighLevelPolicy
+        from workers.mappo import HighLevelPPO, HighLevelPPOConfig
+
+        torch.manual_seed(seed)
+        self.policy = HighLevelPolicy(tuple(head_sizes))
+        self.ppo = HighLevelPPO(self.policy, HighLevelPPOConfig(**ppo), seed=seed)
+        self.updates = 0
+        self.env_steps = 0
+        self.transitions = 0
+
+    def state(self) -> dict[str, Any]:
+        return {"head_sizes": list(self.policy.head_sizes),
+                "weights": {k: v.detach().clone() for k, v in self.policy.state_dict().items()}}
+
+    def update(self, *collected: dict[str, Any]) -> dict[str, Any]:
+        """One update from the workers' collections; the learner's win rate over their points."""
+        from workers.mappo import EventBatch
+
+        events = EventBatch.concat([c["events"] for c in collected])
+        stats = self.ppo.update(events)
+        self.updates += 1
+        self.env_steps += sum(int(c["env_steps"]) for c in collected)
+        self.transitions += len(events)
+        w, d, l = (sum(int(c[k]) for c in collected) for k in ("wins", "draws", "losses"))
+        return {**stats, "updates": self.updates, "env_steps": self.env_steps, "transitions": self.transitions,
+                "points": w + d + l, "win_rate": (w + 0.5 * d) / (w + d + l) if w + d + l else None}
+
+
+def remote_learner(num_cpus: float = 0, cls: type = Learner):
     """`Learner` as a Ray actor. By default it takes no CPU of its own: it runs between
     rollouts, never beside them, so the RolloutWorkers keep every core. It restarts when its
     process dies; its running task fails (no task retries) and the Coordinator re-queues the
     training job from the database."""
     import ray
 
-    return ray.remote(num_cpus=num_cpus, max_restarts=-1, max_task_retries=0)(Learner)
+    return ray.remote(num_cpus=num_cpus, max_restarts=-1, max_task_retries=0)(cls)

@@ -50,6 +50,17 @@ class EventBatch:
     def __len__(self) -> int:
         return len(self.obs)
 
+    @classmethod
+    def concat(cls, batches: list[EventBatch]) -> EventBatch:
+        """One batch of several workers' batches; each chain keeps pointing into its own part."""
+        out, offset = cls(), 0
+        for b in batches:
+            for name in ("obs", "actions", "logp", "values", "rewards", "discounts", "next_values"):
+                getattr(out, name).extend(getattr(b, name))
+            out.next_index.extend(i + offset if i >= 0 else -1 for i in b.next_index)
+            offset += len(b)
+        return out
+
     def arrays(self) -> dict[str, np.ndarray]:
         return {"obs": np.asarray(self.obs, np.float32), "actions": np.asarray(self.actions, np.int64),
                 "logp": np.asarray(self.logp), "values": np.asarray(self.values), "rewards": np.asarray(self.rewards),

@@ -1,0 +1,93 @@
+"""Stage II in the league on a real local Ray and a real database: a population of high levels
+starts from the random one, grows by best responses trained against its meta-strategy, is
+evaluated from both sides and Nash-averaged; the skill pool is in the database by sha256; a
+Coordinator killed while a best response trains comes back and finishes the run."""
+
+from __future__ import annotations
+
+import os
+import signal
+import uuid
+
+import pytest
+import sqlalchemy as sa
+
+from league.config import LeagueConfig
+from league.db import open_database, read_session
+from league.models import Job, MatchResult, NashEvaluation, Policy
+from league.registry import latest_meta_strategy, latest_skill_pool, member_ids
+from tests.league.test_coordinator import drive, running_jobs, start, step, stop
+from workers import checkpoint, highlevel
+
+pytestmark = pytest.mark.usefixtures("ray_cluster")
+
+
+def stage2_config(tmp_path) -> LeagueConfig:
+    return LeagueConfig.model_validate({
+        "run": {"name": f"stage2-{uuid.uuid4().hex[:8]}", "artifacts": str(tmp_path / "artifacts")},
+        "workers": {"rollout_workers": 2, "games_per_worker": 4},
+        "population": {"name": "high-level", "kind": "high_level", "solver": "psro_nash", "size": 3},
+        "high_level": {"rollout_steps": 50, "min_steps": 400, "max_steps": 800},
+        "evaluation": {"episodes": 4, "seeds": 1, "budget_episodes": 100},
+        "jobs": {"max_attempts": 5, "heartbeat_s": 0.5},
+    })
+
+
+def test_a_high_level_population_grows_from_the_random_one_and_survives_a_killed_coordinator(tmp_path, sqlite_url):
+    import ray
+
+    config = stage2_config(tmp_path)
+    engine = open_database(sqlite_url)
+    coordinator = start(config, sqlite_url)
+    try:
+        first_pid = ray.get(coordinator.pid.remote())
+        progress = drive(coordinator, until=lambda p: p["members"] >= 2
+                         and bool(running_jobs(engine, p["run_id"], "train_high_level")))
+        [orphan] = running_jobs(engine, progress["run_id"], "train_high_level")
+        os.kill(first_pid, signal.SIGKILL)
+        assert step(coordinator)["requeued_at_start"] == [orphan]
+        progress = drive(coordinator)
+        assert progress["stage"] == "done", progress
+    finally:
+        stop(coordinator)
+    run_id = progress["run_id"]
+    with read_session(engine) as s:
+        jobs = s.scalars(sa.select(Job).where(Job.run_id == run_id)).all()
+        policies = {p.id: p for p in s.scalars(sa.select(Policy).where(Policy.run_id == run_id))}
+        population_id = next(iter(policies.values())).run.populations[0].id
+        members = member_ids(s, population_id)
+        strategy = latest_meta_strategy(s, population_id)
+        pool = latest_skill_pool(s, run_id)
+        entries = [(e.role, e.option, e.skill, e.policy_id) for e in pool.entries]
+        results = s.scalars(sa.select(MatchResult).where(MatchResult.run_id == run_id)).all()
+        nash = s.scalars(sa.select(NashEvaluation).where(NashEvaluation.run_id == run_id)).all()
+    assert {j.state for j in jobs} == {"done"}
+    assert sorted(j.kind for j in jobs if j.kind != "matchup") == ["nash_average", "seed_random", "train_high_level",
+                                                                  "train_high_level"]
+    # the population: the random high level, then two best responses, each the next one's parent
+    random, first, second = (policies[m] for m in members)
+    assert random.meta["builtin"] == "random" and random.checkpoint_path is None
+    assert [p.kind for p in (random, first, second)] == ["high_level"] * 3 and {first.stage, second.stage} == {2}
+    assert (first.parent_id, second.parent_id) == (random.id, first.id)
+    for trained in (first, second):
+        assert checkpoint.file_sha256(trained.checkpoint_path) == trained.checkpoint_sha256
+        assert trained.checkpoint_path.endswith(f"{trained.checkpoint_sha256}.pt")
+        _, manifest = highlevel.load(trained.checkpoint_path, head_sizes=(6, 3, 4))
+        assert manifest["meta"]["skill_pool_version"] == 1 and 400 <= trained.meta["env_steps"] <= 800 + 400
+        shipped = {e["skill"]: e["sha256"] for e in manifest["pool"]["skills"]}
+        assert shipped["set"] == checkpoint.shipped_manifest()["skills"]["set"]["sha256"]
+    # the skill pool: every option of the three heads, filled by a registered skill policy
+    assert len(entries) == 6 + 3 + 4 and version_roles(entries) == {"FirstPass": 6, "SecPass": 3, "Att": 4}
+    skill_rows = {policies[pid].skill: policies[pid] for *_, pid in entries}
+    assert skill_rows["attack"].checkpoint_sha256 == checkpoint.shipped_manifest()["skills"]["attack"]["sha256"]
+    # every cell played from both seatings' schedule, the meta-game solved over all members
+    assert len(results) == 3 and {r.episodes for r in results} == {4}
+    assert strategy.policy_ids == members and len(nash) == 1
+    engine.dispose()
+
+
+def version_roles(entries) -> dict[str, int]:
+    roles: dict[str, int] = {}
+    for role, *_ in entries:
+        roles[role] = roles.get(role, 0) + 1
+    return roles
