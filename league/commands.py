@@ -24,6 +24,13 @@ def register(add: AddCommand) -> None:
     show.add_argument("--json", action="store_true", help="print one JSON object")
     show.set_defaults(func=show_command)
 
+    export = add("league", "export", "write a population (population.json and its members' checkpoints) to a folder")
+    export.add_argument("population", help="population name (newest run first, or the run --run names)")
+    export.add_argument("--out", required=True, help="folder to write population.json and the checkpoints into")
+    export.add_argument("--run", help="run name")
+    export.add_argument("--db", help="database URL (default: $HCSP_DATABASE_URL, else runs/league.db)")
+    export.set_defaults(func=export_command)
+
     solve = add("league", "solve", "solve a meta-game: distribution, game value and exploitability")
     solve.add_argument("matrix", type=Path, help="JSON file: a list of rows (payoffs, or win rates)")
     solve.add_argument("--solver", default="maxent_nash", help="meta-solver name (default: maxent_nash)")
@@ -79,6 +86,20 @@ def show_command(args: argparse.Namespace) -> int:
         print(json.dumps(report))
     else:
         _print_state(report)
+    return 0
+
+
+def export_command(args: argparse.Namespace) -> int:
+    from league.db import open_database
+    from league.population_files import FILE, export_population
+
+    engine = open_database(args.db)
+    try:
+        document = export_population(engine, args.population, args.out, run=args.run)
+    finally:
+        engine.dispose()
+    print(f"wrote {Path(args.out) / FILE}: {len(document['members'])} members of population "
+          f"{document['population']!r} (run {document['run']!r})")
     return 0
 
 

@@ -81,6 +81,7 @@ class Training:
     kind: str = "train_flat"
     started: float = field(default_factory=time.monotonic)
     last: dict[str, Any] = field(default_factory=dict)  # the last update's statistics
+    writer: Any = None  # its TensorBoard writer (high-level best responses)
     iteration: int = 0
     collecting: set[Any] = field(default_factory=set)
     collected: list[Any] = field(default_factory=list)
@@ -384,6 +385,7 @@ class Coordinator:
         if t.kind == "train_high_level":
             h = self.config.high_level
             steps, rate = value["env_steps"], value["win_rate"]
+            self._curve(t, value)
             joins = steps >= h.max_steps or (steps >= h.min_steps and rate is not None and rate >= h.threshold)
             if not joins:
                 self._collect(reset=False)
@@ -427,6 +429,7 @@ class Coordinator:
         with read_session(self.engine) as s:
             members = registry.member_ids(s, self.population_id)
             strategy = registry.latest_meta_strategy(s, self.population_id)
+            heads = head_sizes(registry.latest_skill_pool(s, self.run_id))
         if not members or strategy is None or strategy.policy_ids != members:
             jobs.fail(self.engine, job.id, self.name, "a best response needs the population's meta-strategy")
             return
@@ -434,12 +437,23 @@ class Coordinator:
         if self.learner is None:
             self.learner = remote_learner(cls=HighLevelLearner).remote()
         h = self.config.high_level
-        self.learner.reset.remote(list(DEFAULT_POOL.head_sizes), {"lr": h.lr, "epochs": h.epochs,
-                                                                  "minibatches": h.minibatches, "gamma": h.gamma},
-                                  seed=self.config.run.seed + generation)
+        self.learner.reset.remote(list(heads), {"lr": h.lr, "epochs": h.epochs, "minibatches": h.minibatches,
+                                                "gamma": h.gamma}, seed=self.config.run.seed + generation)
         self.training = Training(job.id, generation, self.learner, opponents, list(strategy.weights),
                                  kind="train_high_level")
         self._collect(reset=True)
+
+    def _curve(self, t: Training, stats: dict[str, Any]) -> None:
+        """The best response's learning curve: TensorBoard scalars in ARTIFACTS/tb/generationN
+        (win rate against the mixture it trains against, per update, and the losses)."""
+        from torch.utils.tensorboard import SummaryWriter
+
+        if t.writer is None:
+            t.writer = SummaryWriter(str(self.artifacts / "tb" / f"generation{t.generation}-job{t.job_id}"))
+        for key in ("win_rate", "mean_return", "policy_loss", "value_loss", "entropy", "approx_kl", "transitions"):
+            if stats.get(key) is not None:
+                t.writer.add_scalar(f"best_response/{key}", stats[key], stats["env_steps"])
+        t.writer.flush()
 
     def _finish_high_level_training(self, t: Training, stats: dict[str, Any]) -> None:
         state = ray.get(t.learner.state.remote())
@@ -522,7 +536,27 @@ class Coordinator:
                 "episodes": self.episodes, "env_steps": self.env_steps, "episodes_per_s": round(rate, 2),
                 "env_steps_per_s": round(self.env_steps / elapsed, 1) if elapsed > 0 else 0.0,
                 "eta_s": 0.0 if self.finished else eta, "elapsed_s": round(elapsed, 1),
-                "requeued_at_start": self.requeued}
+                "requeued_at_start": self.requeued, "training": self._training_progress()}
+
+    def _training_progress(self) -> dict[str, Any] | None:
+        """The training in flight: its generation, updates, steps and (best responses) its win
+        rate against the mixture over the last update."""
+        t = self.training
+        if t is None:
+            return None
+        return {"job_id": t.job_id, "kind": t.kind, "generation": t.generation, "updates": t.iteration,
+                "env_steps": t.last.get("env_steps", 0), "win_rate": t.last.get("win_rate")}
+
+
+def head_sizes(pool: Any) -> tuple[int, ...]:
+    """The high level's head sizes for a skill pool version: its options per role (the shipped
+    pool's when the run has none)."""
+    if pool is None:
+        return DEFAULT_POOL.head_sizes
+    counts = {role: 0 for role in ROLES}
+    for entry in pool.entries:
+        counts[entry.role] += 1
+    return tuple(counts[role] for role in ROLES)
 
 
 def register_skill_pool(s: Any, run_id: int) -> None:

@@ -26,7 +26,7 @@ from sim.options import DEFAULT_POOL
 from workers import flat, highlevel
 from workers.rollout import Rollouts, rally_summary
 
-SIDE_HELP = ("a policy id, a population name, a flat or high-level checkpoint path, "
+SIDE_HELP = ("a policy id, a population name, a population.json file, a flat or high-level checkpoint path, "
              "'bot' (the rule-based Bot) or 'random' (a uniformly random high level)")
 BUILT_IN = {"bot": "the rule-based Bot", "random": "a uniformly random high level"}
 
@@ -66,6 +66,10 @@ def resolve(ref: str, engine_factory: Callable[[], sa.Engine]) -> Contender:
     """A side from a built-in name, a checkpoint path, a policy id, or a population name (newest run first)."""
     if ref in BUILT_IN:
         return Contender(BUILT_IN[ref], [{"kind": ref}], [1.0])
+    if Path(ref).is_file() and ref.endswith(".json"):
+        from league.population_files import load_population_side
+
+        return Contender(*load_population_side(ref))
     if Path(ref).is_file():
         return checkpoint_side(ref)
     if Path(ref).exists():

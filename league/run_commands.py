@@ -17,8 +17,8 @@ from typing import Any
 from sim.errors import UserError
 
 AddCommand = Callable[[str | None, str, str], argparse.ArgumentParser]
-SIDE_HELP = ("policy id, population name, flat or high-level checkpoint path, 'bot' (the rule-based Bot) or "
-             "'random' (a uniformly random high level)")
+SIDE_HELP = ("policy id, population name, population.json file, flat or high-level checkpoint path, 'bot' (the "
+             "rule-based Bot) or 'random' (a uniformly random high level)")
 PROGRESS_EVERY_S = 2.0  # structured progress lines when not a terminal
 
 
@@ -88,7 +88,13 @@ def _line(p: dict[str, Any]) -> str:
     eta = "?" if p["eta_s"] is None else f"{p['eta_s']:.0f}s"
     return (f"{p['run']}: {p['stage']:<12} members {p['members']}/{p['population_size']}  jobs queued {j['queued']} "
             f"running {j['running']} done {j['done']} failed {j['failed']}  {p['episodes_per_s']:.1f} episodes/s  "
-            f"{p['env_steps_per_s']:.0f} steps/s  ETA {eta}")
+            f"{p['env_steps_per_s']:.0f} steps/s  ETA {eta}{_training(p.get('training'))}")
+
+
+def _training(t: dict[str, Any] | None) -> str:
+    if not t or t.get("win_rate") is None:
+        return ""
+    return f"  best response {t['generation']}: {t['updates']} updates, win rate {t['win_rate']:.3f} vs the mixture"
 
 
 def run_command(args: argparse.Namespace) -> int:

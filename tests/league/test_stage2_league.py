@@ -13,11 +13,23 @@ import pytest
 import sqlalchemy as sa
 
 from league.config import LeagueConfig
+from league.coordinator import head_sizes
 from league.db import open_database, read_session
+from league.matchup import member
 from league.models import Job, MatchResult, NashEvaluation, Policy
-from league.registry import latest_meta_strategy, latest_skill_pool, member_ids
+from league.population_files import export_population, load_population_side
+from league.registry import (
+    PoolOption,
+    add_skill_pool_version,
+    create_run,
+    latest_meta_strategy,
+    latest_skill_pool,
+    member_ids,
+)
+from sim.errors import UserError
 from tests.league.test_coordinator import drive, running_jobs, start, step, stop
 from workers import checkpoint, highlevel
+from workers.rollout import Rollouts
 
 pytestmark = pytest.mark.usefixtures("ray_cluster")
 
@@ -83,6 +95,28 @@ def test_a_high_level_population_grows_from_the_random_one_and_survives_a_killed
     # every cell played from both seatings' schedule, the meta-game solved over all members
     assert len(results) == 3 and {r.episodes for r in results} == {4}
     assert strategy.policy_ids == members and len(nash) == 1
+    # 0 lost, 0 doubled: one result per matchup job, each equal to the job replayed here
+    matchups = [j for j in jobs if j.kind == "matchup"]
+    assert sorted(r.job_id for r in results) == sorted(j.id for j in matchups)
+    replay = Rollouts(config.workers.games_per_worker, nthread=1)
+    sides = {p.id: member(p.kind, p.checkpoint_path, p.checkpoint_sha256, p.meta) for p in (random, first, second)}
+    by_job = {r.job_id: r for r in results}
+    for job in matchups:
+        p = job.payload
+        out = replay.play([sides[p["a"]]], [1.0], [sides[p["b"]]], [1.0], p["episodes"], p["seed"])
+        r = by_job[job.id]
+        assert (r.wins, r.draws, r.losses) == (out["wins"], out["draws"], out["losses"]), f"job {job.id}"
+    # shipped as a folder: population.json and the checkpoints, a side of eval matchup
+    out_dir = tmp_path / "shipped"
+    document = export_population(engine, "high-level", out_dir, run=config.run.name)
+    assert [m.get("builtin") for m in document["members"]] == ["random", None, None]
+    assert sum(m["weight"] for m in document["members"]) == pytest.approx(1.0)
+    assert {e["skill"] for e in document["skill_pool"]} >= {"serve", "receive", "pass", "set", "attack", "goto"}
+    label, members_, weights = load_population_side(out_dir / "population.json")
+    assert members_[0] == {"kind": "random"} and weights == pytest.approx([m["weight"] for m in document["members"]])
+    (out_dir / document["members"][1]["checkpoint"]).write_bytes(b"tampered")
+    with pytest.raises(UserError, match="missing or its sha256 differs"):
+        load_population_side(out_dir / "population.json")
     engine.dispose()
 
 
@@ -91,3 +125,17 @@ def version_roles(entries) -> dict[str, int]:
     for role, *_ in entries:
         roles[role] = roles.get(role, 0) + 1
     return roles
+
+
+def test_head_sizes_come_from_the_pool_version(sqlite_url):
+    from league.db import write_session
+
+    engine = open_database(sqlite_url)
+    with write_session(engine) as s:
+        run = create_run(s, "grown")
+        options = [PoolOption(role, k, "goto") for role, n in (("FirstPass", 6), ("SecPass", 4), ("Att", 4))
+                   for k in range(n)]
+        version = add_skill_pool_version(s, run.id, options)
+        assert head_sizes(version) == (6, 4, 4)
+    assert head_sizes(None) == (6, 3, 4)
+    engine.dispose()

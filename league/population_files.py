@@ -1,0 +1,98 @@
+"""Shipped populations: a folder with `population.json` and the members' checkpoints.
+
+`hcsp league export POPULATION --out DIR` writes one from the database: each member's
+checkpoint (copied as `<sha256>.pt`, or the built-in it is), its sha256, its weight in the
+latest meta-strategy, its training steps and wall time, and the skill pool's skills by sha256.
+`hcsp eval matchup` takes such a `population.json` as a side, drawing one member per episode by
+its weight; every checkpoint is checked against its sha256 first.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+import sqlalchemy as sa
+
+from league import registry
+from league.models import Policy, Population, Run
+from sim.errors import UserError
+from workers.checkpoint import file_sha256
+
+FORMAT = 1
+FILE = "population.json"
+
+
+def export_population(engine: sa.Engine, name: str, out: str | Path, run: str | None = None) -> dict[str, Any]:
+    """Writes OUT/population.json and the members' checkpoints; returns the document."""
+    from league.db import read_session
+
+    out = Path(out)
+    with read_session(engine) as s:
+        query = sa.select(Population).join(Run).where(Population.name == name)
+        if run is not None:
+            query = query.where(Run.name == run)
+        population = s.scalars(query.order_by(Run.id.desc())).first()
+        if population is None:
+            raise UserError(f"no population {name!r}" + (f" in run {run!r}" if run else ""))
+        members = [m.policy for m in population.members]
+        if not members:
+            raise UserError(f"population {name!r} has no members")
+        strategy = registry.latest_meta_strategy(s, population.id)
+        ids = [p.id for p in members]
+        weights = list(strategy.weights) if strategy and strategy.policy_ids == ids else [1 / len(ids)] * len(ids)
+        # every skill the run's pool plays (its options' skills and the serve override's)
+        skill_rows = {p.skill: p for p in s.scalars(sa.select(Policy).where(
+            Policy.run_id == population.run_id, Policy.kind == "skill"))}
+        out.mkdir(parents=True, exist_ok=True)
+        listed = []
+        for policy, weight in zip(members, weights, strict=True):
+            entry: dict[str, Any] = {"name": policy.name, "kind": policy.kind, "stage": policy.stage,
+                                     "weight": float(weight), "steps": policy.meta.get("env_steps", 0),
+                                     "wall_time_s": policy.meta.get("wall_time_s", 0.0),
+                                     "win_rate_when_joining": policy.meta.get("win_rate")}
+            if policy.meta.get("builtin"):
+                entry["builtin"] = policy.meta["builtin"]
+            else:
+                target = out / f"{policy.checkpoint_sha256}.pt"
+                shutil.copyfile(policy.checkpoint_path, target)
+                if file_sha256(target) != policy.checkpoint_sha256:
+                    raise UserError(f"{policy.checkpoint_path}: sha256 differs from the registered one")
+                entry.update({"checkpoint": target.name, "sha256": policy.checkpoint_sha256})
+            listed.append(entry)
+        document = {"format": FORMAT, "run": population.run.name, "population": population.name,
+                    "solver": population.solver, "members": listed,
+                    "meta_strategy_iteration": None if strategy is None else strategy.iteration,
+                    "skill_pool": sorted(({"skill": k, "sha256": p.checkpoint_sha256} for k, p in skill_rows.items()),
+                                         key=lambda e: e["skill"])}
+    (out / FILE).write_text(json.dumps(document, indent=2) + "\n")
+    return document
+
+
+def load_population_side(path: str | Path) -> tuple[str, list[dict], list[float]]:
+    """(label, members as playable sides, weights) of a shipped population.json."""
+    from league.matchup import member
+
+    path = Path(path)
+    try:
+        document = json.loads(path.read_text())
+        members = document["members"]
+        weights = [float(m["weight"]) for m in members]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise UserError(f"{path} is not a population file (format {FORMAT}): {type(exc).__name__}: {exc}") from None
+    if document.get("format") != FORMAT or not members or min(weights) < 0 or sum(weights) <= 0:
+        raise UserError(f"{path}: a population file of format {FORMAT} with members and non-negative weights")
+    sides = []
+    for m in members:
+        if "builtin" in m:
+            sides.append(member(m["kind"], None, meta={"builtin": m["builtin"]}))
+            continue
+        checkpoint = path.parent / m["checkpoint"]
+        if not checkpoint.is_file() or file_sha256(checkpoint) != m["sha256"]:
+            raise UserError(f"{path}: member {m['name']!r}: {checkpoint} is missing or its sha256 differs")
+        sides.append(member(m["kind"], str(checkpoint), m["sha256"]))
+    total = sum(weights)
+    label = f"population file {path} ({document.get('population')}, {len(members)} members)"
+    return label, sides, [w / total for w in weights]
