@@ -1,5 +1,6 @@
-"""`hcsp bench hierarchy`: the live game with both teams' controllers and skill inference against
-bare `mujoco.rollout` of the same world and batch, in one run (interleaved rounds)."""
+"""`hcsp bench hierarchy` and `hcsp bench stage2`: the live game with both teams' controllers and
+skill inference (and Stage II's update) against bare `mujoco.rollout` of the same world and batch,
+in one run (interleaved rounds)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import torch
 from sim.batch import prt_to_ctrl
 from sim.bench import BareRollout, compare
 from sim.game import VolleyballGame
+from sim.spec import HOVER_ACTION
 from workers.hierarchy import Bot, TeamController, load_pool_skills
 
 
@@ -48,3 +50,48 @@ def bench_hierarchy(batch: int = 256, nthread: int | None = None, seconds: float
             "raw_steps_per_s": round(batch * raw, 1), "hierarchy_steps_per_s": round(batch * ours, 1),
             "ratio": round(ours / raw, 4), "points_finished": counts["points"],
             "skill_forward_passes_per_step": round(counts["forward_passes"] / max(counts["steps"], 1), 2)}
+
+
+def bench_stage2(batch: int = 256, nthread: int | None = None, rollout_steps: int = 100, updates: int = 3,
+                 seed: int = 0) -> dict:
+    """Stage II's loop on one machine: collection of the high level's event transitions in the live
+    game (both teams' skills inferred, a random opponent) and its MAPPO update, against bare
+    `mujoco.rollout` of the same world and batch. Rounds alternate between the two."""
+    import time
+
+    from workers.highlevel import HighLevelPolicy
+    from workers.mappo import HighLevelPPO
+    from workers.rollout import Rollouts
+
+    nthread = nthread or os.cpu_count() or 1
+    torch.set_num_threads(1)
+    rollouts = Rollouts(batch, nthread=nthread)
+    policy = HighLevelPolicy()
+    learner = HighLevelPPO(policy)
+    state = {"head_sizes": list(policy.head_sizes), "weights": policy.state_dict()}
+    rollouts.collect_high_level(state, [{"kind": "random"}], [1.0], 20, seed=seed, reset=True)  # warm-up
+    bare = BareRollout(rollouts.game.sim, rollouts.game.sim.state,
+                       prt_to_ctrl(np.full((batch, rollouts.game.n, 4), HOVER_ACTION)))
+    raw, ours, collect_s, update_s, transitions = [], [], 0.0, 0.0, 0
+    for k in range(updates):
+        start = time.perf_counter()
+        for _ in range(rollout_steps):
+            bare.step()
+        raw.append(rollout_steps / (time.perf_counter() - start))
+        start = time.perf_counter()
+        got = rollouts.collect_high_level(state, [{"kind": "random"}], [1.0], rollout_steps, seed=seed + k,
+                                          reset=False)
+        middle = time.perf_counter()
+        learner.update(got["events"])
+        end = time.perf_counter()
+        collect_s, update_s = collect_s + middle - start, update_s + end - middle
+        transitions += len(got["events"])
+        ours.append(rollout_steps / (end - start))
+        state = {"head_sizes": list(policy.head_sizes), "weights": policy.state_dict()}
+    bare.close()
+    rollouts.game.close()
+    raw_rate, our_rate = float(np.median(raw)), float(np.median(ours))
+    return {"batch": batch, "threads": nthread, "rollout_steps": rollout_steps, "updates": updates,
+            "raw_steps_per_s": round(batch * raw_rate, 1), "stage2_steps_per_s": round(batch * our_rate, 1),
+            "ratio": round(our_rate / raw_rate, 4), "update_share": round(update_s / (collect_s + update_s), 4),
+            "transitions_per_update": round(transitions / updates, 1)}

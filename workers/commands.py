@@ -97,7 +97,7 @@ def _bench(args: argparse.Namespace) -> int:
 def _bench_rollout(args: argparse.Namespace) -> int:
     from workers.bench_rollout import bench_rollout
 
-    result = bench_rollout(games=args.games, steps=args.steps, rounds=args.rounds)
+    result = bench_rollout(games=args.games, steps=args.steps, rounds=args.rounds, high_level=args.high_level)
     print(json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items()))
     return 0
 
@@ -132,6 +132,15 @@ def _train_high_level(args: argparse.Namespace) -> int:
                               reallocation=not args.no_reallocation, ppo=HighLevelPPOConfig(lr=args.lr),
                               nthread=args.threads)
     print(json.dumps(result))
+    return 0
+
+
+def _bench_stage2(args: argparse.Namespace) -> int:
+    from workers.bench_hierarchy import bench_stage2
+
+    result = bench_stage2(batch=args.batch, nthread=args.threads, rollout_steps=args.rollout_steps,
+                          updates=args.updates)
+    print(json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items()))
     return 0
 
 
@@ -196,7 +205,9 @@ def register(add) -> None:
     p = add("bench", "rollout", "env steps/s with 1 and 2 RolloutWorkers (one MuJoCo thread each), speedup, waiting")
     p.add_argument("--games", type=_positive_int, default=16, help="games per worker")
     p.add_argument("--steps", type=_positive_int, default=64, help="control steps per call")
-    p.add_argument("--rounds", type=_positive_int, default=8, help="calls per worker")
+    p.add_argument("--rounds", type=_positive_int, default=8, help="interleaved measured rounds (one call per worker)")
+    p.add_argument("--high-level", action="store_true",
+                   help="Stage II's collection (event transitions in the live game) instead of flat PPO data")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_bench_rollout)
 
@@ -207,3 +218,12 @@ def register(add) -> None:
     p.add_argument("--seconds", type=float, default=6.0, help="measuring time, split over interleaved rounds")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_bench_hierarchy)
+
+    p = add("bench", "stage2", "Stage II's loop: the high level's collection (skills inferred) and MAPPO update, "
+                               "against bare mujoco.rollout of the same world and batch")
+    p.add_argument("--batch", type=_positive_int, default=256, help="games stepped together (default 256)")
+    p.add_argument("--threads", type=_positive_int, help="MuJoCo threads (default: the CPU count)")
+    p.add_argument("--rollout-steps", type=_positive_int, default=100, help="control steps per update")
+    p.add_argument("--updates", type=_positive_int, default=3, help="rounds (collection + update each)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_bench_stage2)

@@ -272,3 +272,14 @@ def test_high_level_checkpoint_for_other_heads_is_refused(tmp_path):
         highlevel.load(path, head_sizes=DEFAULT_POOL.head_sizes)
     policy, manifest = highlevel.load(path)
     assert manifest["kind"] == "high_level" and policy.choose(np.zeros((3, 100))).shape == (3, 3)
+
+
+def test_hierarchy_and_stage2_benches_report_their_ratios():
+    from workers.bench_hierarchy import bench_hierarchy, bench_stage2
+
+    live = bench_hierarchy(batch=8, nthread=1, seconds=0.5)
+    assert live["ratio"] == pytest.approx(live["hierarchy_steps_per_s"] / live["raw_steps_per_s"], rel=1e-2)
+    assert live["skill_forward_passes_per_step"] >= 1
+    loop = bench_stage2(batch=8, nthread=1, rollout_steps=60, updates=1)
+    assert loop["ratio"] == pytest.approx(loop["stage2_steps_per_s"] / loop["raw_steps_per_s"], rel=1e-2)
+    assert 0.0 < loop["update_share"] < 1.0 and loop["transitions_per_update"] > 0
