@@ -20,7 +20,6 @@ import sqlalchemy as sa
 
 from league import registry
 from league.matrix import wilson_interval
-from league.models import Population, Run
 from sim.errors import UserError
 from sim.options import DEFAULT_POOL
 from workers import flat, highlevel
@@ -82,18 +81,14 @@ def resolve(ref: str, engine_factory: Callable[[], sa.Engine]) -> Contender:
             policy = registry.get_policy(s, int(ref))
             return Contender(f"policy {ref} ({policy.name})", [member(policy.kind, policy.checkpoint_path,
                                                                       policy.checkpoint_sha256, policy.meta)], [1.0])
-        population = s.scalars(sa.select(Population).join(Run).where(Population.name == ref)
-                               .order_by(Run.id.desc())).first()
+        population = registry.find_population(s, ref)
         if population is None:
             raise UserError(f"{ref!r} is not a side: a side is " + SIDE_HELP)
-        members = [m.policy for m in population.members]
+        members, weights = registry.members_and_weights(s, population)
         if not members:
             raise UserError(f"population {ref!r} has no members")
-        strategy = registry.latest_meta_strategy(s, population.id)
-        ids = [p.id for p in members]
-        weights = list(strategy.weights) if strategy and strategy.policy_ids == ids else [1 / len(ids)] * len(ids)
         states = [member(p.kind, p.checkpoint_path, p.checkpoint_sha256, p.meta) for p in members]
-        return Contender(f"population {ref} (run {population.run_id}, {len(ids)} members)", states, weights)
+        return Contender(f"population {ref} (run {population.run_id}, {len(members)} members)", states, weights)
 
 
 def side_summary(wins: int, draws: int, losses: int) -> dict[str, Any]:

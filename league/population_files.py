@@ -17,7 +17,7 @@ from typing import Any
 import sqlalchemy as sa
 
 from league import registry
-from league.models import Policy, Population, Run
+from league.models import Policy
 from sim.errors import UserError
 from workers.checkpoint import file_sha256
 
@@ -31,18 +31,13 @@ def export_population(engine: sa.Engine, name: str, out: str | Path, run: str | 
 
     out = Path(out)
     with read_session(engine) as s:
-        query = sa.select(Population).join(Run).where(Population.name == name)
-        if run is not None:
-            query = query.where(Run.name == run)
-        population = s.scalars(query.order_by(Run.id.desc())).first()
+        population = registry.find_population(s, name, run)
         if population is None:
             raise UserError(f"no population {name!r}" + (f" in run {run!r}" if run else ""))
-        members = [m.policy for m in population.members]
+        members, weights = registry.members_and_weights(s, population)
         if not members:
             raise UserError(f"population {name!r} has no members")
         strategy = registry.latest_meta_strategy(s, population.id)
-        ids = [p.id for p in members]
-        weights = list(strategy.weights) if strategy and strategy.policy_ids == ids else [1 / len(ids)] * len(ids)
         # every skill the run's pool plays (its options' skills and the serve override's)
         skill_rows = {p.skill: p for p in s.scalars(sa.select(Policy).where(
             Policy.run_id == population.run_id, Policy.kind == "skill"))}

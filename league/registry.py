@@ -128,6 +128,25 @@ def create_population(session: Session, run_id: int, name: str, solver: str) -> 
     return population
 
 
+def find_population(session: Session, name: str, run: str | None = None) -> Population | None:
+    """The population called `name` in the newest run (or in the run called `run`)."""
+    query = sa.select(Population).join(Run).where(Population.name == name)
+    if run is not None:
+        query = query.where(Run.name == run)
+    return session.scalars(query.order_by(Run.id.desc())).first()
+
+
+def members_and_weights(session: Session, population: Population) -> tuple[list[Policy], list[float]]:
+    """The members, in joining order, and their weights in the latest meta-strategy (uniform when
+    it does not cover exactly these members)."""
+    members = [m.policy for m in population.members]
+    strategy = latest_meta_strategy(session, population.id)
+    ids = [p.id for p in members]
+    if strategy is not None and strategy.policy_ids == ids:
+        return members, [float(w) for w in strategy.weights]
+    return members, [1.0 / len(ids)] * len(ids) if ids else []
+
+
 def get_population(session: Session, population_id: int) -> Population:
     return get_row(session, Population, population_id, "population")
 

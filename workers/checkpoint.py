@@ -9,10 +9,12 @@ loading checks the layout, so a checkpoint of another skill or shape is refused 
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 import pickle
 import subprocess
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -55,6 +57,33 @@ def file_sha256(path: str | Path) -> str:
     return digest.hexdigest()
 
 
+def atomic_torch_save(payload: dict[str, Any], path: str | Path) -> Path:
+    """torch.save through a temporary file and a rename: a crash mid-write leaves the previous file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def save_content_addressed(payload: dict[str, Any], folder: str | Path) -> tuple[Path, str]:
+    """Stores a checkpoint payload as FOLDER/<sha256 of its bytes>.pt (the same bytes give the same
+    file, so storing twice is harmless); returns its path and sha256."""
+    buffer = io.BytesIO()  # in memory: torch.save into a file writes its name into the archive
+    torch.save(payload, buffer)
+    data = buffer.getvalue()
+    sha = hashlib.sha256(data).hexdigest()
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{sha}.pt"
+    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+    os.replace(tmp, path)  # atomic: a reader never sees half a checkpoint
+    return path, sha
+
+
 def save(path: str | Path, policy: SkillPolicy, skill: str, config: dict, steps: int, wall_time_s: float,
          chained_with: list[dict] | None = None, trainer: dict | None = None) -> dict:
     """Writes atomically (a crash mid-write leaves the previous file); returns the manifest."""
@@ -75,11 +104,7 @@ def save(path: str | Path, policy: SkillPolicy, skill: str, config: dict, steps:
     payload: dict[str, Any] = {"manifest_json": json.dumps(manifest), "weights": weights}
     if trainer is not None:
         payload["trainer"] = trainer
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
+    atomic_torch_save(payload, path)
     return manifest
 
 

@@ -11,12 +11,8 @@ folder (`ARTIFACT/flat/<sha256>.pt`), registered in the league database by that 
 
 from __future__ import annotations
 
-import hashlib
-import io
 import json
-import os
 import pickle
-import tempfile
 from pathlib import Path
 from typing import Any, TypedDict
 
@@ -26,7 +22,7 @@ import torch
 from sim.errors import UserError
 from sim.observations import HIGH_LEVEL, TeamView, high_level_obs
 from sim.spec import ROLES
-from workers.checkpoint import code_version, file_sha256, weights_sha256
+from workers.checkpoint import code_version, file_sha256, save_content_addressed, weights_sha256
 from workers.config import PPOConfig
 from workers.policy import SkillPolicy
 
@@ -73,18 +69,8 @@ def save(state: PolicyState, artifact_dir: str | Path, meta: dict[str, Any] | No
     manifest = {"format": FORMAT, "kind": KIND, "obs_dim": OBS_DIM, "act_dim": ACT_DIM, "ppo": state["ppo"],
                 "weights_sha256": weights_sha256(state["weights"]), "code_version": code_version(),
                 "meta": meta or {}}
-    buffer = io.BytesIO()  # in memory: torch.save into a file writes its name into the archive
-    torch.save({"manifest_json": json.dumps(manifest, sort_keys=True), "weights": state["weights"]}, buffer)
-    data = buffer.getvalue()
-    sha = hashlib.sha256(data).hexdigest()
-    folder = Path(artifact_dir) / KIND
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / f"{sha}.pt"
-    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
-    with os.fdopen(fd, "wb") as f:
-        f.write(data)
-    os.replace(tmp, path)  # atomic: a reader never sees half a checkpoint
-    return path, sha
+    payload = {"manifest_json": json.dumps(manifest, sort_keys=True), "weights": state["weights"]}
+    return save_content_addressed(payload, Path(artifact_dir) / KIND)
 
 
 def load(path: str | Path, sha256: str | None = None) -> PolicyState:

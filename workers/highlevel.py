@@ -10,12 +10,8 @@ sha256), so that a checkpoint built for another pool is refused by name.
 
 from __future__ import annotations
 
-import hashlib
-import io
 import json
-import os
 import pickle
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +21,7 @@ from torch import nn
 
 from sim.errors import UserError
 from sim.observations import HIGH_LEVEL
+from workers import checkpoint
 from workers.checkpoint import code_version, weights_sha256
 from workers.policy import RunningNorm, mlp
 
@@ -106,11 +103,7 @@ def _payload(policy: HighLevelPolicy, pool: dict[str, Any], meta: dict[str, Any]
 def save(path: str | Path, policy: HighLevelPolicy, pool: dict[str, Any], meta: dict[str, Any] | None = None) -> dict:
     """Writes a high-level checkpoint atomically; `pool` names the skill pool (options and sha256s)."""
     payload, manifest = _payload(policy, pool, meta)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
+    checkpoint.atomic_torch_save(payload, path)
     return manifest
 
 
@@ -119,18 +112,7 @@ def save_content_addressed(policy: HighLevelPolicy, artifact_dir: str | Path, po
     """Stores a checkpoint as ARTIFACTS/high_level/<sha256>.pt (the same bytes, the same file);
     returns its path and sha256."""
     payload, _ = _payload(policy, pool, meta)
-    buffer = io.BytesIO()  # in memory: torch.save into a file writes its name into the archive
-    torch.save(payload, buffer)
-    data = buffer.getvalue()
-    sha = hashlib.sha256(data).hexdigest()
-    folder = Path(artifact_dir) / KIND
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / f"{sha}.pt"
-    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
-    with os.fdopen(fd, "wb") as f:
-        f.write(data)
-    os.replace(tmp, path)  # atomic: a reader never sees half a checkpoint
-    return path, sha
+    return checkpoint.save_content_addressed(payload, Path(artifact_dir) / KIND)
 
 
 def read_manifest(path: str | Path) -> tuple[dict, dict]:

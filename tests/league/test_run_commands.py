@@ -99,7 +99,7 @@ def test_eval_matchup_takes_policy_ids_and_population_names(tmp_path, capsys):
 
 @pytest.mark.parametrize(("ref", "message"), [
     ("12345", "unknown policy id 12345"),
-    ("nobody", "'nobody' is not a side: a side is a policy id, a population name, a flat or high-level checkpoint"),
+    ("nobody", "'nobody' is not a side: a side is a policy id, a population name, a population.json file"),
 ])
 def test_eval_matchup_names_a_side_it_cannot_find(tmp_path, capsys, ref, message):
     a, _ = checkpoint(tmp_path, 1)
