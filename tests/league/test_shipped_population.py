@@ -1,0 +1,28 @@
+"""The shipped Stage II population: it loads, its checkpoints match their sha256s, it was trained
+on the shipped skill pool, and it plays as a side."""
+
+import json
+
+from league.cli import main
+from league.population_files import load_population_side
+from workers import checkpoint
+
+POPULATION = checkpoint.REPO / "checkpoints" / "league" / "stage2" / "population.json"
+
+
+def test_the_shipped_population_loads_and_names_the_shipped_skills():
+    document = json.loads(POPULATION.read_text())
+    label, members, weights = load_population_side(POPULATION)  # checks every checkpoint's sha256
+    assert len(members) == len(document["members"]) >= 2 and abs(sum(weights) - 1.0) < 1e-9
+    assert members[0] == {"kind": "random"}  # Stage II starts from the random high level
+    shipped = checkpoint.shipped_manifest()["skills"]
+    assert {e["skill"]: e["sha256"] for e in document["skill_pool"]} == {
+        e["skill"]: shipped[e["skill"]]["sha256"] for e in document["skill_pool"]}
+    assert {"serve", "receive", "pass", "set", "attack", "goto"} <= {e["skill"] for e in document["skill_pool"]}
+
+
+def test_the_shipped_population_plays_the_bot(capsys):
+    assert main(["eval", "matchup", str(POPULATION), "bot", "--episodes", "4", "--seeds", "1", "--games", "4",
+                 "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert sum(report["fault_counts"].values()) == 4 and report["a"].startswith("population file")
