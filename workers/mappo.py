@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from workers.highlevel import HighLevelPolicy
+from workers.ppo import clipped_epochs
 
 
 @dataclass
@@ -163,29 +164,10 @@ class HighLevelPPO:
         returns_t = torch.as_tensor(returns, dtype=torch.float64).unsqueeze(-1)
         policy.value_norm.update(returns_t)
         target = policy.value_norm.normalize(returns_t).squeeze(-1).to(torch.float32)
-        size = max(1, n // c.minibatches)
-        stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0, "clip_frac": 0.0}
-        count = 0
-        for _ in range(c.epochs):
-            order = torch.randperm(n, generator=self.generator)
-            for start in range(0, n - size + 1, size):
-                idx = order[start:start + size]
-                logp, entropy, value = policy.evaluate(raw[idx], actions[idx])
-                ratio = torch.exp(logp - old_logp[idx])
-                a = adv_t[idx]
-                policy_loss = -torch.min(ratio * a, ratio.clamp(1 - c.clip, 1 + c.clip) * a).mean()
-                value_loss = 0.5 * (value - target[idx]).pow(2).mean()
-                loss = policy_loss + c.value_coef * value_loss - c.entropy * entropy.mean()
-                self.optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(policy.parameters(), c.max_grad_norm)
-                self.optimizer.step()
-                with torch.no_grad():
-                    stats["policy_loss"] += float(policy_loss)
-                    stats["value_loss"] += float(value_loss)
-                    stats["entropy"] += float(entropy.mean())
-                    stats["approx_kl"] += float(((ratio - 1) - torch.log(ratio)).mean())
-                    stats["clip_frac"] += float(((ratio - 1).abs() > c.clip).float().mean())
-                count += 1
-        means = {k: v / max(count, 1) for k, v in stats.items()}
+
+        def evaluate(idx: torch.Tensor):
+            logp, entropy, value = policy.evaluate(raw[idx], actions[idx])
+            return logp, 0.5 * (value - target[idx]).pow(2).mean(), entropy.mean()
+
+        means = clipped_epochs(policy, self.optimizer, c, self.generator, n, old_logp, adv_t, evaluate)
         return {"transitions": n, "mean_return": float(returns.mean()), **means}

@@ -70,32 +70,43 @@ class PPO:
         returns_t = torch.as_tensor(returns.reshape(-1, 1), dtype=torch.float64)
         policy.value_norm.update(returns_t)
         target = policy.value_norm.normalize(returns_t).squeeze(-1).to(torch.float32)
-        n = features.shape[0]
-        size = max(1, n // c.minibatches)
-        stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0, "clip_frac": 0.0}
-        count = 0
-        for _ in range(c.epochs):
-            order = torch.randperm(n, generator=self.generator)
-            for start in range(0, n - size + 1, size):
-                idx = order[start : start + size]
-                x = features[idx]
-                dist = policy.distribution(x)
-                logp = dist.log_prob(actions[idx]).sum(-1)
-                ratio = torch.exp(logp - old_logp[idx])
-                a = adv_t[idx]
-                policy_loss = -torch.min(ratio * a, ratio.clamp(1 - c.clip, 1 + c.clip) * a).mean()
-                value_loss = 0.5 * (policy.value(x) - target[idx]).pow(2).mean()
-                entropy = dist.entropy().sum(-1).mean()
-                loss = policy_loss + c.value_coef * value_loss - c.entropy * entropy
-                self.optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(policy.parameters(), c.max_grad_norm)
-                self.optimizer.step()
-                with torch.no_grad():
-                    stats["policy_loss"] += float(policy_loss)
-                    stats["value_loss"] += float(value_loss)
-                    stats["entropy"] += float(entropy)
-                    stats["approx_kl"] += float(((ratio - 1) - torch.log(ratio)).mean())
-                    stats["clip_frac"] += float(((ratio - 1).abs() > c.clip).float().mean())
-                count += 1
-        return {k: v / max(count, 1) for k, v in stats.items()}
+
+        def evaluate(idx: torch.Tensor):
+            x = features[idx]
+            dist = policy.distribution(x)
+            value_loss = 0.5 * (policy.value(x) - target[idx]).pow(2).mean()
+            return dist.log_prob(actions[idx]).sum(-1), value_loss, dist.entropy().sum(-1).mean()
+
+        return clipped_epochs(policy, self.optimizer, c, self.generator, features.shape[0], old_logp, adv_t, evaluate)
+
+
+def clipped_epochs(policy: torch.nn.Module, optimizer: torch.optim.Optimizer, c, generator: torch.Generator, n: int,
+                   old_logp: torch.Tensor, advantages: torch.Tensor, evaluate) -> dict[str, float]:
+    """PPO's update loop, for skills and high levels alike: `c.epochs` passes over `c.minibatches`
+    shuffled minibatches of the n samples; `evaluate(idx)` gives a minibatch's new log-probabilities,
+    value loss and mean entropy. Loss: clipped surrogate + c.value_coef x value - c.entropy x
+    entropy, gradients clipped to c.max_grad_norm. Returns the mean statistics."""
+    size = max(1, n // c.minibatches)
+    stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0, "clip_frac": 0.0}
+    count = 0
+    for _ in range(c.epochs):
+        order = torch.randperm(n, generator=generator)
+        for start in range(0, n - size + 1, size):
+            idx = order[start : start + size]
+            logp, value_loss, entropy = evaluate(idx)
+            ratio = torch.exp(logp - old_logp[idx])
+            a = advantages[idx]
+            policy_loss = -torch.min(ratio * a, ratio.clamp(1 - c.clip, 1 + c.clip) * a).mean()
+            loss = policy_loss + c.value_coef * value_loss - c.entropy * entropy
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(policy.parameters(), c.max_grad_norm)
+            optimizer.step()
+            with torch.no_grad():
+                stats["policy_loss"] += float(policy_loss)
+                stats["value_loss"] += float(value_loss)
+                stats["entropy"] += float(entropy)
+                stats["approx_kl"] += float(((ratio - 1) - torch.log(ratio)).mean())
+                stats["clip_frac"] += float(((ratio - 1).abs() > c.clip).float().mean())
+            count += 1
+    return {k: v / max(count, 1) for k, v in stats.items()}
