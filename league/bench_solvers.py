@@ -16,7 +16,7 @@ from league.solvers import SOLVERS, exploitability
 
 SIZES = (10, 50, 100, 200, 500)
 BENCH_SOLVERS = ("psro_nash", "maxent_nash")
-# The targets, at n = 200: seconds per solve, and exploitability at every size.
+# The targets, at n = 200: seconds per solve, and exploitability at every size.
 TARGET_SECONDS_AT_200 = {"psro_nash": 0.050, "maxent_nash": 0.100}
 TARGET_EXPLOITABILITY = 1e-6
 

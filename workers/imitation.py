@@ -5,7 +5,7 @@ starts from a policy that already flies to its post.
 
 Measured: pass_hover's PPO (from receive_hover's weights) settled 0.40 m off its post, outside
 the 0.3 m success radius, for 0% success, where the position controller scores 100% from the same
-starts (session 3 notes).
+starts (`hcsp eval skill pass_hover`, 500 episodes).
 """
 
 from __future__ import annotations
