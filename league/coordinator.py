@@ -53,7 +53,6 @@ from workers.stage2 import pool_identity
 
 NAMESPACE = "hcsp"
 KINDS = ("train_flat", "train_high_level", "seed_random", "matchup", "nash_average")
-TRAINING_KINDS = ("train_flat", "train_high_level")
 PROBE_EVERY_S = 1.0  # how often to ask a failed worker whether it is back
 
 
@@ -331,6 +330,8 @@ class Coordinator:
         if training is None:  # the training already failed through another of its tasks
             return
         self.training = None
+        if training.writer is not None:
+            training.writer.close()
         for ref in [r for r, (kind, _, _) in self.pending.items() if kind in ("collect", "update")]:
             self.pending.pop(ref)
         ray.kill(training.learner, no_restart=True)  # whatever state it is in: the next job gets a fresh one
@@ -402,22 +403,16 @@ class Coordinator:
         path, sha = flat.save(state, self.artifacts, {"run": self.config.run.name, "generation": t.generation,
                                                       "env_steps": stats["env_steps"]})
         name = f"{self.config.population.name}-{t.generation}-job{t.job_id}"
+        policy_id = self._register_member(name, kind="flat", stage=0, checkpoint_path=str(path), checkpoint_sha256=sha,
+                                          meta={"generation": t.generation, "env_steps": stats["env_steps"],
+                                                "job_id": t.job_id, "updates": stats["updates"]})
+        self._training_done(t, {"policy_id": policy_id, "checkpoint": str(path), "env_steps": stats["env_steps"]})
 
-        def attempt() -> int:
-            with write_session(self.engine) as s:
-                policy = s.scalars(sa.select(Policy).where(Policy.run_id == self.run_id, Policy.name == name)).first()
-                if policy is None:  # a redone job finds the policy its first attempt registered
-                    policy = registry.register_policy(
-                        s, self.run_id, name, "flat", stage=0, checkpoint_path=str(path), checkpoint_sha256=sha,
-                        meta={"generation": t.generation, "env_steps": stats["env_steps"], "job_id": t.job_id,
-                              "updates": stats["updates"]})
-                if policy.id not in registry.member_ids(s, self.population_id):
-                    registry.add_member(s, self.population_id, policy.id)
-                return policy.id
-
-        policy_id = with_retry(attempt)
-        jobs.finish(self.engine, t.job_id, self.name, {"policy_id": policy_id, "checkpoint": str(path),
-                                                       "env_steps": stats["env_steps"]})
+    def _training_done(self, t: Training, result: dict[str, Any]) -> None:
+        """The training job is finished: its writer closed, the workers free again."""
+        if t.writer is not None:
+            t.writer.close()
+        jobs.finish(self.engine, t.job_id, self.name, result)
         self.training = None
         self.idle = set(range(len(self.workers)))
         self.completed += 1
@@ -471,11 +466,8 @@ class Coordinator:
         name = f"{self.config.population.name}-{t.generation}-job{t.job_id}"
         policy_id = self._register_member(name, kind="high_level", stage=2, parent_id=parent, checkpoint_path=str(path),
                                           checkpoint_sha256=sha, meta={**meta, "job_id": t.job_id})
-        jobs.finish(self.engine, t.job_id, self.name, {"policy_id": policy_id, "checkpoint": str(path),
-                                                       "env_steps": stats["env_steps"], "win_rate": stats["win_rate"]})
-        self.training = None
-        self.idle = set(range(len(self.workers)))
-        self.completed += 1
+        self._training_done(t, {"policy_id": policy_id, "checkpoint": str(path), "env_steps": stats["env_steps"],
+                                "win_rate": stats["win_rate"]})
 
     def _seed_random(self, job: Job) -> None:
         """The population's first member: a uniformly random legal high level (no training)."""
@@ -488,7 +480,8 @@ class Coordinator:
         self.completed += 1
 
     def _register_member(self, name: str, **policy: Any) -> int:
-        """Registers a policy (once: a redone job finds it) and makes it a member of the population."""
+        """Registers a policy (once: a redone job finds the policy its first attempt registered) and
+        makes it a member of the population."""
         def attempt() -> int:
             with write_session(self.engine) as s:
                 row = s.scalars(sa.select(Policy).where(Policy.run_id == self.run_id, Policy.name == name)).first()

@@ -1,11 +1,12 @@
 """Live 3v3 play with the skill pool: the hierarchical team controller and its high levels.
 
 A high level (`HighLevel`) chooses, for the (game, team) seats it plays, one option per role head
-(`sim.options`); it is asked only at events (a point's start, any racket hit, the ball crossing
-the net). `TeamController` keeps every seat's choices for B games and both teams, applies the
-serve override, and turns choices into PRT actions each 50 Hz step: only each drone's active
-skill runs, and drones that run the same skill (across games and both teams) share one forward
-pass of that skill.
+(`sim.options`); it is asked only at events: a point's start, any racket hit (at the step the
+ball leaves the racket, when its flight is known), and the ball crossing the net.
+`TeamController` keeps every seat's choices for B games and both teams, applies the serve
+override, and turns choices into PRT actions each 50 Hz step: only each drone's active skill
+runs, and drones that run the same skill (across games and both teams) share one forward pass of
+that skill.
 
 High levels here: `Bot` (the paper's rule-based baseline), `RandomHighLevel` (uniform over each
 head's options: Stage II's first population member) and `LearnedHighLevel` (a `HighLevelPolicy`
@@ -16,7 +17,6 @@ checkpoint). A side of a matchup names one by a picklable spec: {"kind": "bot"},
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -28,8 +28,9 @@ from sim.game import GameStep
 from sim.observations import TeamView, high_level_obs
 from sim.options import DEFAULT_POOL, RECEIVER_READY, SERVE_POST, SkillPool, skill_obs
 from sim.spec import HOVER_ACTION, ROLES
-from workers import checkpoint, highlevel
-from workers.policy import FrozenSkill
+from workers import highlevel
+from workers.config import SkillTrainConfig
+from workers.skills import load_skills
 
 Policy = Callable[[np.ndarray], np.ndarray]
 TEAM = len(ROLES)
@@ -74,11 +75,10 @@ class Bot(HighLevel):
 
     With no touch of its own team yet: FirstPass passes when the ball is in its half or will come
     down there (ballistic prediction), toward the side it comes down on, and otherwise waits at
-    the middle (goto middle); SecPass and Att go to their posts (so they do while their team
-    serves). After its FirstPass's touch:
-    SecPass sets. After SecPass's touch: Att attacks, alternating left and right per seat (left
-    first in each game). Drones that have played hover at their posts. The serve override plays the
-    serve and the receive."""
+    the middle (goto middle); SecPass and Att go to their posts (as they do while their team
+    serves). After its FirstPass's touch SecPass sets; after SecPass's touch Att attacks,
+    alternating left and right per seat (left first in each game). Drones that have played hover
+    at their posts. The serve override plays the serve and the receive."""
 
     kind = "bot"
 
@@ -179,17 +179,9 @@ def high_level_from_spec(spec: Mapping[str, Any], pool: SkillPool = DEFAULT_POOL
     raise UserError(f"unknown high-level kind {kind!r}; known: {list(HIGH_LEVEL_KINDS)}")
 
 
-def load_pool_skills(pool: SkillPool = DEFAULT_POOL, paths: Mapping[str, str | Path] | None = None
-                     ) -> tuple[dict[str, Policy], list[dict[str, str]]]:
-    """The frozen skills a pool plays (shipped checkpoints unless `paths` names others) and their
-    identities (skill, sha256)."""
-    skills, identities = {}, []
-    for name in pool.skills():
-        path = Path(paths[name]) if paths and name in paths else checkpoint.shipped_checkpoint(name)
-        policy, _, _ = checkpoint.load(path, skill=name)
-        skills[name] = FrozenSkill(policy)
-        identities.append({"skill": name, "sha256": checkpoint.file_sha256(path)})
-    return skills, identities
+def load_pool_skills(pool: SkillPool = DEFAULT_POOL) -> tuple[dict[str, Policy], list[dict[str, str]]]:
+    """The frozen shipped skills a pool plays, and their identities (skill, sha256)."""
+    return load_skills(pool.skills(), SkillTrainConfig())
 
 
 class TeamController:
@@ -266,7 +258,7 @@ class TeamController:
         games = np.flatnonzero(self.pending)
         if games.size == 0:
             return made
-        obs = None
+        obs, sizes = None, np.asarray(self.pool.head_sizes)
         for k, player in enumerate(players):
             if player is None:
                 continue
@@ -277,7 +269,6 @@ class TeamController:
             if obs is None:
                 obs = high_level_obs(view)
             choices = np.asarray(player.choose(obs[g, t], g * 2 + t), dtype=np.int64)
-            sizes = np.asarray(self.pool.head_sizes)
             if choices.shape != (g.size, TEAM) or (choices < 0).any() or (choices >= sizes).any():
                 raise UserError(f"{player.kind} high level chose {choices.shape} options outside heads {list(sizes)}")
             self.choice[g, t] = choices

@@ -45,51 +45,67 @@ class HighLevelPolicy(nn.Module):
                 head.weight.mul_(0.01)
                 head.bias.zero_()
 
-    def logits(self, obs: torch.Tensor) -> list[torch.Tensor]:
-        z = self.trunk(self.features(obs))
-        return [head(z) for head in self.heads]
-
     def features(self, obs: torch.Tensor) -> torch.Tensor:
         return self.obs_norm.normalize(obs).clamp(-10.0, 10.0)
+
+    def heads_of(self, obs: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """Normalised features and each head's logits, for raw observations (N, 100): one trunk pass."""
+        x = self.features(obs)
+        z = self.trunk(x)
+        return x, [head(z) for head in self.heads]
+
+    def logits(self, obs: torch.Tensor) -> list[torch.Tensor]:
+        return self.heads_of(obs)[1]
+
+    def _scored(self, x: torch.Tensor, logits: list[torch.Tensor], actions: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        dists = [torch.distributions.Categorical(logits=z) for z in logits]
+        logp = sum(d.log_prob(actions[:, k]) for k, d in enumerate(dists))
+        entropy = sum(d.entropy() for d in dists)
+        return logp, entropy, self.critic(x).squeeze(-1)
 
     def evaluate(self, obs: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """For the update: log-probabilities of `actions` (N, heads) summed over heads, the heads'
         summed entropy, and the normalised value, for raw observations (N, 100)."""
-        x = self.features(obs)
-        z = self.trunk(x)
-        dists = [torch.distributions.Categorical(logits=head(z)) for head in self.heads]
-        logp = sum(d.log_prob(actions[:, k]) for k, d in enumerate(dists))
-        entropy = sum(d.entropy() for d in dists)
-        return logp, entropy, self.critic(x).squeeze(-1)
+        return self._scored(*self.heads_of(obs), actions)
+
+    def _denormalised(self, value: torch.Tensor) -> np.ndarray:
+        return self.value_norm.denormalize(value.unsqueeze(-1).to(torch.float64)).squeeze(-1).numpy()
+
+    @torch.no_grad()
+    def score(self, obs: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Log-probabilities (N,) of given choices (N, heads) and the denormalised values (N,)."""
+        logp, _, value = self.evaluate(torch.as_tensor(obs, dtype=torch.float32), torch.as_tensor(actions))
+        return logp.numpy(), self._denormalised(value)
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, generator: torch.Generator | None = None
             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """For collection: sampled choices (N, heads), their log-probabilities (N,) and the
         denormalised values (N,)."""
-        raw = torch.as_tensor(obs, dtype=torch.float32)
-        logits = self.logits(raw)
-        picks = torch.stack([torch.multinomial(torch.softmax(z, -1), 1, generator=generator).squeeze(-1)
-                             for z in logits], -1)
-        logp, _, value = self.evaluate(raw, picks)
-        value = self.value_norm.denormalize(value.unsqueeze(-1).to(torch.float64)).squeeze(-1)
-        return picks.numpy().astype(np.int64), logp.numpy(), value.numpy()
+        x, logits = self.heads_of(torch.as_tensor(obs, dtype=torch.float32))
+        picks = _sample(logits, generator)
+        logp, _, value = self._scored(x, logits, picks)
+        return picks.numpy().astype(np.int64), logp.numpy(), self._denormalised(value)
 
     @torch.no_grad()
     def values(self, obs: np.ndarray) -> np.ndarray:
         x = self.features(torch.as_tensor(obs, dtype=torch.float32))
-        return self.value_norm.denormalize(self.critic(x).to(torch.float64)).squeeze(-1).numpy()
+        return self._denormalised(self.critic(x).squeeze(-1))
 
     @torch.no_grad()
     def choose(self, obs: np.ndarray, deterministic: bool = False,
                generator: torch.Generator | None = None) -> np.ndarray:
         """(N, heads) option indices for team observations (N, 100)."""
         logits = self.logits(torch.as_tensor(obs, dtype=torch.float32))
-        if deterministic:
-            picks = [z.argmax(-1) for z in logits]
-        else:
-            picks = [torch.multinomial(torch.softmax(z, -1), 1, generator=generator).squeeze(-1) for z in logits]
-        return torch.stack(picks, -1).numpy().astype(np.int64)
+        picks = torch.stack([z.argmax(-1) for z in logits], -1) if deterministic else _sample(logits, generator)
+        return picks.numpy().astype(np.int64)
+
+
+def _sample(logits: list[torch.Tensor], generator: torch.Generator | None) -> torch.Tensor:
+    """(N, heads) one draw per head from its softmax."""
+    return torch.stack([torch.multinomial(torch.softmax(z, -1), 1, generator=generator).squeeze(-1)
+                        for z in logits], -1)
 
 
 def _payload(policy: HighLevelPolicy, pool: dict[str, Any], meta: dict[str, Any] | None) -> tuple[dict, dict]:

@@ -268,8 +268,6 @@ class Rollouts:
         learner_hl = LearningHighLevel(policy, pending, seed=seed, record=reallocation)
         players: list[HighLevel | None] = [learner_hl, *others]
         outcomes: Counter[str] = Counter()
-        team_hits = np.zeros((batch, 2, TEAM), dtype=bool)
-        team_hits[rows, seat] = True
         for _ in range(steps):
             seats = np.zeros((batch, 2), dtype=np.int64)
             seats[rows, 1 - seat] = 1 + opponent
@@ -277,12 +275,9 @@ class Rollouts:
             if not reallocation:  # every control step is a transition repeating the seat's last choice
                 obs = high_level_obs(view)[rows, seat]
                 choice = controller.choice[rows, seat]
-                logp, _, value = policy.evaluate(torch.as_tensor(obs, dtype=torch.float32), torch.as_tensor(choice))
-                value = policy.value_norm.denormalize(value.detach().unsqueeze(-1).double()).squeeze(-1)
-                pending.decide(rows, obs, choice, logp.detach().numpy(), value.numpy())
+                pending.decide(rows, obs, choice, *policy.score(obs, choice))
             step = game.step(actions)
-            hits = step.judged.legal_hits.reshape(batch, 2, TEAM)
-            reward = hit_reward * (hits * team_hits).sum(axis=(1, 2))
+            reward = hit_reward * step.judged.legal_hits.reshape(batch, 2, TEAM)[rows, seat].sum(axis=1)
             won = step.done & (step.judged.winner == seat)
             lost = step.done & (step.judged.winner == 1 - seat)
             reward = reward + win_reward * (won.astype(float) - lost.astype(float))

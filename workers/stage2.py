@@ -19,8 +19,7 @@ import torch
 from tqdm import tqdm
 
 from sim.options import DEFAULT_POOL
-from workers import highlevel
-from workers.hierarchy import load_pool_skills
+from workers import checkpoint, highlevel
 from workers.mappo import HighLevelPPO, HighLevelPPOConfig
 from workers.rollout import Rollouts
 
@@ -28,9 +27,10 @@ WINDOW = 20  # updates over which the win rate is counted
 
 
 def pool_identity() -> dict:
-    """The skill pool a high level is built for: its options and each skill's sha256."""
-    _, identities = load_pool_skills(DEFAULT_POOL)
-    return {"heads": DEFAULT_POOL.describe(), "skills": identities}
+    """The skill pool a high level is built for: its options and each shipped skill's sha256."""
+    skills = [{"skill": name, "sha256": checkpoint.file_sha256(checkpoint.shipped_checkpoint(name))}
+              for name in DEFAULT_POOL.skills()]
+    return {"heads": DEFAULT_POOL.describe(), "skills": skills}
 
 
 def train_high_level(opponents: list[dict], steps: int, out: Path, games: int = 64, rollout_steps: int = 200,

@@ -35,6 +35,15 @@ class CountingHighLevel(RandomHighLevel):
         return super().choose(obs, seats)
 
 
+def live_game(skills, batch, seed):
+    """B games at their first point, a controller over them, and every seat played by player 0."""
+    game = VolleyballGame(batch, seed=seed, nthread=1)
+    game.reset()
+    controller = TeamController(batch, skills)
+    controller.new_points(np.arange(batch), game.serving.copy())
+    return game, controller, np.zeros((batch, 2), dtype=np.int64)
+
+
 def run(game, controller, players, seats, steps, each=None):
     view = game._observe()
     for _ in range(steps):
@@ -48,12 +57,8 @@ def run(game, controller, players, seats, steps, each=None):
 
 def test_heads_are_asked_only_at_events(skills):
     batch = 12
-    game = VolleyballGame(batch, seed=4, nthread=1)
-    game.reset()
-    controller = TeamController(batch, skills)
-    controller.new_points(np.arange(batch), game.serving.copy())
+    game, controller, seats = live_game(skills, batch, seed=4)
     player = CountingHighLevel(seed=1)
-    seats = np.zeros((batch, 2), dtype=np.int64)
     expected = [np.arange(batch)]  # every game decides at the first step
     hit_open = np.zeros(batch, dtype=bool)
 
@@ -87,11 +92,7 @@ def test_heads_are_asked_only_at_events(skills):
 
 def test_serve_override_holds_whatever_the_heads_choose(skills):
     batch = 16
-    game = VolleyballGame(batch, seed=9, nthread=1)
-    game.reset()
-    controller = TeamController(batch, skills)
-    controller.new_points(np.arange(batch), game.serving.copy())
-    seats = np.zeros((batch, 2), dtype=np.int64)
+    game, controller, seats = live_game(skills, batch, seed=9)
     sid = controller.sid
     rows = np.arange(batch)
     checked = {"serve": 0, "serve_hover": 0, "goto": 0, "receive": 0}
@@ -171,11 +172,7 @@ def test_live_skill_input_equals_training_input(team):
 
 def test_batching_by_skill_gives_each_drones_own_actions(skills):
     batch = 8
-    game = VolleyballGame(batch, seed=2, nthread=1)
-    game.reset()
-    controller = TeamController(batch, skills)
-    controller.new_points(np.arange(batch), game.serving.copy())
-    seats = np.zeros((batch, 2), dtype=np.int64)
+    game, controller, seats = live_game(skills, batch, seed=2)
     bot = Bot()
     run(game, controller, [bot], seats, 60)  # into the point: several skills active at once
     view = game._observe()
