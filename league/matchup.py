@@ -1,10 +1,11 @@
 """Head-to-head evaluation of two sides (SPEC section 11): `hcsp eval matchup A B`.
 
 A side is a policy id in the database, a population name (played as its latest meta-strategy,
-uniform when it has none), or a flat checkpoint path. Each seed plays ``episodes`` episodes
-(half with each side serving first, half in each seat; `workers.rollout.schedule`); the report
-gives wins, draws and losses per side with 95% Wilson intervals of the win rate (draws as half
-a win) per seed and over all seeds, and the fault reasons.
+uniform when it has none), a shipped population.json, a flat or high-level checkpoint path, or a
+built-in high level (`bot`, `random`). Each seed plays ``episodes`` episodes (half with each side
+serving first, half in each seat; `workers.rollout.schedule`); the report gives wins, draws and
+losses per side with 95% Wilson intervals of the win rate (draws as half a win) per seed and over
+all seeds, the fault reasons and the rally statistics.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from league import registry
 from league.matrix import wilson_interval
 from sim.errors import UserError
 from sim.options import DEFAULT_POOL
-from workers import flat, highlevel
+from workers import checkpoint, flat, highlevel
 from workers.rollout import Rollouts, rally_summary
 
 SIDE_HELP = ("a policy id, a population name, a population.json file, a flat or high-level checkpoint path, "
@@ -54,8 +55,8 @@ def member(kind: str, path: str | None, sha256: str | None = None, meta: dict | 
 
 
 def checkpoint_side(ref: str) -> Contender:
-    manifest, _ = highlevel.read_manifest(ref)
-    kind = manifest.get("kind", "skill" if "skill" in manifest else "unknown")
+    manifest, _ = checkpoint.read_manifest(ref)
+    kind = checkpoint.checkpoint_kind(manifest)
     if kind == "skill":
         raise UserError(f"{ref} is a checkpoint of the skill {manifest['skill']!r}; a side is " + SIDE_HELP)
     return Contender(f"{kind} checkpoint {ref}", [member(kind, ref)], [1.0])

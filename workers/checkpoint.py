@@ -108,16 +108,34 @@ def save(path: str | Path, policy: SkillPolicy, skill: str, config: dict, steps:
     return manifest
 
 
+def read_manifest(path: str | Path, what: str = "") -> tuple[dict, dict]:
+    """The manifest and payload of an hcsp checkpoint file (skill, flat or high level), loaded with
+    `weights_only=True`; a missing, foreign or malformed file is a `UserError` naming it (`what`:
+    the kind expected, for the message)."""
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"checkpoint not found: {path}")
+    try:  # (PyTorch's own message suggests weights_only=False: never passed on)
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except (RuntimeError, ValueError, EOFError, TypeError, IndexError, pickle.UnpicklingError):
+        raise UserError(f"{path} is not an hcsp {what}checkpoint (not a PyTorch file of plain tensors)") from None
+    try:
+        manifest = json.loads(payload["manifest_json"])
+    except (KeyError, TypeError, ValueError, IndexError):
+        raise UserError(f"{path} is not an hcsp {what}checkpoint (it has no JSON manifest)") from None
+    if not isinstance(manifest, dict):
+        raise UserError(f"{path} is not an hcsp {what}checkpoint (its manifest is not an object)")
+    return manifest, payload
+
+
+def checkpoint_kind(manifest: dict) -> str:
+    """skill, flat or high_level (skill checkpoints name their skill and no kind)."""
+    return manifest.get("kind", "skill" if "skill" in manifest else "unknown")
+
+
 def load(path: str | Path, skill: str | None = None) -> tuple[SkillPolicy, dict, dict | None]:
     """The policy, its manifest and the trainer state (None if absent); refuses a wrong layout."""
-    path = Path(path)
-    if not path.exists():
-        raise UserError(f"checkpoint not found: {path}")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-        manifest = json.loads(payload["manifest_json"])
-    except (RuntimeError, KeyError, ValueError, EOFError, TypeError, pickle.UnpicklingError) as exc:
-        raise UserError(f"{path} is not an hcsp skill checkpoint: {exc}") from None
+    manifest, payload = read_manifest(path, "skill ")
     if manifest.get("format") != FORMAT:
         raise UserError(f"{path}: checkpoint format {manifest.get('format')!r}, this code reads {FORMAT}")
     if skill is not None and manifest["skill"] != skill:

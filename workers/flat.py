@@ -12,7 +12,6 @@ folder (`ARTIFACT/flat/<sha256>.pt`), registered in the league database by that 
 from __future__ import annotations
 
 import json
-import pickle
 from pathlib import Path
 from typing import Any, TypedDict
 
@@ -22,7 +21,7 @@ import torch
 from sim.errors import UserError
 from sim.observations import HIGH_LEVEL, TeamView, high_level_obs
 from sim.spec import ROLES
-from workers.checkpoint import code_version, file_sha256, save_content_addressed, weights_sha256
+from workers.checkpoint import code_version, file_sha256, read_manifest, save_content_addressed, weights_sha256
 from workers.config import PPOConfig
 from workers.policy import SkillPolicy
 
@@ -80,11 +79,7 @@ def load(path: str | Path, sha256: str | None = None) -> PolicyState:
         raise UserError(f"flat policy checkpoint not found: {path}")
     if sha256 is not None and file_sha256(path) != sha256:
         raise UserError(f"{path}: sha256 differs from the registered {sha256} (file changed or corrupted)")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-        manifest = json.loads(payload["manifest_json"])
-    except (RuntimeError, KeyError, ValueError, EOFError, TypeError, pickle.UnpicklingError) as exc:
-        raise UserError(f"{path} is not an hcsp checkpoint: {exc}") from None
+    manifest, payload = read_manifest(path, "flat policy ")
     if manifest.get("kind") != KIND or manifest.get("format") != FORMAT:
         raise UserError(f"{path}: a {manifest.get('kind', 'skill')!r} checkpoint (format {manifest.get('format')}), "
                         f"not a flat policy of format {FORMAT}")

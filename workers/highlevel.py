@@ -11,7 +11,6 @@ sha256), so that a checkpoint built for another pool is refused by name.
 from __future__ import annotations
 
 import json
-import pickle
 from pathlib import Path
 from typing import Any
 
@@ -131,28 +130,10 @@ def save_content_addressed(policy: HighLevelPolicy, artifact_dir: str | Path, po
     return checkpoint.save_content_addressed(payload, Path(artifact_dir) / KIND)
 
 
-def read_manifest(path: str | Path) -> tuple[dict, dict]:
-    """The manifest and payload of any hcsp checkpoint file (skill, flat or high level)."""
-    path = Path(path)
-    if not path.is_file():
-        raise UserError(f"checkpoint not found: {path}")
-    try:  # (PyTorch's own message suggests weights_only=False: never passed on)
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except (RuntimeError, ValueError, EOFError, TypeError, IndexError, pickle.UnpicklingError):
-        raise UserError(f"{path} is not an hcsp checkpoint (not a PyTorch file of plain tensors)") from None
-    try:
-        manifest = json.loads(payload["manifest_json"])
-    except (KeyError, TypeError, ValueError, IndexError):
-        raise UserError(f"{path} is not an hcsp checkpoint (it has no JSON manifest)") from None
-    if not isinstance(manifest, dict):
-        raise UserError(f"{path} is not an hcsp checkpoint (its manifest is not an object)")
-    return manifest, payload
-
-
 def load(path: str | Path, head_sizes: tuple[int, ...] | None = None) -> tuple[HighLevelPolicy, dict]:
     """A high-level policy and its manifest; refuses another kind, or other head sizes when given."""
-    manifest, payload = read_manifest(path)
-    kind = manifest.get("kind", "skill" if "skill" in manifest else None)
+    manifest, payload = checkpoint.read_manifest(path)
+    kind = checkpoint.checkpoint_kind(manifest)
     if kind != KIND or manifest.get("format") != FORMAT:
         raise UserError(f"{path}: a {kind!r} checkpoint (format {manifest.get('format')}), "
                         f"not a high-level policy of format {FORMAT}")
