@@ -34,6 +34,11 @@ BALL_SKILL = 34
 BALL_SKILL_SIDE = 36
 SERVE = 37
 HOVER = 26
+# Where things sit in the 100-dim high-level observation (`high_level_obs`)
+HL_BALL_POS, HL_BALL_VEL = slice(78, 81), slice(81, 84)
+HL_OWN_TOUCHED = slice(84, 90, 2)  # the "touched" half of the pairs of own FirstPass, SecPass, Att
+HL_OWN_HALF = 96  # 1 when the ball is in the team's half
+HL_IN_SERVE = 98  # 1 during the serve phase
 
 
 @dataclass

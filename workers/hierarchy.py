@@ -25,7 +25,15 @@ import torch
 from sim.ballistics import predicted_crossing
 from sim.errors import UserError
 from sim.game import GameStep
-from sim.observations import TeamView, high_level_obs
+from sim.observations import (
+    HL_BALL_POS,
+    HL_BALL_VEL,
+    HL_IN_SERVE,
+    HL_OWN_HALF,
+    HL_OWN_TOUCHED,
+    TeamView,
+    high_level_obs,
+)
 from sim.options import DEFAULT_POOL, RECEIVER_READY, SERVE_POST, SkillPool, skill_obs
 from sim.spec import HOVER_ACTION, ROLES
 from workers import highlevel
@@ -35,11 +43,6 @@ from workers.skills import load_skills
 Policy = Callable[[np.ndarray], np.ndarray]
 TEAM = len(ROLES)
 
-# The 100-dim team observation (sim.observations.high_level_obs)
-BALL_POS, BALL_VEL = slice(78, 81), slice(81, 84)
-OWN_TOUCHED = slice(84, 90, 2)  # [touched, not touched] pairs: own FirstPass, SecPass, Att
-OWN_HALF = 96
-IN_SERVE = 98
 PASS_HEIGHT = 1.0  # where the Bot reads the side a ball comes down on
 
 
@@ -101,10 +104,10 @@ class Bot(HighLevel):
         self._grow(seats)
         n = len(obs)
         # the serve is not a first touch: until the ball crosses, the serving team just waits
-        touched = (obs[:, OWN_TOUCHED] > 0.5) & (obs[:, IN_SERVE] < 0.5)[:, None]  # (N, 3)
-        ball, vel = obs[:, BALL_POS], obs[:, BALL_VEL]
+        touched = (obs[:, HL_OWN_TOUCHED] > 0.5) & (obs[:, HL_IN_SERVE] < 0.5)[:, None]  # (N, 3)
+        ball, vel = obs[:, HL_BALL_POS], obs[:, HL_BALL_VEL]
         down, _ = predicted_crossing(ball, vel, PASS_HEIGHT)
-        coming = (obs[:, OWN_HALF] > 0.5) | (down[:, 0] > 0.0)
+        coming = (obs[:, HL_OWN_HALF] > 0.5) | (down[:, 0] > 0.0)
         fp = np.where(coming, np.where(down[:, 1] > 0.0, self.fp["pass_left"], self.fp["pass_right"]),
                       self.fp["goto_middle"])
         sp = np.full(n, self.sp["goto"])
