@@ -1,7 +1,7 @@
 """`hcsp league run` configuration: a TOML file validated by pydantic before anything starts.
 
 An unknown key or a bad value is a `UserError` naming the key (``section.key``) and the file.
-The run is the flat-policy league (SPEC section 10): train a population one policy at a time
+The run is the flat-policy league (the baselines, docs/numbers.md): train a population one policy at a time
 by PPO against the population's meta-strategy, evaluate every new matrix cell (least-played
 first, from the evaluation's own episode budget), solve the meta-game, and finish with a Nash
 average of the population.
@@ -58,7 +58,7 @@ class TrainSection(_Strict):
 
 
 class HighLevelSection(_Strict):
-    """A high-level best response (Stage II, SPEC section 8): MAPPO with sample reallocation in the
+    """A high-level best response (Stage II, docs/numbers.md): MAPPO with sample reallocation in the
     live game against opponents drawn per point from the population's meta-strategy. It joins the
     population when its win rate against that mixture, over its last update's points, reaches
     `threshold` after at least `min_steps`, or when it reaches `max_steps`."""
@@ -83,7 +83,7 @@ class HighLevelSection(_Strict):
 
 
 class EvaluationSection(_Strict):
-    episodes: int = Field(500, ge=4)  # per seed and matrix cell (SPEC section 11)
+    episodes: int = Field(500, ge=4)  # per seed and matrix cell (docs/numbers.md, Evaluation)
     seeds: int = Field(3, ge=1)
     budget_episodes: int = Field(100_000, ge=1)  # evaluation's own budget, apart from training
     nash_average: bool = True

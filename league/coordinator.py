@@ -7,7 +7,7 @@ claims queued jobs for idle workers, and records what finished: a matchup's coun
 idempotent transaction (`league.results.record_result`, keyed by job and seed), a trained
 policy as a content-addressed checkpoint registered with its population membership.
 
-The stages (one flat-policy league, SPEC section 10): train policy k by PPO against the
+The stages (one flat-policy league, docs/numbers.md): train policy k by PPO against the
 population's meta-strategy (self-play for the first); evaluate every cell of the matrix that has
 fewer than ``episodes x seeds`` episodes, least-played first, from the evaluation's own budget;
 solve the meta-game with the population's solver; repeat to the population size; Nash-average.

@@ -1,4 +1,4 @@
-"""Head-to-head evaluation of two sides (SPEC section 11): `hcsp eval matchup A B`.
+"""Head-to-head evaluation of two sides (docs/numbers.md, Evaluation): `hcsp eval matchup A B`.
 
 A side is a policy id in the database, a population name (played as its latest meta-strategy,
 uniform when it has none), a shipped population.json, a flat or high-level checkpoint path, or a

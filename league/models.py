@@ -241,7 +241,7 @@ class MetaStrategy(Base):
 
 
 class NashEvaluation(Base):
-    """Nash averaging (SPEC section 11): a policy set, its payoffs, the max-entropy Nash mixture,
+    """Nash averaging (docs/numbers.md): a policy set, its payoffs, the max-entropy Nash mixture,
     and each population's win rate against that mixture (``results``: population id -> dict)."""
 
     __tablename__ = "nash_evaluations"

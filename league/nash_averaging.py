@@ -1,4 +1,4 @@
-"""Nash averaging (SPEC section 11; Balduzzi et al. 2018, Liu et al. 2019).
+"""Nash averaging (docs/numbers.md; Balduzzi et al. 2018, Liu et al. 2019).
 
 From a chosen policy set and its win-rate matrix: the payoff 2 w - 1, its maximum-entropy Nash
 mixture (unique, and unchanged when a policy is cloned, so adding near-copies of a policy

@@ -1,6 +1,6 @@
 """Ballistics and racket bounces: pure functions of ball states (no world, no task).
 
-The ball flies without drag (SPEC section 13), so its path after a hit is known in closed form;
+The ball flies without drag (docs/numbers.md), so its path after a hit is known in closed form;
 the tasks' after-hit rewards, the racket plans and the Bot's reading of a ball all use these.
 """
 
@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 GRAVITY = 9.81
-RESTITUTION = 0.8  # ball-racket, as calibrated (SPEC section 1; `hcsp sim calibrate`)
+RESTITUTION = 0.8  # ball-racket, as calibrated (docs/numbers.md; `hcsp sim calibrate`)
 
 
 def unit(v: np.ndarray) -> np.ndarray:

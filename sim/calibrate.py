@@ -139,7 +139,7 @@ def tunnelling(speed: float = 15.0, spec: WorldSpec | None = None) -> dict[str, 
 
 
 def hover_error(seconds: float = 2.0, spec: WorldSpec | None = None) -> float:
-    """Largest altitude change (m) of six drones holding the SPEC hover command for `seconds`."""
+    """Largest altitude change (m) of six drones holding the hover command (HOVER_ACTION) for `seconds`."""
     spec = spec or WorldSpec()
     sim = BatchSim(1, spec, nthread=1)
     sim.set_states(slice(None), parked_rows(sim))

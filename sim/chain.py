@@ -46,7 +46,7 @@ from sim.tasks import (
     SetHover,
 )
 
-SETTER_START = ((1.9, -2.1, 1.7), (2.1, -1.9, 1.9))  # SPEC section 5, SecPass
+SETTER_START = ((1.9, -2.1, 1.7), (2.1, -1.9, 1.9))  # SecPass's start, docs/rules.md
 
 
 @dataclass

@@ -3,7 +3,7 @@
 - `mixer`: collective thrust and body torques to per-rotor thrusts (the quadrotor X mixer).
 - `PositionController`: a geometric position controller (for the demo, scenarios and the
   rule-based parts), which returns PRT actions.
-- `RatePID`: the CTBR option of SPEC section 3 (collective thrust and body rates, followed by a
+- `RatePID`: the CTBR option of docs/observations.md (collective thrust and body rates, followed by a
   rate PID at 800 Hz).
 """
 
@@ -67,7 +67,7 @@ class PositionController:
         thrust = self.drone.mass * np.einsum("...i,...i->...", acc, rot[..., :, 2])
         torque = -self.k_rot * err - self.k_rate * omega
         # Yaw authority is small (k_m / k_f = 0.016 m): an unbounded yaw demand saturates the
-        # rotors and costs roll and pitch control, so yaw gets what is left (SPEC section 2).
+        # rotors and costs roll and pitch control, so yaw gets what is left (docs/numbers.md).
         torque[..., 2] = np.clip(torque[..., 2], -self.max_yaw_torque, self.max_yaw_torque)
         wrench = np.concatenate([thrust[..., None], torque], -1)
         return fraction_to_prt(mixer(wrench, self.drone))
@@ -80,7 +80,7 @@ def _vee(m: np.ndarray) -> np.ndarray:
 class RatePID:
     """CTBR: rates = a[0:3] x 144 deg/s, thrust = (a[3] + 1) / 2 of maximum, rate PID at 800 Hz.
 
-    The SPEC gains are Crazyflie's rate-PID gains: errors in deg/s, outputs in PWM units of a
+    The gains (docs/numbers.md) are Crazyflie's rate-PID gains: errors in deg/s, outputs in PWM units of a
     16-bit motor command, mixed as an X quadrotor mixer (roll and pitch halved). We keep those
     units and divide by 65535 to get per-rotor thrust fractions.
     """

@@ -1,4 +1,4 @@
-"""`VolleyballGame`: B games of 3v3 drone volleyball, stepped together (SPEC sections 4-6).
+"""`VolleyballGame`: B games of 3v3 drone volleyball, stepped together (docs/rules.md).
 
 Each step takes PRT actions for six drones (B, 6, 4), steps the physics, lets the referee judge
 every substep, resets the games whose point ended (keeping their records), and returns both
@@ -18,7 +18,7 @@ from sim.observations import TeamView, build_view, high_level_obs
 from sim.referee import REASON_CODE, EpisodeRecord, Reason, Referee, RefereeStep
 from sim.spec import WorldSpec
 
-# Start positions in the team's frame (SPEC section 5): (low, high) corners of uniform boxes.
+# Start positions in the team's frame (docs/rules.md): (low, high) corners of uniform boxes.
 SERVER_START = ((6.0, 0.0, 1.8), (6.0, 0.0, 2.0))
 RECEIVER_START = ((4.0, 0.0, 1.0), (4.0, 0.0, 1.0))
 SECPASS_START = ((1.9, -2.1, 1.7), (2.1, -1.9, 1.9))
@@ -34,7 +34,7 @@ class GameOptions:
 
     obs_latency: int = 0  # control steps by which the views lag the world
     restitution_range: tuple[float, float] | None = None  # per-world ball-racket restitution
-    start_noise_scale: float = 1.0  # scales the SPEC start noise (0 for exact starts)
+    start_noise_scale: float = 1.0  # scales the start noise of docs/rules.md (0 for exact starts)
     action_mode: str = "prt"
 
 
@@ -95,7 +95,7 @@ class VolleyballGame:
         self.referee.start(games, serving, ball_x=self.sim.qpos(rows)[:, 7 * self.n])
 
     def start_states(self, serving: np.ndarray) -> np.ndarray:
-        """Full-physics states (N, nstate) of new points, SPEC section 5, one per serving team."""
+        """Full-physics states (N, nstate) of new points, docs/rules.md, one per serving team."""
         count, n, half = serving.size, self.n, self.n // 2
         rng, noise = self.rng, self.options.start_noise_scale
         qpos = np.zeros((count, self.sim.model.nq))

@@ -1,4 +1,4 @@
-"""Observations of both teams, each in its own canonical frame (SPEC sections 2, 6 and 7).
+"""Observations of both teams, each in its own canonical frame (docs/observations.md).
 
 Everything is built batched from one `TeamView` per control step. Layouts (each vector is the
 concatenation, in this order):

@@ -1,4 +1,4 @@
-"""The high level's action table (SPEC section 6) and what each option asks of a skill.
+"""The high level's action table (docs/observations.md) and what each option asks of a skill.
 
 A team's high-level action is one choice per role head: FirstPass, SecPass, Att. Each choice is an
 `Option`: the skill the role's drone then runs at 50 Hz and that skill's parameters (a goto or
@@ -31,7 +31,7 @@ from sim.spec import ROLES
 BALL_SKILLS = ("serve", "receive", "pass", "set", "attack")
 SIDED = ("pass", "attack")  # skills that observe a side one-hot
 SERVE_ANCHOR = (-5.0, 0.0)  # the centre of Serve's anchor box: where the live serve aims
-RECEIVER_READY = (4.0, 0.0, 1.0)  # the receiver's goto target during the serve (SPEC section 5)
+RECEIVER_READY = (4.0, 0.0, 1.0)  # the receiver's goto target during the serve (docs/observations.md)
 SERVE_POST = (4.5, 0.0, 2.0)  # Serve-hover's post
 LEFT, RIGHT = 0, 1
 

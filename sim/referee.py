@@ -1,4 +1,4 @@
-"""The referee: the rules of SPEC section 4, decided per physics substep for a whole batch.
+"""The referee: the rules of docs/rules.md, decided per physics substep for a whole batch.
 
 It reads the full states and the contact sensors of every substep, shaped (B, substeps, ...),
 and keeps per game: whose turn it is, which drones touched the ball in this possession, who

@@ -1,6 +1,7 @@
 """Every number of the task that the simulator needs, in one place (world, drone, action spaces).
 
-Other modules refer to these; nothing else hard-codes a court size, a mass or a rate.
+Where each comes from (the paper, its reference code, or a measurement here) is in
+docs/numbers.md. Other modules refer to these; nothing else hard-codes a court size, a mass or a rate.
 """
 
 from __future__ import annotations
@@ -30,13 +31,13 @@ class Ball:
     radius: float = 0.1
     mass: float = 0.005
     # Ball air drag is off by default, as in the paper's simulator; a real 5 g ball of this size
-    # would have a terminal velocity near 2.4 m/s (SPEC section 13). Linear drag, N s/m.
+    # would have a terminal velocity near 2.4 m/s (docs/numbers.md). Linear drag, N s/m.
     drag: float = 0.0
 
 
 @dataclass(frozen=True)
 class Drone:
-    """The Iris quadrotor as the reference code has it (SPEC section 2)."""
+    """The Iris quadrotor as the reference code has it (docs/numbers.md)."""
 
     mass: float = 1.52
     # Izz is lowered from 0.0977 to Ixx + Iyy (rounded down): MuJoCo refuses inertias that break
@@ -98,7 +99,7 @@ HOVER_ACTION = round(Drone().hover_action, 3)  # +0.242: the PRT action that hol
 
 @dataclass(frozen=True)
 class Contact:
-    """Contact parameters, chosen by measurement (`hcsp sim calibrate`, SPEC section 13).
+    """Contact parameters, chosen by measurement (`hcsp sim calibrate`, docs/numbers.md).
 
     MuJoCo has no restitution: with the direct form solref = (-stiffness, -damping) the contact
     is a mass-independent damped spring, and its measured coefficient of restitution depends on
@@ -153,7 +154,7 @@ class WorldSpec:
         return len(self.teams)
 
 
-# CTBR (collective thrust and body rates) followed by a rate PID at 800 Hz (SPEC section 3).
+# CTBR (collective thrust and body rates) followed by a rate PID at 800 Hz (docs/numbers.md).
 CTBR_MAX_RATE_DEG = 144.0
 CTBR_PID_HZ = 800.0
 CTBR_KP = (250.0, 250.0, 120.0)

@@ -1,6 +1,6 @@
 """Training configuration: every PPO value and reward weight, validated (pydantic, TOML files).
 
-Defaults are the paper's skill table (SPEC section 7); a TOML file overrides any of them, and an
+Defaults are the paper's skill table (docs/numbers.md); a TOML file overrides any of them, and an
 unknown key or a bad value is an error naming the key before anything starts.
 """
 

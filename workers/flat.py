@@ -1,4 +1,4 @@
-"""Flat policies (SPEC section 10 baselines): one network per team, shared by its three drones.
+"""Flat policies (the baselines of docs/numbers.md): one network per team, shared by its three drones.
 
 Each drone sees its team's 100-dim high-level observation (team frame) and the one-hot of its
 role [FirstPass, SecPass, Att] (as `sim.pettingzoo_env` has it) and outputs its PRT action. The

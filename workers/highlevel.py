@@ -1,4 +1,4 @@
-"""The learned high level's network and its checkpoints (SPEC section 6; trained in Stage II).
+"""The learned high level's network and its checkpoints (docs/observations.md; trained in Stage II).
 
 One centralised policy per team: a shared MLP trunk [256, 128, 128] over the 100-dim team
 observation feeds one categorical head per role (sizes from the skill pool it was built for:

@@ -36,7 +36,7 @@ from workers.hierarchy import (
 from workers.policy import SkillPolicy
 from workers.replay import EpisodeRecorder
 
-# Points that a drone lost (SPEC section 4), for the rally statistics of a matchup
+# Points that a drone lost (docs/rules.md), for the rally statistics of a matchup
 DRONE_FAULTS = frozenset({Reason.DRONE_LOW, Reason.DRONE_CROSSED_NET, Reason.WRONG_HIT, Reason.OUT_OF_TURN})
 Player = SkillPolicy | HighLevel
 

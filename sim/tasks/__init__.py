@@ -1,10 +1,10 @@
-"""Stage I skill tasks, the world side: batched single-drone environments (SPEC section 7).
+"""Stage I skill tasks, the world side: batched single-drone environments (docs/numbers.md, Skills).
 
 Split by job: `base` (the task base: stepping, auto-reset, held drones, weighted rewards),
 `banks` (states recorded at a frozen skill's hit, recorded ball banks), `position` (Hover, GoTo),
 `ball` (Serve, Receive, Pass, Set, Attack); ballistics and racket bounces are pure functions in
 `sim.ballistics`. A chained task starts its episodes from a bank of states recorded at the
-moment the preceding frozen skill hit the ball (SPEC section 13).
+moment the preceding frozen skill hit the ball (docs/numbers.md).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from sim.tasks.banks import ball_rows, load_ball_bank, record_hit_bank
 from sim.tasks.base import ALL, PARK_BALL, UPRIGHT, Policy, SkillTask, TaskStep, Worlds, hover_reward
 from sim.tasks.position import ChainedHover, GoTo, HoverAfter, PositionTask, hover_task
 
-# Hover posts (SPEC section 7), one declaration each: the post and the skill whose hit it follows.
+# Hover posts (docs/numbers.md), one declaration each: the post and the skill whose hit it follows.
 ServeHover = hover_task(HoverAfter("serve_hover", "serve", (4.5, 0.0, 2.0)), Serve)
 ReceiveHover = hover_task(HoverAfter("receive_hover", "receive", (4.5, 0.0, 1.5)), Receive)
 SetHover = hover_task(HoverAfter("set_hover", "set", (1.5, -2.0, 1.0)), Set)

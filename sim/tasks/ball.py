@@ -49,7 +49,7 @@ class BallTask(SkillTask):
         self.peak[worlds] = 0.0
 
     def actions_for(self, action: np.ndarray) -> np.ndarray:
-        """A ball skill ends at its hit (SPEC section 7): after it, while the ball flies on to be
+        """A ball skill ends at its hit (docs/numbers.md): after it, while the ball flies on to be
         judged, a position controller holds the drone where it is (in a game its hover takes
         over), so the policy is judged by the ball alone and cannot fly after it."""
         full = super().actions_for(action)
@@ -240,7 +240,7 @@ class Serve(BallTask):
             "near_net": (before & (state[:, 0] < 4.0)),
             "anchor": self.hit * ~hit_now / (1.0 + (1.2 * d_anchor) ** 2),
             # not in the paper: a wide term, so that a serve landing 10 m off still feels its gradient
-            # (the narrow term alone is flat there; SPEC section 13 saw the same in Receive)
+            # (the narrow term alone is flat there; Receive showed the same, docs/numbers.md)
             "anchor_wide": self.hit * ~hit_now / (1.0 + (0.25 * d_anchor) ** 2),
             "in_side": success,
             "high_ball": (done & self.hit & (self.peak > 3.0)),
@@ -405,7 +405,7 @@ class FirstTouch(SendBall):
 
     SOURCE: ClassVar[type[BallTask]]
     episode_s = 4.0
-    TOUCHER_START = ((3.8, -0.2, 0.9), (4.2, 0.2, 1.1))  # around (4, 0, 1): SPEC section 5
+    TOUCHER_START = ((3.8, -0.2, 0.9), (4.2, 0.2, 1.1))  # around (4, 0, 1): docs/rules.md
     TARGET, TARGET_HEIGHT, APEX = (1.5, -1.5), 2.2, 3.5
     STILL_APEXES = tuple(np.arange(2.6, 6.01, 0.2))
     # dist_to_ball 10 and hit 150 taught Receive to clip the ball with the racket's rim (0% in 15M
@@ -445,7 +445,7 @@ class Set(SendBall):
     """Set, chained after the teammate's frozen Receive (policy chaining, as Attack after Set):
     episodes start from a bank of balls recorded just after the frozen Receive's hit, clear of its
     racket, with the setter around its post; send the ball up so that it comes down through 3.6 m
-    near the attack zone (1.5, 1.5), apex near 4.5 m (SPEC section 7).
+    near the attack zone (1.5, 1.5), apex near 4.5 m (docs/numbers.md).
 
     The paper starts Set from a Gaussian around a pass (apex 3.5 m, one direction). Measured: the
     frozen Receive's balls peak near 5 m (4.8-5.2 m, its still-racket plan), and a Set trained on
@@ -493,7 +493,7 @@ class Set(SendBall):
 
 class Attack(BallTask):
     """Attack after the teammate's frozen Set: spike the ball into the other half on the requested
-    side, (-5, -2) (left) or (-5, 2) (right), hitting it near 3.6 m (SPEC section 7). The world
+    side, (-5, -2) (left) or (-5, 2) (right), hitting it near 3.6 m (docs/numbers.md). The world
     holds the setter (drone 0) and the attacker (drone 1); episodes start just after the set."""
 
     name = "attack"
@@ -503,7 +503,7 @@ class Attack(BallTask):
     chained = ("set", *Set.chained)
     held = (0,)  # the setter, after its set
     episode_s = 4.0
-    ATTACKER_START = ((1.8, 1.3, 2.3), (2.2, 1.7, 2.7))  # SPEC section 5, Att
+    ATTACKER_START = ((1.8, 1.3, 2.3), (2.2, 1.7, 2.7))  # Att's start, docs/rules.md
     ANCHORS = np.array([[-5.0, -2.0], [-5.0, 2.0]])  # left, right (the attacker faces -x)
     HIT_HEIGHT = 3.6
     FLIGHT_S = 0.9  # racket_plan's spike: from the hit to the anchor in this time (clears the net)

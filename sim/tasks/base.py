@@ -35,7 +35,7 @@ PARK_BALL = (-3.0, 0.0, 0.1)  # where tasks without a ball leave it, at rest on 
 
 
 def hover_reward(distance: np.ndarray, up_z: np.ndarray, spin_z: np.ndarray, scale: float) -> np.ndarray:
-    """SPEC: scale * (r_pose + r_pose * (r_up + r_spin))."""
+    """The reference code's hover reward (docs/numbers.md): scale * (r_pose + r_pose * (r_up + r_spin))."""
     r_pose = 1.0 / (1.0 + (1.2 * distance) ** 2)
     r_up = ((up_z + 1.0) / 2.0) ** 2
     r_spin = 1.0 / (1.0 + spin_z**4)

@@ -18,7 +18,7 @@ def heading_reward(state: np.ndarray) -> np.ndarray:
 
 
 class PositionTask(SkillTask):
-    """Hover and GoTo: hold or reach a position, upright and still (SPEC: 26-dim observation)."""
+    """Hover and GoTo: hold or reach a position, upright and still (26-dim observation, docs/observations.md)."""
 
     obs_dim = HOVER
     scale: ClassVar[float] = 3.0
@@ -66,7 +66,7 @@ class PositionTask(SkillTask):
 
 
 class GoTo(PositionTask):
-    """Fly from anywhere in the own half to a random target; judged at 4 s (SPEC 7)."""
+    """Fly from anywhere in the own half to a random target; judged at 4 s (docs/numbers.md)."""
 
     name = "goto"
     episode_s = 4.0

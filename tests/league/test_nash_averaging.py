@@ -1,4 +1,4 @@
-"""Nash averaging over recorded results (SPEC section 11)."""
+"""Nash averaging over recorded results (docs/numbers.md)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Every rule of SPEC section 4 by a scenario from sim/scenarios, and each mirrored to the other team."""
+"""Every rule of docs/rules.md by a scenario from sim/scenarios, and each mirrored to the other team."""
 
 import json
 

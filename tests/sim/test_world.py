@@ -1,4 +1,4 @@
-"""The MuJoCo world: physics checks against SPEC sections 1-3 (real MuJoCo, small batches)."""
+"""The MuJoCo world: physics checks against docs/numbers.md (real MuJoCo, small batches)."""
 
 import math
 
@@ -14,7 +14,7 @@ from sim.world import build_model, export_mjcf, layout_of
 
 
 def test_hover_command_holds_altitude_for_two_seconds():
-    # SPEC: the PRT hover command a = +0.242 on every rotor, with the motor lag in steady state.
+    # The PRT hover command a = +0.242 on every rotor, with the motor lag in steady state.
     assert Drone().hover_action == pytest.approx(0.242, abs=5e-4)
     assert hover_error(seconds=2.0) < 0.02
 
