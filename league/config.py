@@ -12,22 +12,36 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, model_validator
 
+from league.models import Job, Policy, Population, Run
 from league.solvers import SOLVERS
 from sim.errors import UserError
-from sim.tomlfiles import problems, read_toml
+from sim.tomlfiles import Seed, StrictModel, problems, read_toml, shown
 from workers.config import PPOConfig
 
+# The Coordinator's name, its jobs' owner (`league.coordinator.coordinator_name`), is this prefix
+# and the run's name; a member's policy name is the population's name and "-<generation>-job<id>".
+COORDINATOR_PREFIX = "coordinator:"
+MEMBER_SUFFIX_CHARS = len(f"-{2**63}-job{2**63}")
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+
+def _length(column) -> int:
+    return column.property.columns[0].type.length
+
+
+RUN_NAME_MAX = min(_length(Run.name), _length(Job.worker) - len(COORDINATOR_PREFIX))
+POPULATION_NAME_MAX = min(_length(Population.name), _length(Policy.name) - MEMBER_SUFFIX_CHARS)
+
+
+class _Strict(StrictModel):
+    """No unknown key, finite floats, 64-bit integers (`sim.tomlfiles.StrictModel`)."""
 
 
 class RunSection(_Strict):
-    name: str = Field(min_length=1, max_length=200)
+    name: str = Field(min_length=1, max_length=RUN_NAME_MAX)
     artifacts: str | None = None  # checkpoint folder; default runs/<name>/artifacts
-    seed: int = 0
+    seed: Seed = 0
 
 
 class WorkersSection(_Strict):
@@ -37,7 +51,7 @@ class WorkersSection(_Strict):
 
 
 class PopulationSection(_Strict):
-    name: str = "flat"
+    name: str = Field("flat", min_length=1, max_length=POPULATION_NAME_MAX)
     # flat: policies over every drone (the baselines); high_level: hierarchical strategies over
     # the frozen shipped skill pool (Stage II), starting from a uniformly random high level
     kind: Literal["flat", "high_level"] = "flat"
@@ -47,7 +61,7 @@ class PopulationSection(_Strict):
     @model_validator(mode="after")
     def _known_solver(self) -> PopulationSection:
         if self.solver not in SOLVERS:
-            raise ValueError(f"unknown solver {self.solver!r}; choose one of {', '.join(SOLVERS)}")
+            raise ValueError(f"unknown solver {shown(repr(self.solver))}; choose one of {', '.join(SOLVERS)}")
         return self
 
 

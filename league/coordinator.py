@@ -32,7 +32,7 @@ import sqlalchemy as sa
 from ray.exceptions import RayError
 
 from league import jobs, registry
-from league.config import LeagueConfig
+from league.config import COORDINATOR_PREFIX, LeagueConfig
 from league.db import database_url, make_engine, read_session, upgrade, with_retry, write_session
 from league.matchup import member
 from league.matrix import load_counts
@@ -57,7 +57,7 @@ PROBE_EVERY_S = 1.0  # how often to ask a failed worker whether it is back
 
 
 def coordinator_name(run_name: str) -> str:
-    return f"coordinator:{run_name}"
+    return f"{COORDINATOR_PREFIX}{run_name}"
 
 
 def open_engine(url: str | None, busy_timeout_s: float) -> sa.Engine:

@@ -29,21 +29,21 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import ConfigDict, Field, ValidationError, field_validator
 
 from sim.errors import UserError
 from sim.frames import TEAM_SIGN, mirror_quat
 from sim.game import GameOptions, VolleyballGame
 from sim.referee import EpisodeRecord, Reason
 from sim.spec import N_DRONES
-from sim.tomlfiles import problems, read_toml
+from sim.tomlfiles import StrictModel, problems, read_toml
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 Vec3 = tuple[float, float, float]
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+class _Strict(StrictModel):
+    model_config = ConfigDict(frozen=True)
 
 
 class BallSetup(_Strict):

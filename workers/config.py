@@ -7,23 +7,28 @@ unknown key or a bad value is an error naming the key before anything starts.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Annotated
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import Field, ValidationError
 
 from sim.errors import UserError
 from sim.spec import HOVER_ACTION
-from sim.tomlfiles import problems, read_toml
+from sim.tomlfiles import Seed, StrictModel, problems, read_toml
 
 # Learning rates that differ from 5e-4 in the paper's skill table.
 SKILL_LR = {"receive": 1e-5, "pass": 1e-5, "pass_hover": 1e-5, "receive_hover": 1e-4}
+# Bounds on a network's hidden layers, far above the paper's [256, 128, 128]: a mistyped width
+# (1e8) is refused by name instead of allocating until memory runs out.
+MAX_WIDTH, MAX_LAYERS = 4096, 8
+Width = Annotated[int, Field(ge=1, le=MAX_WIDTH)]
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class _Strict(StrictModel):
+    """No unknown key, finite floats, 64-bit integers (`sim.tomlfiles.StrictModel`)."""
 
 
 class PPOConfig(_Strict):
-    hidden: list[int] = [256, 128, 128]
+    hidden: list[Width] = Field([256, 128, 128], min_length=1, max_length=MAX_LAYERS)
     layer_norm: bool = True
     actor_lr: float = Field(5e-4, gt=0)
     critic_lr: float = Field(5e-4, gt=0)
@@ -43,7 +48,7 @@ class PPOConfig(_Strict):
 
 class SkillTrainConfig(_Strict):
     envs: int = Field(512, ge=1)
-    seed: int = 0
+    seed: Seed = 0
     threads: int | None = Field(None, ge=1)  # MuJoCo threads; None: the CPU count
     # One torch thread: with more, torch and the MuJoCo threads fight over the cores (measured 6x
     # slower inference on 2 busy cores).

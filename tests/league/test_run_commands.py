@@ -10,6 +10,7 @@ from league.cli import main
 from league.config import load_config
 from league.db import open_database, write_session
 from league.registry import add_member, create_population, create_run, record_meta_strategy, register_policy
+from sim.errors import UserError
 from workers import flat
 from workers.config import PPOConfig
 
@@ -31,6 +32,16 @@ def write(tmp_path, text: str):
     ('[run]\nname = "x"\n[evaluation]\nepisodes = 10\nseeds = 1\nbudget_episodes = 20\n',
      "evaluation.budget_episodes 20 is below the 30 episodes"),
     ('[run\nname = "x"\n', "not valid TOML"),
+    ('[run]\nname = "x"\n[train.ppo]\nactor_lr = inf\n', "train.ppo.actor_lr: Input should be a finite number"),
+    ('[run]\nname = "x"\n[train.ppo]\naction_offset = nan\n', "train.ppo.action_offset: Input should be a finite"),
+    ('[run]\nname = "x"\n[database]\nbusy_timeout_s = inf\n', "database.busy_timeout_s: Input should be a finite"),
+    ('[run]\nname = "x"\n[train.ppo]\nhidden = [-4]\n', "train.ppo.hidden.0: Input should be greater than or equal"),
+    ('[run]\nname = "x"\n[train.ppo]\nhidden = [1e8, 1e8]\n', "train.ppo.hidden.0: Input should be less than or equal"),
+    ('[run]\nname = "x"\n[train.ppo]\nhidden = []\n', "train.ppo.hidden: List should have at least 1 item"),
+    ('[run]\nname = "x"\nseed = -1\n', "run.seed: Input should be greater than or equal to 0"),
+    ('[run]\nname = "x"\n[workers]\ngames_per_worker = 9223372036854775808\n', "workers.games_per_worker: "),
+    (f'[run]\nname = "{"n" * 201}"\n', "run.name: String should have at most"),
+    (f'[run]\nname = "x"\n[population]\nname = "{"p" * 200}"\n', "population.name: String should have at most"),
 ])
 def test_a_bad_config_is_an_error_naming_the_key_before_anything_starts(tmp_path, capsys, text, message):
     path = write(tmp_path, text)
@@ -38,6 +49,38 @@ def test_a_bad_config_is_an_error_naming_the_key_before_anything_starts(tmp_path
     err = capsys.readouterr().err
     assert err.startswith("hcsp: error: ") and message in err and str(path) in err
     assert not (tmp_path / "db.sqlite").exists()  # nothing was started, not even the database
+
+
+def test_a_huge_unknown_key_or_value_is_named_in_a_short_message(tmp_path, capsys):
+    huge = "k" * 10_000_000
+    for text in (f'[run]\nname = "x"\n{huge} = 1\n', f'[run]\nname = "x"\n[population]\nsolver = "{huge}"\n'):
+        path = write(tmp_path, text)
+        assert main(["league", "run", str(path), "--db", f"sqlite:///{tmp_path / 'db.sqlite'}"]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("hcsp: error: ") and "kkkk" in err and len(err) < 600, err[:1000]
+
+
+def test_the_longest_names_a_config_takes_fit_every_column_made_from_them(tmp_path):
+    """A run or population name as long as the config allows still fits the database columns it
+    becomes part of (the run, its Coordinator's job owner name, its policies' names); one more
+    character is refused by name."""
+    from league.config import POPULATION_NAME_MAX, RUN_NAME_MAX
+    from league.coordinator import coordinator_name
+    from league.models import Job, Policy, Population, Run
+
+    def parsed(run: int, population: int):
+        return load_config(write(tmp_path, f'[run]\nname = "{"r" * run}"\n[population]\nname = "{"p" * population}"\n'))
+
+    config = parsed(RUN_NAME_MAX, POPULATION_NAME_MAX)
+    run, population = config.run.name, config.population.name
+    assert len(run) <= Run.__table__.c.name.type.length
+    assert len(coordinator_name(run)) <= Job.__table__.c.worker.type.length
+    assert len(population) <= Population.__table__.c.name.type.length
+    assert len(f"{population}-{2**63}-job{2**63}") <= Policy.__table__.c.name.type.length
+    with pytest.raises(UserError, match="run.name: String should have at most"):
+        parsed(RUN_NAME_MAX + 1, 1)
+    with pytest.raises(UserError, match="population.name: String should have at most"):
+        parsed(1, POPULATION_NAME_MAX + 1)
 
 
 def test_the_smoke_preset_is_valid_and_small():

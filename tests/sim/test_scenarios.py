@@ -69,6 +69,11 @@ def test_scenario_command_prints_json_and_fails_on_a_mismatch(tmp_path, capsys):
         ({"ball": {"pos": [0, 0, 1]}, "speed": 3}, "speed"),
         ({"ball": {"pos": [0, 0, 1]}, "time_limit": 40}, "time_limit"),
         ({"ball": {"pos": [0, 0, 1]}, "rules": {"turn": 2}}, "rules.turn"),
+        ({"ball": {"pos": [0, float("nan"), 1]}}, "ball.pos.1: Input should be a finite number"),
+        ({"ball": {"pos": [0, 0, 1], "vel": [float("inf"), 0, 0]}}, "ball.vel.0: Input should be a finite number"),
+        ({"ball": {"pos": [0, 0, 1]}, "drones": {"2": {"pos": [0, 0, 1], "quat": [float("nan"), 0, 0, 0]}}},
+         "drones.2.quat.0: Input should be a finite number"),
+        ({"ball": {"pos": [0, 0, 1]}, "time_limit": float("nan")}, "time_limit: Input should be a finite number"),
     ],
 )
 def test_bad_scenarios_name_the_key(data, names):
