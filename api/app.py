@@ -16,8 +16,7 @@ from api.auth import TOKEN_ENV
 from api.matrices import MatrixCache
 from api.metrics import Metrics, MetricsMiddleware
 from api.routes import league_state, matrices, replays, service, work
-from league.errors import UnknownId
-from sim.errors import UserError
+from league.errors import UnknownId, UserError
 
 DESCRIPTION = """Read the state of a league while it trains: runs, policies, populations and their
 meta-strategies, the win-rate matrix (JSON and PNG), jobs, results and Nash-averaging evaluations.

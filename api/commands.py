@@ -7,7 +7,7 @@ import ipaddress
 import json
 from pathlib import Path
 
-from sim.errors import UserError
+from league.errors import UserError
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8000

@@ -1,10 +1,16 @@
-"""Errors the league raises about ids and states a caller gave it (the API maps them to 404/409)."""
+"""Errors the league raises about ids and states a caller gave it (the API maps them to 404/409).
+
+`UserError` (bad input, defined in the lowest room, `sim.errors`) is re-exported here: `api`
+depends on `league` only, so it takes the one error type from this module.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Iterable
 
 from sim.errors import UserError
+
+__all__ = ["DatabaseUnavailable", "JobStateError", "UnknownId", "UserError"]
 
 
 class UnknownId(UserError):
