@@ -78,7 +78,7 @@ def solve_command(args: argparse.Namespace) -> int:
 def show_command(args: argparse.Namespace) -> int:
     from league.db import open_database, read_session
 
-    engine = open_database(args.db)
+    engine = open_database(args.db, create=False)
     with read_session(engine) as session:
         report = _league_state(session, args.run)
     engine.dispose()
@@ -93,7 +93,7 @@ def export_command(args: argparse.Namespace) -> int:
     from league.db import open_database
     from league.population_files import FILE, export_population
 
-    engine = open_database(args.db)
+    engine = open_database(args.db, create=False)
     try:
         document = export_population(engine, args.population, args.out, run=args.run)
     finally:

@@ -37,16 +37,22 @@ MIGRATIONS = Path(__file__).with_name("migrations")
 # PostgreSQL SQLSTATEs worth retrying: serialization failure, deadlock, and lost connections.
 TRANSIENT_PG_CODES = ("40001", "40P01", "57P01", "08000", "08003", "08006")
 
+# What a read-only command says when the database is not there yet.
+CREATE_HINT = ("`hcsp league run CONFIG` creates it (e.g. `hcsp league run presets/smoke.toml`); or name an existing "
+               "one with --db URL or $HCSP_DATABASE_URL")
+
 T = TypeVar("T")
 
 
-def database_url(url: str | None = None, run_dir: str | Path = "runs") -> str:
+def database_url(url: str | None = None, run_dir: str | Path = "runs", create: bool = True) -> str:
     """The URL to open: ``url`` (``--db``), else ``$HCSP_DATABASE_URL``, else a SQLite file in
-    ``run_dir``. A malformed URL or an unsupported backend is a ``UserError`` naming it."""
+    ``run_dir`` (whose folder is made only when ``create``). A malformed URL or an unsupported
+    backend is a ``UserError`` naming it."""
     chosen = url or os.environ.get(ENV_URL)
     if not chosen:
         path = Path(run_dir) / DEFAULT_FILE
-        path.parent.mkdir(parents=True, exist_ok=True)
+        if create:
+            path.parent.mkdir(parents=True, exist_ok=True)
         return f"sqlite:///{path}"
     try:
         parsed = sa.engine.make_url(chosen)
@@ -122,16 +128,33 @@ def head_version() -> str:
     return script.get_current_head()
 
 
-def open_database(url: str | None = None, run_dir: str | Path = "runs") -> Engine:
-    """Resolve the URL, connect, and bring the schema to the newest migration."""
-    resolved = database_url(url, run_dir)
+def open_database(url: str | None = None, run_dir: str | Path = "runs", create: bool = True) -> Engine:
+    """Resolve the URL, connect, and bring the schema to the newest migration. With ``create``
+    false (the commands that only read) a database that does not exist yet, or holds no league
+    tables, is a ``UserError`` naming it and how to create one: a read never creates a database."""
+    resolved = database_url(url, run_dir, create=create)
+    if not create and (missing := _missing_sqlite_file(resolved)) is not None:
+        raise UserError(f"database {str(missing)!r} does not exist ({missing.resolve()}); {CREATE_HINT}")
     engine = make_engine(resolved)
     try:
+        if not create and with_retry(lambda: schema_version(engine)) is None:
+            engine.dispose()
+            shown = engine.url.render_as_string(hide_password=True)
+            raise UserError(f"database {shown!r} holds no league (no tables yet); {CREATE_HINT}")
         with_retry(lambda: upgrade(engine))
     except (OperationalError, DatabaseUnavailable) as exc:
         shown = engine.url.render_as_string(hide_password=True)
         raise UserError(f"cannot open database {shown!r}: {getattr(exc, 'orig', exc)}") from exc
     return engine
+
+
+def _missing_sqlite_file(url: str) -> Path | None:
+    """The file a SQLite URL names, when it does not exist (None for other backends and memory)."""
+    parsed = sa.engine.make_url(url)
+    if parsed.get_backend_name() != "sqlite" or parsed.database in (None, "", ":memory:"):
+        return None
+    path = Path(parsed.database)
+    return None if path.exists() else path
 
 
 @contextmanager

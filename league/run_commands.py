@@ -152,7 +152,7 @@ def matchup_command(args: argparse.Namespace) -> int:
 
     def engine():
         if not engines:
-            engines.append(open_database(args.db))
+            engines.append(open_database(args.db, create=False))
         return engines[0]
 
     a, b = resolve(args.a, engine), resolve(args.b, engine)

@@ -3,14 +3,22 @@
 from __future__ import annotations
 
 import json
+import os
+import sqlite3
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
+import sqlalchemy as sa
 
 from league.cli import main
-from league.db import open_database, write_session
+from league.db import ENV_URL, open_database, write_session
 from league.registry import add_member, create_population, record_meta_strategy
 from league.results import Side, record_result
 from tests.league.seed import seed_policies
+
+HCSP = str(Path(sys.executable).with_name("hcsp"))
 
 
 def run_json(capsys, argv: list[str]) -> dict:
@@ -75,10 +83,41 @@ def test_show_lists_populations_members_matrix_and_meta_strategy(tmp_path, capsy
 
 def test_show_unknown_run_and_bad_url_are_clear_errors(tmp_path, capsys):
     url = f"sqlite:///{tmp_path / 'league.db'}"
+    open_database(url).dispose()
     assert main(["league", "show", "--db", url, "--run", "42"]) == 2
     assert "unknown run id 42" in capsys.readouterr().err
     assert main(["league", "show", "--db", "postgres://:::"]) == 2
     assert "database URL" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv", [["league", "show"], ["league", "export", "flat", "--out", "out"],
+                                  ["eval", "matchup", "1", "bot", "--episodes", "1", "--seeds", "1"]])
+def test_a_read_in_a_fresh_folder_says_the_database_is_missing_and_creates_nothing(tmp_path, argv):
+    env = {k: v for k, v in os.environ.items() if k != ENV_URL}
+    done = subprocess.run([HCSP, *argv], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2, done.stderr
+    assert "database 'runs/league.db' does not exist" in done.stderr
+    assert str(tmp_path / "runs" / "league.db") in done.stderr and "hcsp league run" in done.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_read_of_a_database_without_tables_says_so_and_adds_none(tmp_path, capsys):
+    path = tmp_path / "empty.db"
+    path.touch()
+    assert main(["league", "show", "--db", f"sqlite:///{path}"]) == 2
+    err = capsys.readouterr().err
+    assert "holds no league" in err and "hcsp league run" in err
+    with sqlite3.connect(path) as conn:
+        assert conn.execute("SELECT name FROM sqlite_master").fetchall() == []
+
+
+def test_a_read_of_an_empty_postgres_schema_says_so_and_adds_no_tables(postgres_url, capsys):
+    assert main(["league", "show", "--db", postgres_url]) == 2
+    assert "holds no league" in capsys.readouterr().err
+    engine = sa.create_engine(postgres_url)
+    with engine.connect() as conn:
+        assert sa.inspect(conn).get_table_names() == []
+    engine.dispose()
 
 
 def test_bench_solvers_reports_times_and_exploitability_per_size(capsys):
