@@ -15,7 +15,7 @@ import sqlalchemy as sa
 from sqlalchemy.engine import Connection, Engine
 from sqlalchemy.orm import Session
 
-from api.heatmap import render_heatmap
+from league.heatmap import render_heatmap
 from api.metrics import Metrics
 from api.schemas import MatrixOut
 from league.db import read_session
