@@ -12,6 +12,7 @@ import argparse
 import importlib
 import sys
 from collections.abc import Callable
+from importlib.metadata import PackageNotFoundError, version
 
 from sim.errors import UserError
 
@@ -27,19 +28,30 @@ GROUP_HELP = {
 }
 
 
+def package_version() -> str:
+    """The installed distribution's version (pyproject.toml's `version`)."""
+    try:
+        return version("hcsp")
+    except PackageNotFoundError:
+        return "unknown (not installed: run `make install`)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="hcsp", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
     top = parser.add_subparsers(dest="command", metavar="COMMAND")
     groups: dict[str, argparse._SubParsersAction] = {}
 
     def add(group: str | None, name: str, help: str) -> argparse.ArgumentParser:
+        # `help` is plain text: argparse %-formats the listing's help but not a description.
+        listed = help.replace("%", "%%")
         if group is None:
-            return top.add_parser(name, help=help, description=help)
+            return top.add_parser(name, help=listed, description=help)
         if group not in groups:
             gp = top.add_parser(group, help=GROUP_HELP.get(group, group))
             groups[group] = gp.add_subparsers(dest="subcommand", metavar="SUBCOMMAND")
             gp.set_defaults(func=lambda args, gp=gp: gp.print_help() or 2)
-        return groups[group].add_parser(name, help=help, description=help)
+        return groups[group].add_parser(name, help=listed, description=help)
 
     for module_name in COMMAND_MODULES:
         try:

@@ -192,9 +192,10 @@ def _print_state(report: dict[str, Any]) -> None:
         weights = dict(zip(strategy["policy_ids"], strategy["weights"], strict=True)) if strategy else {}
         if strategy:
             print(f"meta-strategy at iteration {strategy['iteration']} ({strategy['solver']})")
+        width = max([4, *(len(m["name"]) for m in members)])  # names in full: they tell members apart
         header = "".join(f"{m['id']:>8}" for m in members)
-        print(f"  {'id':>6} {'name':<20} {'kind':<10} {'weight':>7} | win rate against {header}")
+        print(f"  {'id':>6} {'name':<{width}} {'kind':<10} {'weight':>7} | win rate against {header}")
         for member, rates in zip(members, population["win_rates"], strict=True):
             weight = f"{weights[member['id']]:.3f}" if member["id"] in weights else "-"
             cells = "".join(f"{'-' if r is None else f'{r:.3f}':>8}" for r in rates)
-            print(f"  {member['id']:>6} {member['name'][:20]:<20} {member['kind']:<10} {weight:>7} | {' ' * 17}{cells}")
+            print(f"  {member['id']:>6} {member['name']:<{width}} {member['kind']:<10} {weight:>7} | {' ' * 17}{cells}")

@@ -40,7 +40,7 @@ class _Strict(StrictModel):
 
 class RunSection(_Strict):
     name: str = Field(min_length=1, max_length=RUN_NAME_MAX)
-    artifacts: str | None = None  # checkpoint folder; default runs/<name>/artifacts
+    artifacts: str | None = None  # checkpoints, replays, TensorBoard logs; default runs/<name>/artifacts
     seed: Seed = 0
 
 
@@ -66,9 +66,23 @@ class PopulationSection(_Strict):
 
 
 class TrainSection(_Strict):
+    """Training a flat policy. `rollout_steps` is the league's collection length: control steps each
+    worker plays per PPO update. `ppo` is the skill trainer's PPO config, whose own `rollout_steps`
+    (steps per environment in `hcsp train skill`) the league does not read, so setting it is an
+    error that points here."""
+
     iterations: int = Field(10, ge=1)  # PPO updates per trained policy
     rollout_steps: int = Field(64, ge=1)  # control steps per worker per update
     ppo: PPOConfig = PPOConfig()
+
+    @model_validator(mode="after")
+    def _one_rollout_length(self) -> TrainSection:
+        if "rollout_steps" in self.ppo.model_fields_set:
+            raise ValueError(
+                f"train.ppo.rollout_steps = {self.ppo.rollout_steps} is not read by the league (it is `hcsp train "
+                f"skill`'s steps per environment); set train.rollout_steps, the control steps each worker plays "
+                f"per update (now {self.rollout_steps})")
+        return self
 
 
 class HighLevelSection(_Strict):

@@ -40,11 +40,12 @@ def register(add: AddCommand) -> None:
     run.add_argument("--address", help="Ray address (auto: the cluster this machine belongs to); default: "
                                        "$RAY_ADDRESS inside `ray job submit`, else a local Ray on 127.0.0.1")
     run.add_argument("--cpus", type=_positive_int, help="CPUs of a local Ray (default: the machine's)")
-    run.add_argument("--artifacts", help="checkpoint folder (default: the config's run.artifacts, else "
-                                         "runs/NAME/artifacts); shared storage on a multi-node cluster")
+    run.add_argument("--artifacts", metavar="DIR",
+                     help="the run's output folder: checkpoints, MCAP replays and TensorBoard logs (default: the "
+                          "config's run.artifacts, else runs/NAME/artifacts); shared storage on a multi-node cluster")
     run.set_defaults(func=run_command)
 
-    matchup = add("eval", "matchup", "head-to-head: wins, draws, losses with 95%% intervals per seed and averaged")
+    matchup = add("eval", "matchup", "head-to-head: wins, draws, losses with 95% intervals per seed and averaged")
     matchup.add_argument("a", help=SIDE_HELP)
     matchup.add_argument("b", help=SIDE_HELP)
     matchup.add_argument("--episodes", type=_positive_int, default=500, help="episodes per seed (default 500)")

@@ -10,6 +10,22 @@ from pathlib import Path
 from sim.errors import UserError
 
 
+class SkillNames:
+    """The Stage I skills' names (`sim.tasks.TASKS`) as argparse choices, read only when help or an
+    error needs them, so that `hcsp` starts without loading MuJoCo."""
+
+    def _names(self) -> list[str]:
+        from sim.tasks import TASKS
+
+        return list(TASKS)
+
+    def __iter__(self):
+        return iter(self._names())
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._names()
+
+
 def _positive_int(text: str) -> int:
     value = int(text)
     if value < 1:
@@ -41,6 +57,7 @@ def _eval(args: argparse.Namespace) -> int:
     config = load_config(args.name, args.config)
     path = Path(args.checkpoint)
     if args.ship:  # copy first, then evaluate the copy: the figures are those of the shipped file
+        checkpoint.load(path, skill=args.name)  # a file that is no checkpoint of this skill is never shipped
         target = checkpoint.SHIPPED / f"{args.name}.pt"
         target.parent.mkdir(parents=True, exist_ok=True)
         if path.resolve() != target.resolve():
@@ -149,7 +166,7 @@ def register(add) -> None:
 
     replay_commands.register(add)
     p = add("train", "skill", "train one Stage I skill with PPO (resumes from OUT/last.pt)")
-    p.add_argument("name", help="goto, serve, serve_hover, ...")
+    p.add_argument("name", metavar="NAME", choices=SkillNames(), help="the skill: %(choices)s")
     p.add_argument("--config", help="TOML overriding PPO values and reward weights")
     p.add_argument("--steps", type=_positive_int, default=20_000_000, help="environment steps (default 2e7)")
     p.add_argument("--envs", type=_positive_int, help="parallel worlds (default from the config: 512)")
@@ -172,14 +189,15 @@ def register(add) -> None:
     p.set_defaults(func=_train_high_level)
 
     p = add("eval", "skill", "success rate, median target error and failure counts of a skill checkpoint")
-    p.add_argument("name")
-    p.add_argument("--checkpoint", required=True)
-    p.add_argument("--episodes", type=_positive_int, default=500)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--config", help="TOML naming partner checkpoints ([partners])")
+    p.add_argument("name", metavar="NAME", choices=SkillNames(), help="the skill: %(choices)s")
+    p.add_argument("--checkpoint", required=True, metavar="PATH",
+                   help="the checkpoint to evaluate (e.g. runs/skills/NAME/last.pt, checkpoints/skills/NAME.pt)")
+    p.add_argument("--episodes", type=_positive_int, default=500, help="episodes to play (default 500)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the episodes' starts (default 0)")
+    p.add_argument("--config", help="TOML naming partner checkpoints ([partners]; default: the shipped ones)")
     p.add_argument("--ship", action="store_true",
                    help="copy to checkpoints/skills/NAME.pt and record it in the manifest with these figures")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_eval)
 
     p = add("eval", "chain", "a one-sided rally chain of the frozen skills (serve, receive, set, attack and "
