@@ -6,12 +6,12 @@ STAMP := $(VENV)/.installed
 
 .PHONY: install run test lint bench
 
-$(STAMP): pyproject.toml
+# The same steps as the image (deploy/Dockerfile), from requirements/install.sh, plus the dev extra.
+$(STAMP): pyproject.toml requirements/install.sh
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	# torch first, pinned: this pin is a CPU build; a bare `torch` pulls a multi-GB CUDA build.
-	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q -e '.[dev]'
+	PIP_QUIET=1 requirements/install.sh torch $(BIN)/pip
+	PIP_QUIET=1 requirements/install.sh hcsp $(BIN)/pip dev
 	touch $(STAMP)
 
 install: $(STAMP)

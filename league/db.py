@@ -28,6 +28,7 @@ from sqlalchemy.orm import Session
 
 from league.errors import DatabaseUnavailable
 from sim.errors import UserError
+from sim.extras import EXTRA_OF, missing_extra
 
 ENV_URL = "HCSP_DATABASE_URL"
 DEFAULT_FILE = "league.db"
@@ -68,9 +69,15 @@ def database_url(url: str | None = None, run_dir: str | Path = "runs", create: b
             f"use one of {', '.join(SUPPORTED_BACKENDS)}"
         )
     try:
-        parsed.get_dialect()
+        dialect = parsed.get_dialect()
     except NoSuchModuleError as exc:
         raise UserError(f"unknown database driver {parsed.drivername!r} in database URL {shown!r}") from exc
+    try:
+        dialect.import_dbapi()  # the driver itself; psycopg (postgresql+psycopg) comes with an extra
+    except ModuleNotFoundError as exc:
+        if exc.name in EXTRA_OF:
+            raise UserError(str(missing_extra(exc.name, f"database URL {shown!r}"))) from exc
+        raise UserError(f"database URL {shown!r} needs the module {exc.name!r}, which is not installed") from exc
     return chosen
 
 

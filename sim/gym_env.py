@@ -4,10 +4,12 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-import gymnasium
 import numpy as np
 
+from sim.extras import require
 from sim.tasks import Policy, task_class
+
+gymnasium = require("gymnasium", "sim.gym_env (each skill as a Gymnasium env)")
 
 
 class SkillEnv(gymnasium.Env):

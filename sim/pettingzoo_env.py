@@ -11,14 +11,16 @@ from __future__ import annotations
 
 import functools
 
-import gymnasium
 import numpy as np
-from pettingzoo import ParallelEnv
 
+from sim.extras import require
 from sim.game import GameOptions, VolleyballGame
 from sim.observations import HIGH_LEVEL, high_level_obs
 from sim.referee import Reason
 from sim.spec import N_DRONES, ROLES
+
+gymnasium = require("gymnasium", "sim.pettingzoo_env (the game as a PettingZoo env)")
+ParallelEnv = require("pettingzoo", "sim.pettingzoo_env (the game as a PettingZoo env)").ParallelEnv
 
 OBS_DIM = HIGH_LEVEL + len(ROLES)
 
