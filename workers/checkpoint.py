@@ -15,13 +15,16 @@ import os
 import pickle
 import subprocess
 import tempfile
+import zipfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import torch
+from pydantic import BaseModel, ConfigDict, ValidationError
 
 from sim.errors import UserError
 from sim.tasks import task_class
+from sim.tomlfiles import problems
 from workers.config import PPOConfig
 from workers.policy import SkillPolicy
 
@@ -108,23 +111,87 @@ def save(path: str | Path, policy: SkillPolicy, skill: str, config: dict, steps:
     return manifest
 
 
-def read_manifest(path: str | Path, what: str = "") -> tuple[dict, dict]:
-    """The manifest and payload of an hcsp checkpoint file (skill, flat or high level), loaded with
-    `weights_only=True`; a missing, foreign or malformed file is a `UserError` naming it (`what`:
-    the kind expected, for the message)."""
+class _Manifest(BaseModel):
+    """The manifest keys a loader reads (others are kept as they are)."""
+
+    model_config = ConfigDict(extra="allow")
+    format: int
+    obs_dim: int
+    weights_sha256: str
+
+
+class _SkillConfig(BaseModel):
+    model_config = ConfigDict(extra="allow")
+    ppo: PPOConfig = PPOConfig()
+
+
+class SkillManifest(_Manifest):
+    skill: str
+    act_dim: int
+    action_layout: str
+    config: _SkillConfig
+
+
+class FlatManifest(_Manifest):
+    kind: Literal["flat"]
+    act_dim: int
+    ppo: PPOConfig
+
+
+class HighLevelManifest(_Manifest):
+    kind: Literal["high_level"]
+    head_sizes: list[int]
+    hidden: list[int]
+
+
+MANIFESTS = {"skill": SkillManifest, "flat": FlatManifest, "high_level": HighLevelManifest}
+KIND_NAMES = {"skill": "skill", "flat": "flat policy", "high_level": "high-level policy"}
+
+
+def checkpoint_file(path: str | Path) -> Path:
+    """``path``, which must be a file; a missing path or a directory is a `UserError` naming it."""
     path = Path(path)
+    if path.is_dir():
+        raise UserError(f"{path} is a directory, not a checkpoint file")
     if not path.is_file():
         raise UserError(f"checkpoint not found: {path}")
+    return path
+
+
+def read_manifest(path: str | Path, kind: str | None = None) -> tuple[dict, dict]:
+    """The manifest and payload of an hcsp checkpoint file (skill, flat or high level), loaded with
+    `weights_only=True`, its weights a table of named tensors. With ``kind``, the checkpoint must
+    be of that kind, and its manifest must hold every key that kind's loader reads, of the right
+    type. A missing, foreign or malformed file is a one-line `UserError` naming it."""
+    path = checkpoint_file(path)
+    what = f"{KIND_NAMES[kind]} " if kind else ""
     try:  # (PyTorch's own message suggests weights_only=False: never passed on)
         payload = torch.load(path, map_location="cpu", weights_only=True)
-    except (RuntimeError, ValueError, EOFError, TypeError, IndexError, pickle.UnpicklingError):
+    except (RuntimeError, ValueError, EOFError, TypeError, IndexError, KeyError, AttributeError, OSError,
+            pickle.UnpicklingError, zipfile.BadZipFile):
         raise UserError(f"{path} is not an hcsp {what}checkpoint (not a PyTorch file of plain tensors)") from None
+    if not isinstance(payload, dict) or not isinstance(payload.get("manifest_json"), str):
+        raise UserError(f"{path} is not an hcsp {what}checkpoint (it has no JSON manifest)")
     try:
         manifest = json.loads(payload["manifest_json"])
-    except (KeyError, TypeError, ValueError, IndexError):
-        raise UserError(f"{path} is not an hcsp {what}checkpoint (it has no JSON manifest)") from None
+    except ValueError:
+        raise UserError(f"{path} is not an hcsp {what}checkpoint (its manifest is not JSON)") from None
     if not isinstance(manifest, dict):
         raise UserError(f"{path} is not an hcsp {what}checkpoint (its manifest is not an object)")
+    weights = payload.get("weights")
+    if not isinstance(weights, dict) or not all(isinstance(k, str) and isinstance(v, torch.Tensor)
+                                                for k, v in weights.items()):
+        raise UserError(f"{path} is not an hcsp {what}checkpoint (its weights are not a table of named tensors)")
+    if kind is not None:
+        found = checkpoint_kind(manifest)
+        if found != kind:
+            named = f"a {found!r} checkpoint" if found in MANIFESTS else "a checkpoint whose manifest names no kind"
+            raise UserError(f"{path}: {named}, not a {KIND_NAMES[kind]}")
+        try:
+            MANIFESTS[kind].model_validate(manifest)
+        except ValidationError as exc:
+            raise UserError(f"{path}: not a valid {KIND_NAMES[kind]} checkpoint: its manifest's "
+                            f"{problems(exc)}") from None
     return manifest, payload
 
 
@@ -135,9 +202,9 @@ def checkpoint_kind(manifest: dict) -> str:
 
 def load(path: str | Path, skill: str | None = None) -> tuple[SkillPolicy, dict, dict | None]:
     """The policy, its manifest and the trainer state (None if absent); refuses a wrong layout."""
-    manifest, payload = read_manifest(path, "skill ")
-    if manifest.get("format") != FORMAT:
-        raise UserError(f"{path}: checkpoint format {manifest.get('format')!r}, this code reads {FORMAT}")
+    manifest, payload = read_manifest(path, "skill")
+    if manifest["format"] != FORMAT:
+        raise UserError(f"{path}: checkpoint format {manifest['format']!r}, this code reads {FORMAT}")
     if skill is not None and manifest["skill"] != skill:
         raise UserError(f"{path} is a checkpoint of skill {manifest['skill']!r}, not {skill!r}")
     expected = task_class(manifest["skill"]).obs_dim

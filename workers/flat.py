@@ -21,7 +21,14 @@ import torch
 from sim.errors import UserError
 from sim.observations import HIGH_LEVEL, TeamView, high_level_obs
 from sim.spec import ROLES
-from workers.checkpoint import code_version, file_sha256, read_manifest, save_content_addressed, weights_sha256
+from workers.checkpoint import (
+    checkpoint_file,
+    code_version,
+    file_sha256,
+    read_manifest,
+    save_content_addressed,
+    weights_sha256,
+)
 from workers.config import PPOConfig
 from workers.policy import SkillPolicy
 
@@ -74,15 +81,12 @@ def save(state: PolicyState, artifact_dir: str | Path, meta: dict[str, Any] | No
 
 def load(path: str | Path, sha256: str | None = None) -> PolicyState:
     """The policy state in a flat checkpoint; refuses another kind, a bad layout or a wrong hash."""
-    path = Path(path)
-    if not path.exists():
-        raise UserError(f"flat policy checkpoint not found: {path}")
+    path = checkpoint_file(path)
     if sha256 is not None and file_sha256(path) != sha256:
         raise UserError(f"{path}: sha256 differs from the registered {sha256} (file changed or corrupted)")
-    manifest, payload = read_manifest(path, "flat policy ")
-    if manifest.get("kind") != KIND or manifest.get("format") != FORMAT:
-        raise UserError(f"{path}: a {manifest.get('kind', 'skill')!r} checkpoint (format {manifest.get('format')}), "
-                        f"not a flat policy of format {FORMAT}")
+    manifest, payload = read_manifest(path, KIND)
+    if manifest["format"] != FORMAT:
+        raise UserError(f"{path}: flat policy checkpoint format {manifest['format']!r}, this code reads {FORMAT}")
     if (manifest["obs_dim"], manifest["act_dim"]) != (OBS_DIM, ACT_DIM):
         raise UserError(f"{path}: layout obs {manifest['obs_dim']} / act {manifest['act_dim']}, "
                         f"a flat policy needs obs {OBS_DIM} / act {ACT_DIM}")
@@ -91,4 +95,6 @@ def load(path: str | Path, sha256: str | None = None) -> PolicyState:
         from_state(state)
     except RuntimeError as exc:
         raise UserError(f"{path}: weights do not fit the declared network: {exc}") from None
+    if weights_sha256(state["weights"]) != manifest["weights_sha256"]:
+        raise UserError(f"{path}: weights do not match their recorded sha256 (corrupted file?)")
     return state

@@ -132,17 +132,15 @@ def save_content_addressed(policy: HighLevelPolicy, artifact_dir: str | Path, po
 
 def load(path: str | Path, head_sizes: tuple[int, ...] | None = None) -> tuple[HighLevelPolicy, dict]:
     """A high-level policy and its manifest; refuses another kind, or other head sizes when given."""
-    manifest, payload = checkpoint.read_manifest(path)
-    kind = checkpoint.checkpoint_kind(manifest)
-    if kind != KIND or manifest.get("format") != FORMAT:
-        raise UserError(f"{path}: a {kind!r} checkpoint (format {manifest.get('format')}), "
-                        f"not a high-level policy of format {FORMAT}")
+    manifest, payload = checkpoint.read_manifest(path, KIND)
+    if manifest["format"] != FORMAT:
+        raise UserError(f"{path}: high-level policy checkpoint format {manifest['format']!r}, this code reads {FORMAT}")
     try:
         policy = HighLevelPolicy(tuple(manifest["head_sizes"]), tuple(manifest["hidden"]), manifest["obs_dim"])
         policy.load_state_dict(payload["weights"])
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
         raise UserError(f"{path}: the weights do not fit the declared high-level network ({exc})") from None
-    if weights_sha256(policy.state_dict()) != manifest.get("weights_sha256"):
+    if weights_sha256(policy.state_dict()) != manifest["weights_sha256"]:
         raise UserError(f"{path}: weights do not match their recorded sha256 (corrupted file?)")
     if head_sizes is not None and tuple(manifest["head_sizes"]) != tuple(head_sizes):
         raise UserError(f"{path}: built for heads {manifest['head_sizes']}, the skill pool has {list(head_sizes)}")
