@@ -17,6 +17,7 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 from sim.errors import UserError
+from sim.spec import WorldSpec
 from workers.replay import METADATA_NAME
 
 
@@ -101,6 +102,10 @@ def inspect_replay(path: str | Path) -> dict:
     }
 
 
+TEAM_COLORS = ("#d9402f", "#3366d9")  # team 0 (x > 0), team 1 (x < 0)
+MARGIN_M = 0.5  # around the court and the paths, so that nothing runs off a view
+
+
 def plot_replay(path: str | Path, out: str | Path) -> Path:
     """Top and side views of ball and drone paths over the court and net, hits and the end marked."""
     import matplotlib
@@ -108,41 +113,60 @@ def plot_replay(path: str | Path, out: str | Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    replay = read_replay(path)
+    fig = draw_replay(read_replay(path))
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=90, bbox_inches="tight")  # the legend sits beside the top view
+    plt.close(fig)
+    return out
+
+
+def draw_replay(replay: Replay):
+    """The figure of `plot_replay`: paths coloured by team, legal hits (o) and illegal ones (x) at
+    the ball, and the point's end (*) at the drone that made the fault, or at the ball."""
+    import matplotlib.pyplot as plt
+
+    court = WorldSpec().court
+    teams = WorldSpec().teams
     ball = replay.frames.index("ball")
-    drones = [i for i, name in enumerate(replay.frames) if name.startswith("drone")]
-    fig, (top, side) = plt.subplots(2, 1, figsize=(9, 8), gridspec_kw={"height_ratios": [1, 1]})
-    top.add_patch(plt.Rectangle((-6, -3), 12, 6, color="#d9b98a", zorder=0))
-    top.plot([0, 0], [-3, 3], color="k", lw=2, label="net")
-    side.plot([-6, 6], [0, 0], color="#8a6d3b", lw=3)
-    side.plot([0, 0], [0, 2.43], color="k", lw=3, label="net")
-    colors = ["#d9402f"] * 3 + ["#3366d9"] * 3
-    for k, i in enumerate(drones):
-        p = replay.positions[:, i]
-        top.plot(p[:, 0], p[:, 1], color=colors[k % 6], lw=1, alpha=0.7)
-        side.plot(p[:, 0], p[:, 2], color=colors[k % 6], lw=1, alpha=0.7)
+    fig, (top, side) = plt.subplots(2, 1, figsize=(10, 8), gridspec_kw={"height_ratios": [1, 1]})
+    hx, hy = court.half_length, court.half_width
+    top.add_patch(plt.Rectangle((-hx, -hy), 2 * hx, 2 * hy, color="#d9b98a", zorder=0))
+    top.plot([0, 0], [-hy, hy], color="k", lw=2, label="net")
+    side.plot([-hx, hx], [0, 0], color="#8a6d3b", lw=3)
+    side.plot([0, 0], [0, court.net_height], color="k", lw=3)
+    labelled: set[int] = set()
+    for name in replay.frames:
+        if not name.startswith("drone"):
+            continue
+        team = teams[int(name.removeprefix("drone"))]
+        label = None if team in labelled else f"team {team} ({'x > 0' if team == 0 else 'x < 0'})"
+        labelled.add(team)
+        p = replay.positions[:, replay.frames.index(name)]
+        top.plot(p[:, 0], p[:, 1], color=TEAM_COLORS[team], lw=1, alpha=0.7, label=label)
+        side.plot(p[:, 0], p[:, 2], color=TEAM_COLORS[team], lw=1, alpha=0.7)
     b = replay.positions[:, ball]
     for ax, (u, v) in ((top, (0, 1)), (side, (0, 2))):
-        ax.plot(b[:, u], b[:, v], color="#ff8c00", lw=2, label="ball")
+        ax.plot(b[:, u], b[:, v], color="#ff8c00", lw=2, label="ball" if ax is top else None)
     for event in replay.events:
-        t = np.searchsorted(replay.times_s, event["time_s"]) if replay.times_s.size else 0
-        t = min(int(t), len(b) - 1)
+        t = min(int(np.searchsorted(replay.times_s, event["time_s"])), len(b) - 1)
         if event["type"] == "hit":
             marker = "o" if event.get("legal", True) else "x"
             top.plot(b[t, 0], b[t, 1], marker, color="k")
             side.plot(b[t, 0], b[t, 2], marker, color="k")
         elif event["type"] == "point":
-            label = f"{event.get('reason')} (winner {event.get('winner')})"
-            top.plot(b[t, 0], b[t, 1], "*", color="red", ms=14, label=label)
-            side.plot(b[t, 0], b[t, 2], "*", color="red", ms=14)
-    top.set(xlim=(-8, 8), ylim=(-5, 5), aspect="equal", title=f"{replay.path.name}: top view", xlabel="x (m)",
-            ylabel="y (m)")
-    side.set(xlim=(-8, 8), ylim=(0, max(6.0, float(b[:, 2].max()) + 0.5)), title="side view", xlabel="x (m)",
-             ylabel="z (m)")
-    top.legend(loc="upper right", fontsize=8)
+            drone = event.get("drone")
+            where = b[t] if drone is None else replay.positions[t, replay.frames.index(f"drone{drone}")]
+            by = "" if drone is None else f", drone {drone} of team {event.get('team')}"
+            label = f"{event.get('reason')}{by} (winner {event.get('winner')})"
+            top.plot(where[0], where[1], "*", color="red", ms=14, label=label)
+            side.plot(where[0], where[2], "*", color="red", ms=14)
+    every = replay.positions.reshape(-1, 3)
+    x = (min(-hx, every[:, 0].min()) - MARGIN_M, max(hx, every[:, 0].max()) + MARGIN_M)
+    y = (min(-hy, every[:, 1].min()) - MARGIN_M, max(hy, every[:, 1].max()) + MARGIN_M)
+    z = (0.0, max(court.net_height, every[:, 2].max()) + MARGIN_M)
+    top.set(xlim=x, ylim=y, aspect="equal", title=f"{replay.path.name}: top view", xlabel="x (m)", ylabel="y (m)")
+    side.set(xlim=x, ylim=z, title="side view", xlabel="x (m)", ylabel="z (m)")
+    top.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=90)
-    plt.close(fig)
-    return out
+    return fig

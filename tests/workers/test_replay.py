@@ -17,7 +17,7 @@ from league.replays import register_replay
 from sim.errors import UserError
 from sim.game import VolleyballGame
 from workers.replay import EpisodeRecorder
-from workers.replay_read import inspect_replay, plot_replay, read_replay
+from workers.replay_read import draw_replay, inspect_replay, plot_replay, read_replay
 
 
 @pytest.fixture(scope="module")
@@ -119,6 +119,34 @@ def test_plot_writes_a_png_that_changes_with_the_replay(logged, tmp_path):
     blobs = [p.read_bytes() for p in pngs]
     assert all(b[:8] == b"\x89PNG\r\n\x1a\n" and len(b) > 10_000 for b in blobs)
     assert blobs[0] != blobs[1]
+
+
+def test_plot_marks_a_drone_fault_at_the_drone_keys_the_teams_and_shows_every_path(logged):
+    import matplotlib.pyplot as plt
+
+    _, files, _, records = logged
+    kinds = set()
+    for b, path in files.items():
+        replay = read_replay(path)
+        fig = draw_replay(replay)
+        top, side = fig.axes
+        t = min(int(np.searchsorted(replay.times_s, records[b].time_s)), len(replay.times_s) - 1)
+        drone = records[b].drone
+        expected = replay.positions[t, replay.frames.index("ball" if drone is None else f"drone{drone}")]
+        (star,) = [line for line in top.get_lines() if line.get_marker() == "*"]
+        np.testing.assert_allclose(np.ravel(star.get_data()), expected[:2])
+        (star,) = [line for line in side.get_lines() if line.get_marker() == "*"]
+        np.testing.assert_allclose(np.ravel(star.get_data()), expected[[0, 2]])
+        legend = [text.get_text() for text in top.get_legend().get_texts()]
+        assert "team 0 (x > 0)" in legend and "team 1 (x < 0)" in legend
+        every = replay.positions.reshape(-1, 3)
+        for ax, (u, v) in ((top, (0, 1)), (side, (0, 2))):
+            (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+            assert x0 <= min(-6.0, every[:, u].min()) and x1 >= max(6.0, every[:, u].max())
+            assert y0 <= every[:, v].min() and y1 >= every[:, v].max()
+        plt.close(fig)
+        kinds.add(drone is None)
+    assert kinds == {True, False}  # a ball fault and a drone fault among the logged points
 
 
 def test_replays_are_registered_under_the_artifact_dir(logged, tmp_path):
