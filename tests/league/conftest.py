@@ -1,5 +1,6 @@
 """Real databases for the league tests: a SQLite file per test, and a fresh PostgreSQL schema
-per test when HCSP_TEST_POSTGRES_URL is set (`.ci/run` sets it)."""
+per test when HCSP_TEST_POSTGRES_URL is set (`.ci/run` sets it, and tests/conftest.py does when a
+local server answers)."""
 
 from __future__ import annotations
 
@@ -20,7 +21,8 @@ PROCESSES = 8
 def postgres_url_or_skip() -> str:
     url = os.environ.get(POSTGRES_ENV)
     if not url:
-        pytest.skip(f"{POSTGRES_ENV} is not set: PostgreSQL tests need a server (.ci/run sets it)")
+        pytest.skip(f"{POSTGRES_ENV} is not set and no PostgreSQL answers at 127.0.0.1:5432 (tests/conftest.py): "
+                    "set it to a server's URL to run the PostgreSQL tests (.ci/run does)")
     return url
 
 
