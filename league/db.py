@@ -23,7 +23,7 @@ from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
 from sqlalchemy import event
 from sqlalchemy.engine import Engine
-from sqlalchemy.exc import ArgumentError, DBAPIError, NoSuchModuleError, OperationalError
+from sqlalchemy.exc import ArgumentError, DatabaseError, DBAPIError, NoSuchModuleError, OperationalError
 from sqlalchemy.orm import Session
 
 from league.errors import DatabaseUnavailable
@@ -130,6 +130,11 @@ def schema_version(engine: Engine) -> str | None:
         return MigrationContext.configure(conn).get_current_revision()
 
 
+def known_versions() -> set[str]:
+    """Every schema revision this code's migrations know."""
+    return {script.revision for script in ScriptDirectory(str(MIGRATIONS)).walk_revisions()}
+
+
 def head_version() -> str:
     script = ScriptDirectory(str(MIGRATIONS))
     return script.get_current_head()
@@ -143,15 +148,26 @@ def open_database(url: str | None = None, run_dir: str | Path = "runs", create: 
     if not create and (missing := _missing_sqlite_file(resolved)) is not None:
         raise UserError(f"database {str(missing)!r} does not exist ({missing.resolve()}); {CREATE_HINT}")
     engine = make_engine(resolved)
+    shown = engine.url.render_as_string(hide_password=True)
     try:
-        if not create and with_retry(lambda: schema_version(engine)) is None:
-            engine.dispose()
-            shown = engine.url.render_as_string(hide_password=True)
+        version = with_retry(lambda: schema_version(engine))
+        if not create and version is None:
             raise UserError(f"database {shown!r} holds no league (no tables yet); {CREATE_HINT}")
+        if version is not None and version not in known_versions():
+            raise UserError(f"database {shown!r} is at schema revision {version!r}, which this hcsp does not know "
+                            f"(its newest is {head_version()!r}): a newer hcsp made it; open it with that one, "
+                            "or name another database")
         with_retry(lambda: upgrade(engine))
+    except UserError:
+        engine.dispose()
+        raise
     except (OperationalError, DatabaseUnavailable) as exc:
-        shown = engine.url.render_as_string(hide_password=True)
+        engine.dispose()
         raise UserError(f"cannot open database {shown!r}: {getattr(exc, 'orig', exc)}") from exc
+    except DatabaseError as exc:  # SQLite's "file is not a database", "database disk image is malformed"
+        engine.dispose()
+        raise UserError(f"database {shown!r} is not a league database: {exc.orig} (a corrupted file, or not "
+                        "SQLite)") from exc
     return engine
 
 

@@ -138,3 +138,49 @@ def test_a_dropped_postgres_connection_is_replaced(postgres_url):
     admin.dispose()
     assert with_retry(lambda: _insert_run(engine, "after-the-drop")) >= 1
     engine.dispose()
+
+
+def _one_line_error(argv: list[str], capsys) -> str:
+    from league.cli import main
+
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("hcsp: error: ") and err.count("\n") == 1, err
+    return err
+
+
+def test_a_database_of_a_newer_schema_is_one_clear_error_from_show_and_api(db_url, capsys):
+    engine = open_database(db_url)
+    with engine.begin() as conn:
+        conn.execute(sa.text("UPDATE alembic_version SET version_num = 'f00d_from_a_newer_hcsp'"))
+    engine.dispose()
+    for argv in (["league", "show", "--db", db_url], ["api", "--db", db_url, "--port", "0"]):
+        err = _one_line_error(argv, capsys)
+        assert "'f00d_from_a_newer_hcsp'" in err and head_version() in err and "newer" in err
+    with pytest.raises(UserError, match="f00d_from_a_newer_hcsp"):
+        open_database(db_url)
+
+
+def _spoilt(tmp_path, how: str):
+    path = tmp_path / f"{how}.db"
+    if how in ("header overwritten", "truncated"):
+        open_database(f"sqlite:///{path}").dispose()
+        data = path.read_bytes()
+        data = data[:16] + b"\xa5" * 84 + data[100:] if how == "header overwritten" else data[:len(data) // 3]
+        path.write_bytes(data)
+    elif how == "text":
+        path.write_text("runs, policies and jobs, but as prose\n" * 100)
+    else:
+        path.write_bytes(bytes(range(256)) * 64)
+    return path
+
+
+@pytest.mark.parametrize("how", ["header overwritten", "truncated", "text", "binary"])
+def test_a_corrupted_or_foreign_file_is_one_clear_error_from_show_and_api(tmp_path, capsys, how):
+    path = _spoilt(tmp_path, how)
+    url = f"sqlite:///{path}"
+    for argv in (["league", "show", "--db", url], ["api", "--db", url, "--port", "0"]):
+        err = _one_line_error(argv, capsys)
+        assert str(path) in err and "not a league database" in err, err
+    with pytest.raises(UserError, match="not a league database"):
+        open_database(url)
