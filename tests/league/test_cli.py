@@ -81,3 +81,31 @@ def test_train_ppo_rollout_steps_in_a_league_config_points_to_train_rollout_step
         load_config(path)
     path.write_text('[run]\nname = "x"\n[train]\nrollout_steps = 16\n')
     assert load_config(path).train.rollout_steps == 16
+
+
+def _readme_section(title: str) -> str:
+    text = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    start = text.index(f"\n## {title}\n")
+    end = text.find("\n## ", start + 1)
+    return text[start:end]
+
+
+def test_the_readme_says_how_to_reach_hcsp_and_its_commands_parse():
+    from league.cli import build_parser
+
+    section = _readme_section("Using hcsp")
+    assert "source .venv/bin/activate" in section and ".venv/bin/hcsp" in section
+    makefile = (Path(__file__).resolve().parents[2] / "Makefile").read_text()
+    for target in ("install", "run", "test", "bench"):
+        assert f"`make {target}`" in section and f"\n{target}:" in makefile, target
+    commands = [line.split("#")[0].split() for line in section.splitlines() if line.startswith("hcsp ")]
+    assert len(commands) >= 6
+    parser = build_parser()
+    for argv in commands:
+        assert parser.parse_args(argv[1:]).func is not None, argv
+
+
+def test_the_readme_says_what_make_test_skips_and_how_to_enable_it():
+    section = _readme_section("What `make test` runs")
+    for words in ("HCSP_TEST_POSTGRES_URL", "127.0.0.1:5432", "HCSP_CHROMIUM", "HCSP_REQUIRE_BROWSER", "skipped"):
+        assert words in section, words
