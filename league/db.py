@@ -147,6 +147,9 @@ def open_database(url: str | None = None, run_dir: str | Path = "runs", create: 
     resolved = database_url(url, run_dir, create=create)
     if not create and (missing := _missing_sqlite_file(resolved)) is not None:
         raise UserError(f"database {str(missing)!r} does not exist ({missing.resolve()}); {CREATE_HINT}")
+    if create and (missing := _missing_sqlite_file(resolved)) is not None and not missing.parent.is_dir():
+        raise UserError(f"database {str(missing)!r} cannot be created: its folder {str(missing.parent)!r} does not "
+                        "exist (create it, or name another database with --db URL or $HCSP_DATABASE_URL)")
     engine = make_engine(resolved)
     shown = engine.url.render_as_string(hide_password=True)
     try:

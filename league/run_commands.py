@@ -100,13 +100,13 @@ def _training(t: dict[str, Any] | None) -> str:
 
 def run_command(args: argparse.Namespace) -> int:
     from league.config import load_config
-    from league.db import database_url
+    from league.db import open_database
     from league.errors import DatabaseUnavailable
     from workers.raylocal import connect
 
     config = load_config(args.config)  # a bad config or database URL is an error before Ray starts
     config.run.artifacts = str(Path(args.artifacts or config.artifact_dir()).resolve())
-    database_url(args.db)
+    open_database(args.db).dispose()  # created or upgraded now: a database that cannot be opened stops us before Ray
     where = connect(args.address, args.cpus)  # before anything imports ray (it reads its settings then)
     import ray
 

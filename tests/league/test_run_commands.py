@@ -60,6 +60,22 @@ def test_a_huge_unknown_key_or_value_is_named_in_a_short_message(tmp_path, capsy
         assert err.startswith("hcsp: error: ") and "kkkk" in err and len(err) < 600, err[:1000]
 
 
+@pytest.mark.parametrize("db", ["missing folder", "not a database"])
+def test_a_database_that_cannot_be_opened_is_an_error_before_ray_starts(tmp_path, capsys, db):
+    import sys
+
+    path = tmp_path / "missing" / "dir" / "league.db"
+    if db == "not a database":
+        path = tmp_path / "notes.db"
+        path.write_text("not a database\n" * 100)
+    config = write(tmp_path, '[run]\nname = "x"\n')
+    assert main(["league", "run", str(config), "--db", f"sqlite:///{path}"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("hcsp: error: ") and err.count("\n") == 1 and str(path.parent) in err, err
+    assert "ray" not in sys.modules or not sys.modules["ray"].is_initialized()
+    assert not (tmp_path / "missing").exists()
+
+
 def test_the_longest_names_a_config_takes_fit_every_column_made_from_them(tmp_path):
     """A run or population name as long as the config allows still fits the database columns it
     becomes part of (the run, its Coordinator's job owner name, its policies' names); one more
