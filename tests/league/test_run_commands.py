@@ -162,5 +162,7 @@ def test_eval_matchup_takes_policy_ids_and_population_names(tmp_path, capsys):
 ])
 def test_eval_matchup_names_a_side_it_cannot_find(tmp_path, capsys, ref, message):
     a, _ = checkpoint(tmp_path, 1)
-    assert main(["eval", "matchup", a, ref, "--db", f"sqlite:///{tmp_path / 'league.db'}"]) == 2
+    url = f"sqlite:///{tmp_path / 'league.db'}"
+    open_database(url).dispose()  # a league with no such side (a missing database is its own error)
+    assert main(["eval", "matchup", a, ref, "--db", url]) == 2
     assert message in capsys.readouterr().err

@@ -77,7 +77,9 @@ def test_bad_config_keys_and_skills_are_named(tmp_path):
     bad.write_text("envs = -1\n")
     with pytest.raises(UserError, match="envs"):
         load_config("goto", bad)
-    assert main(["train", "skill", "juggle", "--steps", "10"]) == 2
+    with pytest.raises(SystemExit) as refused:  # argparse refuses it, listing the skill names
+        main(["train", "skill", "juggle", "--steps", "10"])
+    assert refused.value.code == 2
 
 
 def test_eval_skill_json_reports_success_error_and_failures(capsys):
