@@ -77,7 +77,8 @@ class TrainSection(_Strict):
 
     @model_validator(mode="after")
     def _one_rollout_length(self) -> TrainSection:
-        if "rollout_steps" in self.ppo.model_fields_set:
+        # (a default value passes: a dumped config, which the Coordinator validates again, holds it)
+        if self.ppo.rollout_steps != PPOConfig.model_fields["rollout_steps"].default:
             raise ValueError(
                 f"train.ppo.rollout_steps = {self.ppo.rollout_steps} is not read by the league (it is `hcsp train "
                 f"skill`'s steps per environment); set train.rollout_steps, the control steps each worker plays "
@@ -110,6 +111,61 @@ class HighLevelSection(_Strict):
         return self
 
 
+class Stage3Section(_Strict):
+    """Stage III, co-self-play (docs/design.md, Stage III), after the Stage II population is full:
+    each skill of `skills` in turn (all together with `all_at_once`, the paper's ablation) is
+    refined jointly with a copy of the Stage II high level of the largest Nash weight, against
+    the frozen Stage II population, for `updates` updates of `rollout_steps` control steps per
+    game; a checkpoint every `checkpoint_every` updates is played against Stage II
+    (`eval_episodes` x `eval_seeds`); the best joins the skill pool as a new option when its win
+    rate passes `threshold`. Then a high level is trained over the grown pool against Stage II
+    (the [high_level] settings), from scratch or, with `high_level_init = "copy_average"`, from
+    the Stage II high level with each new option's head row the mean of the old ones. Empty
+    `skills`: no Stage III."""
+
+    skills: list[str] = []
+    all_at_once: bool = False
+    kl_coef: float = Field(1e-4, ge=0.0)  # c3
+    updates: int = Field(4000, ge=1)  # M
+    checkpoint_every: int = Field(1000, ge=1)  # N
+    rollout_steps: int = Field(200, ge=1)  # control steps per game per update
+    games: int = Field(64, ge=1)  # games of the refining worker
+    actor_lr: float = Field(1e-4, gt=0.0)
+    critic_lr: float = Field(5e-4, gt=0.0)
+    threshold: float = Field(0.7, ge=0.0, le=1.0)  # t
+    eval_episodes: int = Field(200, ge=4)
+    eval_seeds: int = Field(1, ge=1)
+    high_level_init: Literal["scratch", "copy_average"] = "scratch"
+    population: str = Field("stage3", min_length=1, max_length=POPULATION_NAME_MAX)
+
+    @model_validator(mode="after")
+    def _refinable(self) -> Stage3Section:
+        from sim.options import REFINABLE
+
+        bad = [s for s in self.skills if s not in REFINABLE]
+        if bad or len(set(self.skills)) != len(self.skills):
+            raise ValueError(f"skills {self.skills}: each once, one of {list(REFINABLE)}")
+        return self
+
+    def groups(self) -> list[list[str]]:
+        """The refinement jobs, in order: one skill each, or all at once."""
+        if not self.skills:
+            return []
+        return [list(self.skills)] if self.all_at_once else [[s] for s in self.skills]
+
+
+class FinishSection(_Strict):
+    """What `hcsp league run` does once the run is done (`league.finish`): export the populations,
+    draw their heatmaps, play Stage III against Stage II (`episodes` x `seeds`, `games` at once)
+    and `replay_points` points of it as MCAP replays, and print a summary."""
+
+    enabled: bool = False
+    episodes: int = Field(200, ge=4)
+    seeds: int = Field(1, ge=1)
+    games: int = Field(32, ge=1)
+    replay_points: int = Field(4, ge=0)
+
+
 class EvaluationSection(_Strict):
     episodes: int = Field(500, ge=4)  # per seed and matrix cell (docs/numbers.md, Evaluation)
     seeds: int = Field(3, ge=1)
@@ -139,6 +195,8 @@ class LeagueConfig(_Strict):
     population: PopulationSection = PopulationSection()
     train: TrainSection = TrainSection()
     high_level: HighLevelSection = HighLevelSection()
+    stage3: Stage3Section = Stage3Section()
+    finish: FinishSection = FinishSection()
     evaluation: EvaluationSection = EvaluationSection()
     replays: ReplaysSection = ReplaysSection()
     jobs: JobsSection = JobsSection()
@@ -153,6 +211,15 @@ class LeagueConfig(_Strict):
                 f"evaluation.budget_episodes {self.evaluation.budget_episodes} is below the {needed} episodes that "
                 f"the {n * (n - 1) // 2} cells of a population of {n} need "
                 f"({self.evaluation.episodes} episodes x {self.evaluation.seeds} seeds each)")
+        return self
+
+    @model_validator(mode="after")
+    def _stage3_needs_high_levels(self) -> LeagueConfig:
+        if self.stage3.skills and self.population.kind != "high_level":
+            raise ValueError("stage3.skills refines skills under high levels: it needs population.kind = "
+                             "\"high_level\"")
+        if self.stage3.skills and self.stage3.population == self.population.name:
+            raise ValueError(f"stage3.population {self.stage3.population!r} must differ from population.name")
         return self
 
     def artifact_dir(self) -> Path:

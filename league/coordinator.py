@@ -21,6 +21,7 @@ redone by the next Coordinator.
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from dataclasses import dataclass, field
@@ -42,9 +43,9 @@ from league.planner import Snapshot, plan
 from league.replays import register_replay
 from league.results import Side, record_result
 from sim.errors import UserError
-from sim.options import DEFAULT_POOL
+from sim.options import DEFAULT_POOL, SkillPool, grown_pool
 from sim.spec import ROLES
-from workers import flat
+from workers import checkpoint, flat
 from workers.highlevel import HighLevelPolicy
 from workers.highlevel import save_content_addressed as save_high_level
 from workers.learner import HighLevelLearner, remote_learner
@@ -52,7 +53,7 @@ from workers.rollout import remote_worker
 from workers.stage2 import pool_identity
 
 NAMESPACE = "hcsp"
-KINDS = ("train_flat", "train_high_level", "seed_random", "matchup", "nash_average")
+KINDS = ("train_flat", "train_high_level", "seed_random", "refine_skill", "matchup", "nash_average")
 PROBE_EVERY_S = 1.0  # how often to ask a failed worker whether it is back
 
 
@@ -78,6 +79,8 @@ class Training:
     opponents: Any  # ObjectRef of the opponents' PolicyStates, or the high-level specs
     weights: list[float]
     kind: str = "train_flat"
+    stage: int = 2  # a high level's stage: 2 (a best response in the population) or 3 (over the grown pool)
+    parent: int | None = None  # the policy it starts from or descends from
     started: float = field(default_factory=time.monotonic)
     last: dict[str, Any] = field(default_factory=dict)  # the last update's statistics
     writer: Any = None  # its TensorBoard writer (high-level best responses)
@@ -103,6 +106,7 @@ class Coordinator:
         self.reprobe: dict[int, float] = {}  # worker -> when to ask again whether it is back
         self.matchups: dict[int, dict[str, Any]] = {}  # job id -> payload
         self.training: Training | None = None
+        self.refining: dict[str, Any] | None = None  # the refine_skill job in flight: job id, worker, folder
         self.learner: Any = None
         self.states: dict[int, Any] = {}  # policy id -> ObjectRef of [its PolicyState]
         self.started = time.monotonic()
@@ -125,7 +129,10 @@ class Coordinator:
                     registry.create_population(s, run.id, p.name, p.solver)
                     if p.kind == "high_level":
                         register_skill_pool(s, run.id)
-                run.status = "running" if run.status != "done" else run.status
+                    if self.config.stage3.skills:
+                        registry.create_population(s, run.id, self.config.stage3.population, p.solver)
+                if run.status != "done":
+                    registry.set_run_status(s, run.id, "running")
                 population = next((p for p in run.populations if p.name == self.config.population.name), None)
                 if population is None:
                     raise UserError(f"run {run.name!r} has no population {self.config.population.name!r}; "
@@ -150,7 +157,8 @@ class Coordinator:
         if not self.finished:
             self._heartbeat()
             self._probe_due()
-            if not self.pending and not self.reprobe and self.training is None and not self._open_jobs():
+            if (not self.pending and not self.reprobe and self.training is None and self.refining is None
+                    and not self._open_jobs()):
                 self._plan()
             self._dispatch()
             self._collect_ready(timeout_s)
@@ -184,6 +192,7 @@ class Coordinator:
             return
         self.last_heartbeat = time.monotonic()
         live = list(self.matchups) + ([self.training.job_id] if self.training else [])
+        live += [self.refining["job_id"]] if self.refining else []
         for job_id in live:
             jobs.heartbeat(self.engine, job_id, self.name)
 
@@ -205,7 +214,11 @@ class Coordinator:
                     strategy_ids=None if strategy is None else list(strategy.policy_ids),
                     nash_done=s.scalar(sa.select(NashEvaluation.id).where(NashEvaluation.run_id == self.run_id))
                     is not None,
-                    population_id=self.population_id)
+                    population_id=self.population_id,
+                    refined=[(list(job.payload["skills"]), dict(job.result or {})) for job in s.scalars(
+                        sa.select(Job).where(Job.run_id == self.run_id, Job.kind == "refine_skill",
+                                             Job.state == "done").order_by(Job.id))],
+                    stage3_members=self._stage3_members(s))
                 decision = plan(c, snapshot)
                 for job in decision.jobs:
                     jobs.enqueue(s, job.kind, job.payload, run_id=self.run_id, priority=job.priority,
@@ -214,7 +227,7 @@ class Coordinator:
                     registry.record_meta_strategy(s, self.population_id, len(members), c.population.solver,
                                                   decision.strategy)
                 if decision.status is not None:
-                    registry.get_run(s, self.run_id).status = decision.status
+                    registry.set_run_status(s, self.run_id, decision.status)
                 if decision.error is not None:
                     self.error = decision.error
                 return decision.stage
@@ -226,7 +239,7 @@ class Coordinator:
         self.finished = stage in ("done", "failed")
 
     def _dispatch(self) -> None:
-        while self.idle and self.training is None:
+        while self.idle and self.training is None and self.refining is None:
             everyone_idle = len(self.idle) == len(self.workers)
             kinds = KINDS if everyone_idle else ("matchup", "nash_average")
             job = jobs.claim(self.engine, self.name, kinds)
@@ -243,6 +256,8 @@ class Coordinator:
                 self._start_high_level_training(job)
             elif job.kind == "seed_random":
                 self._seed_random(job)
+            elif job.kind == "refine_skill":
+                self._start_refine(job)
             else:
                 self._nash_average(job)
 
@@ -263,6 +278,8 @@ class Coordinator:
                 self._matchup_done(worker, job_id, value)
             elif what == "probe":
                 self.idle.add(worker)
+            elif what == "refine":
+                self._refine_done(worker, job_id, value)
             else:
                 self._training_step(what, ref, value)
 
@@ -321,8 +338,10 @@ class Coordinator:
         if what == "probe":
             self.reprobe[worker] = time.monotonic() + PROBE_EVERY_S
             return
-        if what == "matchup":
+        if what in ("matchup", "refine"):
             self.matchups.pop(job_id, None)
+            if what == "refine":
+                self.refining = None
             self._probe(worker)
             jobs.fail(self.engine, job_id, self.name, error)
             return
@@ -421,21 +440,29 @@ class Coordinator:
     def _start_high_level_training(self, job: Job) -> None:
         """A best response against the population's current meta-strategy (opponents drawn per point)."""
         generation = int(job.payload["generation"])
+        stage = int(job.payload.get("stage", 2))
         with read_session(self.engine) as s:
             members = registry.member_ids(s, self.population_id)
             strategy = registry.latest_meta_strategy(s, self.population_id)
-            heads = head_sizes(registry.latest_skill_pool(s, self.run_id))
+            pool = registry.latest_skill_pool(s, self.run_id)
+            heads, refined = head_sizes(pool), refined_networks(s, pool)
         if not members or strategy is None or strategy.policy_ids != members:
             jobs.fail(self.engine, job.id, self.name, "a best response needs the population's meta-strategy")
             return
         opponents = [ray.get(self._side(pid))[0] for pid in members]
+        parent, init = None, None
+        if stage == 3:  # over the grown pool, against the Stage II population
+            parent = self._stage2_leader(members, strategy.weights)
+            if self.config.stage3.high_level_init == "copy_average":
+                init = opponents[members.index(parent)]["path"]
         if self.learner is None:
             self.learner = remote_learner(cls=HighLevelLearner).remote()
         h = self.config.high_level
         self.learner.reset.remote(list(heads), {"lr": h.lr, "epochs": h.epochs, "minibatches": h.minibatches,
-                                                "gamma": h.gamma}, seed=self.config.run.seed + generation)
+                                                "gamma": h.gamma}, seed=self.config.run.seed + generation + 100 * stage,
+                                  refined=refined, init=init)
         self.training = Training(job.id, generation, self.learner, opponents, list(strategy.weights),
-                                 kind="train_high_level")
+                                 kind="train_high_level", stage=stage, parent=parent)
         self._collect(reset=True)
 
     def _curve(self, t: Training, stats: dict[str, Any]) -> None:
@@ -462,10 +489,17 @@ class Coordinator:
                 "transitions": stats["transitions"], "updates": stats["updates"], "win_rate": stats["win_rate"],
                 "wall_time_s": round(time.monotonic() - t.started, 1), "skill_pool_version": pool_version,
                 "reallocation": self.config.high_level.reallocation}
-        path, sha = save_high_level(policy, self.artifacts, pool_identity(), meta)
-        name = f"{self.config.population.name}-{t.generation}-job{t.job_id}"
-        policy_id = self._register_member(name, kind="high_level", stage=2, parent_id=parent, checkpoint_path=str(path),
-                                          checkpoint_sha256=sha, meta={**meta, "job_id": t.job_id})
+        population_id, population_name = self.population_id, self.config.population.name
+        if t.stage == 3:
+            population_id, population_name = self._stage3_population_id(), self.config.stage3.population
+            parent = t.parent
+            meta["refined"] = state["refined"]
+            meta["high_level_init"] = self.config.stage3.high_level_init
+        path, sha = save_high_level(policy, self.artifacts, pool_identity(state["refined"]), meta)
+        name = f"{population_name}-{t.generation}-job{t.job_id}"
+        policy_id = self._register_member(name, kind="high_level", stage=t.stage, parent_id=parent,
+                                          checkpoint_path=str(path), checkpoint_sha256=sha,
+                                          meta={**meta, "job_id": t.job_id}, population_id=population_id)
         self._training_done(t, {"policy_id": policy_id, "checkpoint": str(path), "env_steps": stats["env_steps"],
                                 "win_rate": stats["win_rate"]})
 
@@ -479,19 +513,115 @@ class Coordinator:
         jobs.finish(self.engine, job.id, self.name, {"policy_id": policy_id})
         self.completed += 1
 
-    def _register_member(self, name: str, **policy: Any) -> int:
+    def _register_member(self, name: str, population_id: int | None = None, **policy: Any) -> int:
         """Registers a policy (once: a redone job finds the policy its first attempt registered) and
-        makes it a member of the population."""
+        makes it a member of the population (the run's main one by default)."""
+        population_id = population_id or self.population_id
+
         def attempt() -> int:
             with write_session(self.engine) as s:
                 row = s.scalars(sa.select(Policy).where(Policy.run_id == self.run_id, Policy.name == name)).first()
                 if row is None:
                     row = registry.register_policy(s, self.run_id, name, **policy)
-                if row.id not in registry.member_ids(s, self.population_id):
-                    registry.add_member(s, self.population_id, row.id)
+                if row.id not in registry.member_ids(s, population_id):
+                    registry.add_member(s, population_id, row.id)
                 return row.id
 
         return with_retry(attempt)
+
+    # ------------------------------------------------------------------- Stage III co-self-play
+    def _stage3_population_id(self) -> int:
+        with read_session(self.engine) as s:
+            population = registry.find_population(s, self.config.stage3.population, run=self.config.run.name)
+            if population is None:
+                raise UserError(f"run {self.config.run.name!r} has no population {self.config.stage3.population!r}")
+            return population.id
+
+    def _stage3_members(self, s: Any) -> list[int]:
+        if not self.config.stage3.skills:
+            return []
+        population = registry.find_population(s, self.config.stage3.population, run=self.config.run.name)
+        return [] if population is None else registry.member_ids(s, population.id)
+
+    def _stage2_leader(self, members: list[int], weights: list[float]) -> int:
+        """The Stage II high level Stage III starts from: the learned member of largest Nash weight."""
+        with read_session(self.engine) as s:
+            learned = [(w, pid) for pid, w in zip(members, weights, strict=True)
+                       if registry.get_policy(s, pid).checkpoint_path is not None]
+        if not learned:
+            raise UserError("Stage III needs a learned Stage II high level; the population holds only built-in ones")
+        return max(learned)[1]
+
+    def _start_refine(self, job: Job) -> None:
+        """One refinement (Algorithm 1's inner loop for the job's skills) on one worker, which
+        resumes from its folder's last.pt when the job is redone."""
+        skills = list(job.payload["skills"])
+        with read_session(self.engine) as s:
+            members = registry.member_ids(s, self.population_id)
+            strategy = registry.latest_meta_strategy(s, self.population_id)
+        if not members or strategy is None or strategy.policy_ids != members:
+            jobs.fail(self.engine, job.id, self.name, "a refinement needs the Stage II population's meta-strategy")
+            return
+        try:
+            leader = self._stage2_leader(members, list(strategy.weights))
+        except UserError as exc:
+            jobs.fail(self.engine, job.id, self.name, str(exc))
+            return
+        opponents = [ray.get(self._side(pid))[0] for pid in members]
+        c, h = self.config.stage3, self.config.high_level
+        out = self.artifacts / "stage3" / f"refine-{'-'.join(skills)}-job{job.id}"
+        k = self.idle.pop()
+        kwargs = {"skills": skills, "high_level": opponents[members.index(leader)]["path"], "opponents": opponents,
+                  "weights": list(strategy.weights), "updates": c.updates, "checkpoint_every": c.checkpoint_every,
+                  "out": str(out), "rollout_steps": c.rollout_steps, "seed": self.config.run.seed + 7 * job.id,
+                  "kl_coef": c.kl_coef, "ppo": {"actor_lr": c.actor_lr, "critic_lr": c.critic_lr},
+                  "high_level_ppo": {"lr": h.lr, "epochs": h.epochs, "minibatches": h.minibatches, "gamma": h.gamma},
+                  "win_reward": h.win_reward, "hit_reward": h.hit_reward, "eval_episodes": c.eval_episodes,
+                  "eval_seeds": c.eval_seeds, "threshold": c.threshold}
+        self.pending[self.workers[k].refine.remote(c.games, kwargs)] = ("refine", k, job.id)
+        self.refining = {"job_id": job.id, "worker": k, "out": out, "skills": skills, "parent": leader}
+
+    def _refine_done(self, worker: int, job_id: int, result: dict[str, Any]) -> None:
+        """Registers the best checkpoint's refined skills (kind skill, stage 3, their shipped skill
+        as parent) and, when it passed the threshold, the grown skill pool version."""
+        self.refining = None
+        self.idle.add(worker)
+        best = result["best"]
+        keys: dict[str, str] = {}
+
+        def attempt() -> int | None:
+            with write_session(self.engine) as s:
+                ids = {}
+                for skill, path in sorted(best["skills"].items()):
+                    stored, sha = checkpoint.store_file(path, self.artifacts / "skills")
+                    keys[skill] = refined_key(skill, sha)
+                    parent = s.scalars(sa.select(Policy).where(Policy.run_id == self.run_id,
+                                                               Policy.name == f"skill-{skill}")).first()
+                    name = f"skill-{keys[skill]}"
+                    row = s.scalars(sa.select(Policy).where(Policy.run_id == self.run_id, Policy.name == name)).first()
+                    if row is None:
+                        row = registry.register_policy(
+                            s, self.run_id, name, "skill", skill=skill, stage=3,
+                            parent_id=None if parent is None else parent.id, checkpoint_path=str(stored),
+                            checkpoint_sha256=sha, meta={"job_id": job_id, "win_rate": best["win_rate"],
+                                                         "update": best["update"], "kept": result["kept"]})
+                    ids[skill] = row.id
+                if not result["kept"]:
+                    return None
+                pool = registry.latest_skill_pool(s, self.run_id)
+                if any(e.policy_id in ids.values() for e in pool.entries):  # a redone job: grown already
+                    return pool.version
+                new = [(skill, ids[skill], keys[skill]) for skill in ids]
+                return grow_skill_pool(s, self.run_id, pool, new).version
+
+        version = with_retry(attempt)
+        jobs.finish(self.engine, job_id, self.name, {
+            "skills": sorted(best["skills"]), "kept": result["kept"], "best_win_rate": best["win_rate"],
+            "best_update": best["update"], "keys": keys, "skill_pool_version": version,
+            "threshold": result["threshold"], "env_steps": result["env_steps"],
+            "checkpoints": [{"update": r["update"], "win_rate": r["win_rate"]} for r in result["checkpoints"]]})
+        self.env_steps += result["env_steps"]
+        self.completed += 1
 
     # ------------------------------------------------------------------------- Nash average
     def _nash_average(self, job: Job) -> None:
@@ -535,10 +665,19 @@ class Coordinator:
         """The training in flight: its generation, updates, steps and (best responses) its win
         rate against the mixture over the last update."""
         t = self.training
+        if t is None and self.refining is not None:  # the refining worker writes its progress lines
+            r, last = self.refining, {}
+            history = r["out"] / "progress.jsonl"
+            if history.exists():
+                lines = history.read_text().splitlines()
+                last = json.loads(lines[-1]) if lines else {}
+            return {"job_id": r["job_id"], "kind": "refine_skill", "skills": r["skills"], "generation": 0,
+                    "updates": last.get("update", 0), "of": self.config.stage3.updates,
+                    "env_steps": last.get("steps", 0), "win_rate": last.get("win_rate")}
         if t is None:
             return None
-        return {"job_id": t.job_id, "kind": t.kind, "generation": t.generation, "updates": t.iteration,
-                "env_steps": t.last.get("env_steps", 0), "win_rate": t.last.get("win_rate")}
+        return {"job_id": t.job_id, "kind": t.kind, "stage": t.stage, "generation": t.generation,
+                "updates": t.iteration, "env_steps": t.last.get("env_steps", 0), "win_rate": t.last.get("win_rate")}
 
 
 def head_sizes(pool: Any) -> tuple[int, ...]:
@@ -555,17 +694,52 @@ def head_sizes(pool: Any) -> tuple[int, ...]:
 def register_skill_pool(s: Any, run_id: int) -> None:
     """The shipped skills (policies of kind `skill`, stage 1, by checkpoint and sha256) and the
     skill pool version whose options they fill, for a run of high-level policies."""
-    from workers import checkpoint
-
     ids: dict[str, int] = {}
     for skill in DEFAULT_POOL.skills():
         path = checkpoint.shipped_checkpoint(skill)
         ids[skill] = registry.register_policy(s, run_id, f"skill-{skill}", "skill", skill=skill, stage=1,
                                               checkpoint_path=str(path),
                                               checkpoint_sha256=checkpoint.file_sha256(path)).id
-    options = [registry.PoolOption(role, k, option.skill, ids[option.skill])
-               for role, head in zip(ROLES, DEFAULT_POOL.heads, strict=True) for k, option in enumerate(head)]
-    registry.add_skill_pool_version(s, run_id, options)
+    registry.add_skill_pool_version(s, run_id, pool_options(DEFAULT_POOL, ids))
+
+
+def pool_options(pool: SkillPool, ids: dict[str, int]) -> list[registry.PoolOption]:
+    """The database rows of a skill pool: per role and option, its skill and the policy (by the
+    option's network key in `ids`) that plays it."""
+    return [registry.PoolOption(role, k, option.skill, ids[option.key])
+            for role, head in zip(ROLES, pool.heads, strict=True) for k, option in enumerate(head)]
+
+
+def refined_key(skill: str, sha256: str) -> str:
+    """A refined network's key in the skill pool (and its options' names): skill@sha256 prefix."""
+    return f"{skill}@{sha256[:8]}"
+
+
+def pool_networks(s: Any, pool: Any) -> tuple[dict[str, int], list[dict[str, str]]]:
+    """The policy id of each network key a pool version plays, and its refined networks (beyond
+    the shipped skills) in the order they joined (by policy id), as `workers.hierarchy.pool_of`
+    reads them: {"skill", "key", "path"}."""
+    ids = sorted({e.policy_id for e in pool.entries if e.policy_id is not None})
+    by_key, refined = {}, []
+    for policy in sorted(registry.get_policies(s, ids), key=lambda p: p.id):
+        key = refined_key(policy.skill, policy.checkpoint_sha256) if policy.stage == 3 else policy.skill
+        by_key[key] = policy.id
+        if policy.stage == 3:
+            refined.append({"skill": policy.skill, "key": key, "path": policy.checkpoint_path})
+    return by_key, refined
+
+
+def refined_networks(s: Any, pool: Any) -> list[dict[str, str]]:
+    return [] if pool is None else pool_networks(s, pool)[1]
+
+
+def grow_skill_pool(s: Any, run_id: int, pool: Any, new: list[tuple[str, int, str]]) -> Any:
+    """A new skill pool version: `pool`'s options and, per refined (skill, policy id, key) of
+    `new`, one new option per option of that skill in its role's head (`SkillPool.grow`)."""
+    by_key, refined = pool_networks(s, pool)
+    grown = grown_pool([(r["skill"], r["key"]) for r in refined] + [(skill, key) for skill, _, key in new])
+    by_key.update({key: policy_id for _, policy_id, key in new})
+    return registry.add_skill_pool_version(s, run_id, pool_options(grown, by_key))
 
 
 def start(config: LeagueConfig, db_url: str) -> Any:

@@ -22,7 +22,7 @@ import sqlalchemy as sa
 from league import registry
 from league.matrix import wilson_interval
 from sim.errors import UserError
-from sim.options import DEFAULT_POOL
+from sim.options import grown_pool
 from workers import checkpoint, flat, highlevel
 from workers.rollout import Rollouts, rally_summary
 
@@ -49,8 +49,13 @@ def member(kind: str, path: str | None, sha256: str | None = None, meta: dict | 
     if kind == "flat":
         return flat.load(path, sha256)
     if kind == "high_level":
-        highlevel.load(path, head_sizes=DEFAULT_POOL.head_sizes)  # refuses a bad file now, not on a worker
-        return {"kind": "high_level", "path": str(Path(path).resolve())}
+        policy, _ = highlevel.load(path)  # refuses a bad file now, not on a worker
+        refined = list((meta or {}).get("refined", []))
+        pool = grown_pool([(r["skill"], r["key"]) for r in refined])
+        if not pool.fits(policy.head_sizes):
+            raise UserError(f"{path}: heads {list(policy.head_sizes)} do not fit its skill pool "
+                            f"{list(pool.head_sizes)} (a Stage III high level plays from its population.json)")
+        return {"kind": "high_level", "path": str(Path(path).resolve()), **({"refined": refined} if refined else {})}
     raise UserError(f"{path}: a {kind} policy cannot play a matchup; sides are flat or high-level policies")
 
 

@@ -15,7 +15,11 @@ left to do:
    member is a best response trained against the current meta-strategy (`train_flat` or
    `train_high_level`, by the population's kind).
 5. nash_average: once, when the population is full (if configured).
-6. done.
+6. refine (Stage III, when ``stage3.skills`` names any): the next group of skills without a
+   finished `refine_skill` job, one job at a time, in the configured order.
+7. stage3_train: when a refinement kept a skill (the pool grew), a high level over the grown
+   pool, trained against the Stage II population (`train_high_level` with stage 3), once.
+8. done (also when no refinement passed its threshold: the pool did not grow).
 """
 
 from __future__ import annotations
@@ -41,6 +45,8 @@ class Snapshot:
     strategy_ids: list[int] | None  # the members the latest meta-strategy covers (None: none yet)
     nash_done: bool  # the run has a Nash-averaging evaluation
     population_id: int
+    refined: list[tuple[list[str], dict[str, Any]]] = field(default_factory=list)  # finished refine_skill jobs
+    stage3_members: list[int] = field(default_factory=list)  # the Stage III population's policy ids
 
 
 @dataclass(frozen=True)
@@ -91,4 +97,11 @@ def plan(config: LeagueConfig, snap: Snapshot) -> Decision:
         return Decision("train", [JobSpec(TRAIN_KIND[c.population.kind], {"generation": len(members)})])
     if c.evaluation.nash_average and not snap.nash_done:
         return Decision("nash_average", [JobSpec("nash_average", {"population_id": snap.population_id})])
+    if c.stage3.skills:
+        finished = [list(skills) for skills, _ in snap.refined]
+        for group in c.stage3.groups():
+            if group not in finished:
+                return Decision("refine", [JobSpec("refine_skill", {"skills": group})])
+        if any(result.get("kept") for _, result in snap.refined) and not snap.stage3_members:
+            return Decision("stage3_train", [JobSpec("train_high_level", {"generation": 0, "stage": 3})])
     return Decision("done", status="done")

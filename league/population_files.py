@@ -40,7 +40,7 @@ def export_population(engine: sa.Engine, name: str, out: str | Path, run: str | 
         strategy = registry.latest_meta_strategy(s, population.id)
         # every skill the run's pool plays (its options' skills and the serve override's)
         skill_rows = {p.skill: p for p in s.scalars(sa.select(Policy).where(
-            Policy.run_id == population.run_id, Policy.kind == "skill"))}
+            Policy.run_id == population.run_id, Policy.kind == "skill", Policy.stage != 3))}
         out.mkdir(parents=True, exist_ok=True)
         listed = []
         for policy, weight in zip(members, weights, strict=True):
@@ -56,6 +56,16 @@ def export_population(engine: sa.Engine, name: str, out: str | Path, run: str | 
                 if file_sha256(target) != policy.checkpoint_sha256:
                     raise UserError(f"{policy.checkpoint_path}: sha256 differs from the registered one")
                 entry.update({"checkpoint": target.name, "sha256": policy.checkpoint_sha256})
+            refined = []
+            for network in policy.meta.get("refined", []):  # a Stage III high level's grown pool
+                sha = file_sha256(network["path"])
+                target = out / "skills" / f"{sha}.pt"
+                target.parent.mkdir(exist_ok=True)
+                shutil.copyfile(network["path"], target)
+                refined.append({"skill": network["skill"], "key": network["key"],
+                                "checkpoint": f"skills/{target.name}", "sha256": sha})
+            if refined:
+                entry["refined"] = refined
             listed.append(entry)
         document = {"format": FORMAT, "run": population.run.name, "population": population.name,
                     "solver": population.solver, "members": listed,
@@ -84,10 +94,14 @@ def load_population_side(path: str | Path) -> tuple[str, list[dict], list[float]
         if "builtin" in m:
             sides.append(member(m["kind"], None, meta={"builtin": m["builtin"]}))
             continue
-        checkpoint = path.parent / m["checkpoint"]
-        if not checkpoint.is_file() or file_sha256(checkpoint) != m["sha256"]:
-            raise UserError(f"{path}: member {m['name']!r}: {checkpoint} is missing or its sha256 differs")
-        sides.append(member(m["kind"], str(checkpoint), m["sha256"]))
+        refined = []
+        for r in [m, *m.get("refined", [])]:
+            checkpoint = path.parent / r["checkpoint"]
+            if not checkpoint.is_file() or file_sha256(checkpoint) != r["sha256"]:
+                raise UserError(f"{path}: member {m['name']!r}: {checkpoint} is missing or its sha256 differs")
+            if r is not m:
+                refined.append({"skill": r["skill"], "key": r["key"], "path": str(checkpoint.resolve())})
+        sides.append(member(m["kind"], str(path.parent / m["checkpoint"]), m["sha256"], meta={"refined": refined}))
     total = sum(weights)
     label = f"population file {path} ({document.get('population')}, {len(members)} members)"
     return label, sides, [w / total for w in weights]

@@ -106,6 +106,8 @@ def run_command(args: argparse.Namespace) -> int:
 
     config = load_config(args.config)  # a bad config or database URL is an error before Ray starts
     config.run.artifacts = str(Path(args.artifacts or config.artifact_dir()).resolve())
+    if config.finish.enabled and _complete(config, args):
+        return 0
     open_database(args.db).dispose()  # created or upgraded now: a database that cannot be opened stops us before Ray
     where = connect(args.address, args.cpus)  # before anything imports ray (it reads its settings then)
     import ray
@@ -136,7 +138,27 @@ def run_command(args: argparse.Namespace) -> int:
         raise UserError(f"run {config.run.name!r} stopped: {report['error']}")
     print(json.dumps({k: report[k] for k in ("run", "run_id", "stage", "members", "jobs", "episodes", "env_steps",
                                              "elapsed_s")}))
+    if config.finish.enabled:
+        from league.finish import finish_run, print_summary
+
+        print(json.dumps({"finish": "exporting, drawing heatmaps, playing Stage III against Stage II"}),
+              file=sys.stderr, flush=True)
+        print_summary(finish_run(config, url, args.db, args.config), wall_s=report["elapsed_s"])
     return 0
+
+
+def _complete(config, args: argparse.Namespace) -> bool:
+    """A finished run with a summary: print it again, and how to start afresh."""
+    from league.db import database_url
+    from league.finish import completed_summary, print_summary
+
+    summary = completed_summary(config, database_url(args.db))
+    if summary is None:
+        return False
+    print_summary(summary)
+    print(f"\nrun {config.run.name!r} is complete. To start a fresh one, remove its database and artifacts "
+          f"({summary['database']}, {summary['artifacts']}), or run the config with another --db and --artifacts.")
+    return True
 
 
 def _shown(url: str) -> str:

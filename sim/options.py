@@ -38,12 +38,20 @@ LEFT, RIGHT = 0, 1
 
 @dataclass(frozen=True)
 class Option:
-    """One choice of a role head: run `skill`, at `target` (position skills) or toward `side`."""
+    """One choice of a role head: run `skill`, at `target` (position skills) or toward `side`.
+    `policy` names the network that plays it when that is not the shipped `skill` (a refined skill
+    of a grown pool, `SkillPool.grow`); the skill still decides the observation layout."""
 
     name: str
     skill: str
     target: tuple[float, float, float] | None = None
     side: int | None = None
+    policy: str | None = None
+
+    @property
+    def key(self) -> str:
+        """The name of the network this option runs (the skill's, unless refined)."""
+        return self.policy or self.skill
 
     def __post_init__(self) -> None:
         if self.skill in SIDED and self.side not in (LEFT, RIGHT):
@@ -89,8 +97,42 @@ class SkillPool:
         return tuple(len(h) for h in self.heads)
 
     def skills(self) -> tuple[str, ...]:
-        """Every skill the pool's options and the serve override run, each once, in a fixed order."""
-        return tuple(dict.fromkeys([*OVERRIDE_SKILLS, *(o.skill for head in self.heads for o in head)]))
+        """Every network (option key) the pool's options and the serve override run, each once, in
+        a fixed order: the shipped skills first, then refined ones in the order they joined."""
+        return tuple(dict.fromkeys([*OVERRIDE_SKILLS, *(o.key for head in self.heads for o in head)]))
+
+    def base_skill(self, key: str) -> str:
+        """The skill (observation layout) of the network `key`."""
+        if key in OVERRIDE_SKILLS:
+            return key
+        for head in self.heads:
+            for option in head:
+                if option.key == key:
+                    return option.skill
+        raise UserError(f"the skill pool runs no network {key!r}; it runs {list(self.skills())}")
+
+    def grow(self, skill: str, key: str) -> SkillPool:
+        """The pool with a refined `skill` (network `key`) added to the head that plays `skill`: one
+        new option per option of that skill there, with the same target and side, appended, so the
+        options of the smaller pool keep their indices (its high levels still play in this one)."""
+        if skill not in REFINABLE:
+            raise UserError(f"skill {skill!r} cannot be refined into a new option; refinable: {list(REFINABLE)}")
+        if key in self.skills():
+            raise UserError(f"the skill pool already runs a network named {key!r}")
+        heads = [list(head) for head in self.heads]
+        role = next(r for r, head in enumerate(self.heads) if any(o.skill == skill for o in head))
+        base = [o for o in self.heads[role] if o.skill == skill and o.policy is None]
+        heads[role] += [Option(f"{o.name}@{key}", skill, o.target, o.side, policy=key) for o in base]
+        return SkillPool(tuple(tuple(h) for h in heads))
+
+    def refined(self) -> tuple[tuple[str, str], ...]:
+        """(skill, key) of every refined network, in the order they joined."""
+        return tuple(dict.fromkeys((o.skill, o.policy) for head in self.heads for o in head if o.policy))
+
+    def fits(self, head_sizes: tuple[int, ...] | list[int]) -> bool:
+        """A high level with these head sizes can play in this pool (its options are a prefix)."""
+        return len(head_sizes) == len(self.heads) and all(0 < n <= len(h) for n, h in zip(head_sizes, self.heads,
+                                                                                            strict=True))
 
     def index(self, role: int, name: str) -> int:
         """The head index of the option called `name` in role `role`'s head."""
@@ -100,11 +142,22 @@ class SkillPool:
         raise UserError(f"{ROLES[role]} has no option {name!r}; it has {[o.name for o in self.heads[role]]}")
 
     def describe(self) -> list[list[dict]]:
-        return [[{"name": o.name, "skill": o.skill, "target": o.target, "side": o.side} for o in head]
+        return [[{"name": o.name, "skill": o.skill, "target": o.target, "side": o.side,
+                  **({"policy": o.policy} if o.policy else {})} for o in head]
                 for head in self.heads]
 
 
 DEFAULT_POOL = SkillPool()
+# Skills whose options live in one role's head only (not the serve override's): Stage III refines these
+REFINABLE = ("pass", "pass_hover", "set", "set_hover", "attack", "attack_hover")
+
+
+def grown_pool(refined: list[tuple[str, str]] | tuple[tuple[str, str], ...]) -> SkillPool:
+    """The shipped pool grown by refined networks, (skill, key) in the order they joined."""
+    pool = DEFAULT_POOL
+    for skill, key in refined:
+        pool = pool.grow(skill, key)
+    return pool
 
 
 def skill_obs(skill: str, view: TeamView, rows: np.ndarray, team: np.ndarray, slot: np.ndarray,

@@ -70,6 +70,30 @@ def atomic_torch_save(payload: dict[str, Any], path: str | Path) -> Path:
     return path
 
 
+def atomic_write_text(path: str | Path, text: str) -> Path:
+    """Writes text through a temporary file and a rename, as `atomic_torch_save`."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+    return path
+
+
+def store_file(path: str | Path, folder: str | Path) -> tuple[Path, str]:
+    """Copies a file as FOLDER/<sha256 of its bytes>.pt (as `save_content_addressed` stores a
+    payload); returns the stored path and sha256."""
+    data = Path(path).read_bytes()
+    sha = hashlib.sha256(data).hexdigest()
+    target = Path(folder) / f"{sha}.pt"
+    if not target.exists():
+        target.parent.mkdir(parents=True, exist_ok=True)
+        tmp = target.with_suffix(".pt.tmp")
+        tmp.write_bytes(data)
+        os.replace(tmp, target)
+    return target, sha
+
+
 def save_content_addressed(payload: dict[str, Any], folder: str | Path) -> tuple[Path, str]:
     """Stores a checkpoint payload as FOLDER/<sha256 of its bytes>.pt (the same bytes give the same
     file, so storing twice is harmless); returns its path and sha256."""

@@ -34,13 +34,15 @@ from sim.observations import (
     TeamView,
     high_level_obs,
 )
-from sim.options import DEFAULT_POOL, RECEIVER_READY, SERVE_POST, SkillPool, skill_obs
+from sim.options import DEFAULT_POOL, RECEIVER_READY, SERVE_POST, SkillPool, grown_pool, skill_obs
 from sim.spec import HOVER_ACTION, ROLES
 from workers import highlevel
 from workers.config import SkillTrainConfig
 from workers.skills import load_skills
 
 Policy = Callable[[np.ndarray], np.ndarray]
+# A network one high level plays instead of the pool's for its own drones: (obs, games, teams, roles) -> actions
+SkillOverride = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 TEAM = len(ROLES)
 
 PASS_HEIGHT = 1.0  # where the Bot reads the side a ball comes down on
@@ -51,6 +53,9 @@ class HighLevel:
     pairs (game * 2 + team) for high levels that keep memory per seat."""
 
     kind: str = "high_level"
+    # networks (by pool key) its drones run instead of the pool's: Stage III's candidate plays its
+    # refined skill this way, in the live game or under training
+    skills: Mapping[str, SkillOverride] = {}
 
     def choose(self, obs: np.ndarray, seats: np.ndarray) -> np.ndarray:
         """(N, heads) option indices for team observations obs (N, 100)."""
@@ -171,20 +176,66 @@ def is_high_level(spec: Mapping[str, Any]) -> bool:
 
 
 def high_level_from_spec(spec: Mapping[str, Any], pool: SkillPool = DEFAULT_POOL, seed: int = 0) -> HighLevel:
+    """The high level a spec names, to play in `pool` (which holds its own pool: a high level built
+    for a smaller pool plays its options, which keep their indices in a grown one). A spec's
+    "skills" ({pool key: skill checkpoint}) are networks its drones run instead of the pool's."""
     kind = spec.get("kind")
     if kind == "bot":
-        return Bot(pool)
-    if kind == "random":
-        return RandomHighLevel(pool, seed=seed)
-    if kind == "high_level":
-        policy, _ = highlevel.load(spec["path"], head_sizes=pool.head_sizes)
-        return LearnedHighLevel(policy, seed=seed)
-    raise UserError(f"unknown high-level kind {kind!r}; known: {list(HIGH_LEVEL_KINDS)}")
+        player: HighLevel = Bot(DEFAULT_POOL)
+    elif kind == "random":
+        player = RandomHighLevel(pool_of([spec])[0], seed=seed)
+    elif kind == "high_level":
+        policy, _ = highlevel.load(spec["path"])
+        if not pool.fits(policy.head_sizes):
+            raise UserError(f"{spec['path']}: built for heads {list(policy.head_sizes)}, which the skill pool "
+                            f"{list(pool.head_sizes)} does not hold")
+        player = LearnedHighLevel(policy, seed=seed)
+    else:
+        raise UserError(f"unknown high-level kind {kind!r}; known: {list(HIGH_LEVEL_KINDS)}")
+    if spec.get("skills"):
+        player.skills = {key: _frozen_override(key, path, pool) for key, path in spec["skills"].items()}
+    return player
 
 
-def load_pool_skills(pool: SkillPool = DEFAULT_POOL) -> tuple[dict[str, Policy], list[dict[str, str]]]:
-    """The frozen shipped skills a pool plays, and their identities (skill, sha256)."""
-    return load_skills(pool.skills(), SkillTrainConfig())
+def _frozen_override(key: str, path: str, pool: SkillPool) -> SkillOverride:
+    from workers import checkpoint
+
+    policy, _, _ = checkpoint.load(path, skill=pool.base_skill(key))
+    frozen = policy.frozen()
+    return lambda obs, *_: frozen(obs)
+
+
+def pool_of(specs: list[Mapping[str, Any]]) -> tuple[SkillPool, dict[str, str]]:
+    """The skill pool in which every high-level side of `specs` plays, and the checkpoint of each
+    refined network in it. A side's "refined" lists the networks its pool grew by ({"skill", "key",
+    "path"}, in joining order); the pools must be one grown from the other."""
+    longest: list[Mapping[str, str]] = []
+    for spec in specs:
+        refined = list(spec.get("refined", ())) if is_high_level(spec) else []
+        short, long = sorted([refined, longest], key=len)
+        if [r["key"] for r in long[: len(short)]] != [r["key"] for r in short]:
+            raise UserError(f"the sides play in skill pools not grown one from the other: refined "
+                            f"{[r['key'] for r in short]} and {[r['key'] for r in long]}")
+        longest = long
+    return grown_pool([(r["skill"], r["key"]) for r in longest]), {r["key"]: r["path"] for r in longest}
+
+
+def load_pool_skills(pool: SkillPool = DEFAULT_POOL, paths: Mapping[str, str] | None = None
+                     ) -> tuple[dict[str, Policy], list[dict[str, str]]]:
+    """The frozen networks a pool plays (the shipped skills, and refined ones from `paths`, by
+    key), and their identities (skill, sha256)."""
+    from workers import checkpoint
+
+    refined = {key for _, key in pool.refined()}
+    skills, identities = load_skills([k for k in pool.skills() if k not in refined], SkillTrainConfig())
+    for key, skill in ((k, s) for s, k in pool.refined()):
+        if key not in (paths or {}):
+            raise UserError(f"the skill pool's refined network {key!r} has no checkpoint path")
+        policy, manifest, _ = checkpoint.load(paths[key], skill=skill)
+        skills[key] = policy.frozen()
+        identities.append({"skill": skill, "key": key, "sha256": checkpoint.file_sha256(paths[key]),
+                           "weights_sha256": manifest["weights_sha256"]})
+    return skills, identities
 
 
 class TeamController:
@@ -199,7 +250,8 @@ class TeamController:
         if missing:
             raise UserError(f"the skill pool plays {list(pool.skills())}; missing: {missing}")
         self.batch, self.pool = batch, pool
-        self.names = pool.skills()
+        self.names = pool.skills()  # network keys; each runs its base skill's observation layout
+        self.base = [pool.base_skill(name) for name in self.names]
         self.skills = [skills[name] for name in self.names]
         sid = {name: i for i, name in enumerate(self.names)}
         width = max(pool.head_sizes)
@@ -209,7 +261,7 @@ class TeamController:
         self.option_side = np.zeros((TEAM, width), dtype=np.int64)
         for r, head in enumerate(pool.heads):
             for k, option in enumerate(head):
-                self.option_skill[r, k] = sid[option.skill]
+                self.option_skill[r, k] = sid[option.key]
                 self.option_target[r, k] = option.target or (0.0, 0.0, 0.0)
                 self.option_side[r, k] = option.side or 0
         self.sid = sid
@@ -312,10 +364,19 @@ class TeamController:
         self.last_skill = skill
         actions = np.full((self.batch, 2, TEAM, 4), HOVER_ACTION)
         live = np.broadcast_to(controlled[:, :, None], skill.shape)
+        overrides = [(k, p.skills) for k, p in enumerate(players or []) if p is not None and p.skills]
         for s in np.unique(skill[live]):
             g, t, r = np.nonzero(live & (skill == s))
-            obs = skill_obs(self.names[s], view, g, t, r, target[g, t, r], side[g, t, r])
-            actions[g, t, r] = self.skills[s](obs)
+            obs = skill_obs(self.base[s], view, g, t, r, target[g, t, r], side[g, t, r])
+            shared = np.ones(g.size, dtype=bool)
+            for k, own in overrides:
+                if self.names[s] in own:
+                    mine = seat_player[g, t] == k
+                    if mine.any():
+                        actions[g[mine], t[mine], r[mine]] = own[self.names[s]](obs[mine], g[mine], t[mine], r[mine])
+                        shared &= ~mine
+            if shared.any():
+                actions[g[shared], t[shared], r[shared]] = self.skills[s](obs[shared])
         return np.clip(actions, -1.0, 1.0).reshape(self.batch, 2 * TEAM, 4)
 
     def describe(self, choices: np.ndarray) -> dict[str, str]:

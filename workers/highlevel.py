@@ -44,6 +44,25 @@ class HighLevelPolicy(nn.Module):
                 head.weight.mul_(0.01)
                 head.bias.zero_()
 
+    def grown(self, head_sizes: tuple[int, ...]) -> HighLevelPolicy:
+        """A copy for larger heads (a grown skill pool): every weight copied, and each new option's
+        head row (weights and bias) the mean of that head's old rows (the paper's copy-and-average
+        initialisation)."""
+        if len(head_sizes) != len(self.head_sizes) or any(n < k for n, k in zip(head_sizes, self.head_sizes,
+                                                                                 strict=True)):
+            raise UserError(f"heads {list(head_sizes)} do not extend {list(self.head_sizes)}")
+        out = HighLevelPolicy(tuple(head_sizes), self.hidden, self.obs_dim)
+        state = self.state_dict()
+        with torch.no_grad():
+            for i, (old, new) in enumerate(zip(self.heads, out.heads, strict=True)):
+                k = old.out_features
+                weight, bias = old.weight, old.bias
+                grown_w = torch.cat([weight, weight.mean(0, keepdim=True).expand(new.out_features - k, -1)])
+                grown_b = torch.cat([bias, bias.mean().expand(new.out_features - k)])
+                state[f"heads.{i}.weight"], state[f"heads.{i}.bias"] = grown_w, grown_b
+        out.load_state_dict(state)
+        return out
+
     def features(self, obs: torch.Tensor) -> torch.Tensor:
         return self.obs_norm.normalize(obs).clamp(-10.0, 10.0)
 

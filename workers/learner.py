@@ -57,19 +57,26 @@ class HighLevelLearner:
     def __init__(self, torch_threads: int = 1) -> None:
         torch.set_num_threads(torch_threads)
 
-    def reset(self, head_sizes: list[int], ppo: dict[str, Any], seed: int) -> None:
-        from workers.highlevel import HighLevelPolicy
+    def reset(self, head_sizes: list[int], ppo: dict[str, Any], seed: int, refined: list[dict] | None = None,
+              init: str | None = None) -> None:
+        """A new high level for heads `head_sizes` (a fresh one, or grown from the checkpoint
+        `init`: `HighLevelPolicy.grown`), playing the skill pool grown by `refined`."""
+        from workers import highlevel
         from workers.mappo import HighLevelPPO, HighLevelPPOConfig
 
         torch.manual_seed(seed)
-        self.policy = HighLevelPolicy(tuple(head_sizes))
+        if init is not None:
+            self.policy = highlevel.load(init)[0].grown(tuple(head_sizes)).train()
+        else:
+            self.policy = highlevel.HighLevelPolicy(tuple(head_sizes))
+        self.refined = list(refined or [])
         self.ppo = HighLevelPPO(self.policy, HighLevelPPOConfig(**ppo), seed=seed)
         self.updates = 0
         self.env_steps = 0
         self.transitions = 0
 
     def state(self) -> dict[str, Any]:
-        return {"head_sizes": list(self.policy.head_sizes),
+        return {"head_sizes": list(self.policy.head_sizes), "refined": self.refined,
                 "weights": {k: v.detach().clone() for k, v in self.policy.state_dict().items()}}
 
     def update(self, *collected: dict[str, Any]) -> dict[str, Any]:

@@ -40,7 +40,7 @@ class EventBatch:
     """Transitions of the learner's seats, in the order they were closed."""
 
     obs: list[np.ndarray] = field(default_factory=list)  # (100,) raw team observation
-    actions: list[np.ndarray] = field(default_factory=list)  # (heads,) option indices
+    actions: list[np.ndarray] = field(default_factory=list)  # (heads,) option indices (or a skill's action)
     logp: list[float] = field(default_factory=list)
     values: list[float] = field(default_factory=list)
     rewards: list[float] = field(default_factory=list)  # summed until the next decision
@@ -63,7 +63,7 @@ class EventBatch:
         return out
 
     def arrays(self) -> dict[str, np.ndarray]:
-        return {"obs": np.asarray(self.obs, np.float32), "actions": np.asarray(self.actions, np.int64),
+        return {"obs": np.asarray(self.obs, np.float32), "actions": np.asarray(self.actions),
                 "logp": np.asarray(self.logp), "values": np.asarray(self.values), "rewards": np.asarray(self.rewards),
                 "discounts": np.asarray(self.discounts), "next_values": np.asarray(self.next_values),
                 "next_index": np.asarray(self.next_index, np.int64)}
@@ -91,7 +91,11 @@ class PendingTransitions:
         self.batch = EventBatch()
 
     def add_reward(self, seats: np.ndarray, reward: np.ndarray) -> None:
-        """One control step passed for `seats` with these rewards."""
+        """One control step passed for `seats` with these rewards (seats with no open transition
+        have nothing to credit them to)."""
+        seats, reward = np.asarray(seats), np.broadcast_to(reward, np.shape(seats))
+        live = self.open[seats] >= 0
+        seats, reward = seats[live], reward[live]
         self.reward[seats] += reward * self.gamma ** self.steps[seats]
         self.steps[seats] += 1
 
@@ -157,7 +161,7 @@ class HighLevelPPO:
         adv, returns = event_gae(batch, c.gae_lambda)
         raw = torch.as_tensor(batch["obs"])
         policy.obs_norm.update(raw)
-        actions = torch.as_tensor(batch["actions"])
+        actions = torch.as_tensor(batch["actions"].astype(np.int64))
         old_logp = torch.as_tensor(batch["logp"], dtype=torch.float32)
         adv_t = torch.as_tensor(adv, dtype=torch.float32)
         adv_t = (adv_t - adv_t.mean()) / (adv_t.std() + 1e-8)

@@ -32,6 +32,7 @@ from workers.hierarchy import (
     high_level_from_spec,
     is_high_level,
     load_pool_skills,
+    pool_of,
 )
 from workers.policy import SkillPolicy
 from workers.replay import EpisodeRecorder
@@ -97,7 +98,7 @@ def rally_summary(totals: dict[str, int]) -> dict[str, float | int]:
 class Rollouts:
     def __init__(self, batch: int, nthread: int = 1, torch_threads: int = 1) -> None:
         torch.set_num_threads(torch_threads)
-        self.batch = batch
+        self.batch, self.nthread = batch, nthread
         self.game = VolleyballGame(batch, seed=0, nthread=nthread)
         self.busy_s = 0.0  # time inside play/collect, for the waiting fraction
         self.steps = 0
@@ -107,11 +108,14 @@ class Rollouts:
     def load(self) -> dict[str, float | int]:
         return {"busy_s": self.busy_s, "steps": self.steps}
 
-    def controller(self) -> TeamController:
-        """The hierarchical team controller of this worker's games, with the shipped skill pool."""
-        if self._controller is None:
-            skills, _ = load_pool_skills()
-            self._controller = TeamController(self.batch, skills)
+    def controller(self, specs: list | None = None) -> TeamController:
+        """The hierarchical team controller of this worker's games, in the skill pool that the
+        high-level `specs` play in (`workers.hierarchy.pool_of`; the shipped pool by default). It
+        is kept while the pool stays the same."""
+        pool, paths = pool_of([s for s in specs or [] if isinstance(s, dict)])
+        if self._controller is None or self._controller.pool != pool:
+            skills, _ = load_pool_skills(pool, paths)
+            self._controller = TeamController(self.batch, skills, pool)
         return self._controller
 
     def _act(self, players: list[Player], keys: np.ndarray, view) -> np.ndarray:
@@ -127,7 +131,7 @@ class Rollouts:
             actions[rows] = act.reshape(-1, TEAM, ACT_DIM)
         if high.any():
             seats = np.where(high[keys], keys, -1)
-            led = self.controller().act(view, seats, [p if h else None for p, h in zip(players, high, strict=True)])
+            led = self._controller.act(view, seats, [p if h else None for p, h in zip(players, high, strict=True)])
             actions[seats >= 0] = led.reshape(self.batch, 2, TEAM, ACT_DIM)[seats >= 0]
         return np.clip(actions, -1.0, 1.0).reshape(self.batch, 2 * TEAM, ACT_DIM)
 
@@ -141,10 +145,12 @@ class Rollouts:
         start = time.perf_counter()
         rng = np.random.default_rng(seed)
         torch.manual_seed(seed)
-        players: list[Player] = [high_level_from_spec(s, seed=seed + i) if is_high_level(s) else from_state(s)
+        specs = [s for s in (*side_a, *side_b) if is_high_level(s)]
+        controller = self.controller(specs) if specs else None
+        pool = controller.pool if controller is not None else None
+        players: list[Player] = [high_level_from_spec(s, pool, seed=seed + i) if is_high_level(s) else from_state(s)
                                  for i, s in enumerate((*side_a, *side_b))]
         hierarchical = [p for p in players if isinstance(p, HighLevel)]
-        controller = self.controller() if hierarchical else None
         pa, pb = np.asarray(weights_a, float), np.asarray(weights_b, float)
         seats, a_serves = schedule(episodes)
         game, batch = self.game, self.batch
@@ -235,23 +241,31 @@ class Rollouts:
 
     def collect_high_level(self, learner: dict[str, Any], opponents: list[dict], weights: list[float], steps: int,
                            seed: int, reset: bool, reallocation: bool = True, win_reward: float = 20.0,
-                           hit_reward: float = 2.0, gamma: float = 0.995) -> dict[str, Any]:
+                           hit_reward: float = 2.0, gamma: float = 0.995, refine: dict[str, Any] | None = None
+                           ) -> dict[str, Any]:
         """``steps`` control steps of the live game with the learning high level in seat g % 2 of
         game g, against opponents (high-level specs) drawn per point with ``weights``. Reward:
         ``win_reward`` x (+1 for a won point, -1 for a lost one) + ``hit_reward`` per legal hit of
         the learner's team. Returns the event transitions (`workers.mappo.EventBatch`, one per
         decision; with ``reallocation`` off one per control step, repeating the last choice) and
-        the points' outcomes. ``learner`` is {"head_sizes", "weights"} of a `HighLevelPolicy`."""
+        the points' outcomes. ``learner`` is {"head_sizes", "weights"} of a `HighLevelPolicy`, and
+        "refined" when it plays a grown skill pool (`workers.hierarchy.pool_of`).
+
+        With ``refine`` ({"kl_coef", "trainees": {pool key: `workers.stage3.trainee_state`}}) the
+        learner's drones run those skills under training (Stage III): "skill_events" then holds
+        each one's transitions (`workers.stage3.SkillTrainee`) and "mean_kl" their mean KL to
+        their references."""
         from sim.observations import high_level_obs
         from workers.highlevel import HighLevelPolicy
         from workers.mappo import PendingTransitions
+        from workers.stage3 import SkillTrainee
 
         start = time.perf_counter()
         game, batch = self.game, self.batch
         policy = HighLevelPolicy(tuple(learner["head_sizes"]))
         policy.load_state_dict(learner["weights"])
         policy.eval()
-        controller = self.controller()
+        controller = self.controller([{"kind": "high_level", "refined": learner.get("refined", [])}, *opponents])
         rows = np.arange(batch)
         seat = rows % 2  # the learner's team in each game
         if reset or self._train is None or "pending" not in self._train:
@@ -264,8 +278,11 @@ class Rollouts:
         state = self._train
         rng, view, opponent, pending = state["rng"], state["view"], state["opponent"], state["pending"]
         pending.gamma = gamma
-        others = [high_level_from_spec(spec, seed=seed + 1 + k) for k, spec in enumerate(opponents)]
+        others = [high_level_from_spec(spec, controller.pool, seed=seed + 1 + k) for k, spec in enumerate(opponents)]
         learner_hl = LearningHighLevel(policy, pending, seed=seed, record=reallocation)
+        trainees = {key: SkillTrainee(t, batch, gamma, refine["kl_coef"], seed=seed + 31 + k)
+                    for k, (key, t) in enumerate((refine or {}).get("trainees", {}).items())}
+        learner_hl.skills = trainees
         players: list[HighLevel | None] = [learner_hl, *others]
         outcomes: Counter[str] = Counter()
         for _ in range(steps):
@@ -282,10 +299,14 @@ class Rollouts:
             lost = step.done & (step.judged.winner == 1 - seat)
             reward = reward + win_reward * (won.astype(float) - lost.astype(float))
             pending.add_reward(rows, reward)
+            for trainee in trainees.values():
+                trainee.add_reward(reward)
             controller.observe(step, game.serving)
             ended = np.flatnonzero(step.done)
             if ended.size:
                 pending.end_points(ended)
+                for trainee in trainees.values():
+                    trainee.end_points(ended)
                 outcomes.update({"wins": int(won.sum()), "losses": int(lost.sum()),
                                  "draws": int(ended.size - won.sum() - lost.sum())})
                 opponent[ended] = rng.choice(len(opponents), size=ended.size, p=weights)
@@ -297,8 +318,13 @@ class Rollouts:
         busy = time.perf_counter() - start
         self.busy_s += busy
         self.steps += steps * batch
-        return {"events": events, "wins": outcomes["wins"], "draws": outcomes["draws"], "losses": outcomes["losses"],
-                "env_steps": steps * batch, "wall_s": busy}
+        out = {"events": events, "wins": outcomes["wins"], "draws": outcomes["draws"], "losses": outcomes["losses"],
+               "env_steps": steps * batch, "wall_s": busy}
+        if refine is not None:
+            kls = [t.mean_kl() for t in trainees.values() if t.mean_kl() is not None]
+            out["skill_events"] = {key: t.cut() for key, t in trainees.items()}
+            out["mean_kl"] = float(np.mean(kls)) if kls else None
+        return out
 
     def collect(self, learner: PolicyState, opponents: list[PolicyState], weights: list[float], steps: int,
                 seed: int, reset: bool) -> dict[str, Any]:
@@ -354,6 +380,20 @@ class Rollouts:
         return {"raw_obs": raw, "obs": feats, "actions": actions, "logp": logp, "values": values,
                 "rewards": rewards, "dones": dones, "last_value": policy.values(last),
                 "env_steps": steps * batch, "episodes": int(dones.sum() // TEAM), "wall_s": busy}
+
+    def refine(self, games: int, job: dict[str, Any]) -> dict[str, Any]:
+        """A Stage III refinement job (`workers.stage3.refine_skill`'s arguments, picklable) in this
+        worker's process, on a batch of `games` games; it resumes from its folder's last.pt."""
+        from pathlib import Path
+
+        from workers.config import PPOConfig
+        from workers.mappo import HighLevelPPOConfig
+        from workers.stage3 import REFINE_DEFAULTS, refine_skill
+
+        args = {**job, "out": Path(job["out"]), "ppo": PPOConfig(**{**REFINE_DEFAULTS, **job.get("ppo", {})}),
+                "high_level_ppo": HighLevelPPOConfig(**job.get("high_level_ppo", {}))}
+        rollouts = self if games == self.batch else Rollouts(games, nthread=self.nthread)
+        return refine_skill(**args, rollouts=rollouts, log=lambda line: print(line, flush=True))
 
     def node(self) -> dict[str, Any]:
         """Where this worker runs (node id and process id), for tests and diagnostics."""

@@ -26,11 +26,17 @@ from workers.rollout import Rollouts
 WINDOW = 20  # updates over which the win rate is counted
 
 
-def pool_identity() -> dict:
-    """The skill pool a high level is built for: its options and each shipped skill's sha256."""
+def pool_identity(refined: list[dict] | None = None) -> dict:
+    """The skill pool a high level is built for: its options, each shipped skill's sha256, and the
+    refined networks it grew by (Stage III: {"skill", "key", "sha256"}, in joining order)."""
+    from sim.options import grown_pool
+
+    pool = grown_pool([(r["skill"], r["key"]) for r in refined or []])
     skills = [{"skill": name, "sha256": checkpoint.file_sha256(checkpoint.shipped_checkpoint(name))}
               for name in DEFAULT_POOL.skills()]
-    return {"heads": DEFAULT_POOL.describe(), "skills": skills}
+    grown = [{"skill": r["skill"], "key": r["key"], "sha256": checkpoint.file_sha256(r["path"])}
+             for r in refined or []]
+    return {"heads": pool.describe(), "skills": skills, **({"refined": grown} if grown else {})}
 
 
 def train_high_level(opponents: list[dict], steps: int, out: Path, games: int = 64, rollout_steps: int = 200,

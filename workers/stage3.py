@@ -1,0 +1,326 @@
+"""Stage III, co-self-play: refine one skill jointly with a copy of the high level, in the live game.
+
+The candidate team plays a copy of a Stage II high level whose drones run the skill under
+refinement (a `SkillTrainee`, sampling) wherever that high level chose it; every other network
+stays frozen, and the opponents are the frozen Stage II population (drawn per point by its
+weights) with the original pool. Both learn from the same points:
+
+- the high level as in Stage II (one transition per event, `workers.mappo`);
+- the skill from its own steps: each drone of the candidate team is a stream, and a transition is
+  one control step the skill ran for it, with the reward summed (discounted) until the stream's
+  next such step or the point's end: the high level's reward (c1 win or loss, c2 per legal team
+  hit) minus c3 x KL(pi || pi_ref) of that step, pi_ref the skill before refinement. The update is
+  PPO on those transitions (`SkillEventPPO`), with the reference's observation statistics frozen,
+  so that the KL measures the policy's change only.
+
+`refine_skill` runs it on one machine (resumable from OUT/last.pt) with a checkpoint of both
+networks every `checkpoint_every` updates, then plays each checkpoint against the Stage II
+population (the head-to-head protocol) and keeps the best when its win rate passes the threshold.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections import deque
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from sim.errors import UserError
+from sim.options import DEFAULT_POOL, REFINABLE
+from sim.spec import ROLES
+from workers import checkpoint, highlevel
+from workers.config import PPOConfig
+from workers.mappo import EventBatch, HighLevelPPO, HighLevelPPOConfig, PendingTransitions, event_gae
+from workers.policy import SkillPolicy
+from workers.ppo import clipped_epochs
+
+TEAM = len(ROLES)
+WINDOW = 20  # updates over which the training win rate is counted
+
+
+def gaussian_kl(mean: np.ndarray, std: np.ndarray, ref_mean: np.ndarray, ref_std: np.ndarray) -> np.ndarray:
+    """KL(N(mean, std) || N(ref_mean, ref_std)) of diagonal Gaussians, summed over the last axis."""
+    var, ref_var = std**2, ref_std**2
+    return (np.log(ref_std / std) + (var + (mean - ref_mean) ** 2) / (2.0 * ref_var) - 0.5).sum(-1)
+
+
+def trainee_state(policy: SkillPolicy, skill: str, key: str, ppo: PPOConfig, reference: str | Path) -> dict:
+    """What a worker needs to run a skill under refinement: its network, and the reference's checkpoint."""
+    return {"skill": skill, "key": key, "obs_dim": policy.obs_dim, "ppo": ppo.model_dump(),
+            "weights": {k: v.detach().clone() for k, v in policy.state_dict().items()}, "reference": str(reference)}
+
+
+def policy_from_state(state: Mapping[str, Any]) -> SkillPolicy:
+    policy = SkillPolicy(state["obs_dim"], 4, PPOConfig.model_validate(state["ppo"]))
+    policy.load_state_dict(state["weights"])
+    return policy.eval()
+
+
+class SkillTrainee:
+    """A skill under refinement in the live game: an override of the candidate high level's
+    network `key` (`workers.hierarchy.HighLevel.skills`) that samples its actions and records one
+    transition per step it runs for a drone of the candidate team (streams: game x role)."""
+
+    def __init__(self, state: Mapping[str, Any], batch: int, gamma: float, kl_coef: float, seed: int) -> None:
+        self.policy = policy_from_state(state)
+        reference, _, _ = checkpoint.load(state["reference"], skill=state["skill"])
+        self.reference = reference.eval()
+        self.kl_coef = kl_coef
+        self.pending = PendingTransitions(batch * TEAM, gamma)
+        self.penalty = np.zeros(batch * TEAM)
+        self.generator = torch.Generator().manual_seed(seed)
+        self.kl_sum, self.kl_count = 0.0, 0
+
+    @torch.no_grad()
+    def __call__(self, obs: np.ndarray, games: np.ndarray, teams: np.ndarray, roles: np.ndarray) -> np.ndarray:
+        raw = torch.as_tensor(obs, dtype=torch.float32)
+        p, ref = self.policy, self.reference
+        dist = p.distribution(p.features(raw))
+        action = dist.mean + dist.stddev * torch.randn(dist.mean.shape, generator=self.generator)
+        logp = dist.log_prob(action).sum(-1).numpy()
+        value = p.value_norm.denormalize(p.value(p.features(raw)).unsqueeze(-1)).squeeze(-1).numpy()
+        ref_dist = ref.distribution(ref.features(raw))
+        kl = gaussian_kl(dist.mean.numpy().astype(np.float64), dist.stddev.numpy().astype(np.float64),
+                         ref_dist.mean.numpy().astype(np.float64), ref_dist.stddev.numpy().astype(np.float64))
+        streams = np.asarray(games) * TEAM + np.asarray(roles)
+        self.pending.decide(streams, obs.astype(np.float32), action.numpy().astype(np.float64), logp,
+                            value.astype(np.float64))
+        self.penalty[streams] += self.kl_coef * kl
+        self.kl_sum += float(kl.sum())
+        self.kl_count += kl.size
+        return action.numpy().astype(np.float64)
+
+    def add_reward(self, team_reward: np.ndarray) -> None:
+        """One control step passed: each stream's reward is its team's, less its KL penalty."""
+        self.pending.add_reward(np.arange(self.penalty.size), np.repeat(team_reward, TEAM) - self.penalty)
+        self.penalty[:] = 0.0
+
+    def end_points(self, games: np.ndarray) -> None:
+        self.pending.end_points((np.asarray(games)[:, None] * TEAM + np.arange(TEAM)).ravel())
+
+    def cut(self) -> EventBatch:
+        """The collection's transitions; a stream's open one bootstraps from its own value (the
+        drone may not run the skill at the cut, so there is no observation of it to value)."""
+        values = np.zeros(self.penalty.size)
+        open_ = self.pending.open >= 0
+        values[open_] = np.asarray(self.pending.batch.values)[self.pending.open[open_]]
+        return self.pending.cut(values)
+
+    def mean_kl(self) -> float | None:
+        return self.kl_sum / self.kl_count if self.kl_count else None
+
+
+class SkillEventPPO:
+    """PPO of a skill from event transitions (`EventBatch` with continuous actions): GAE along each
+    stream's chain, the clipped surrogate of `workers.ppo.clipped_epochs`. The observation
+    statistics stay the reference's; the value normaliser learns the new returns."""
+
+    def __init__(self, policy: SkillPolicy, config: PPOConfig, seed: int = 0) -> None:
+        self.policy, self.config = policy, config
+        self.generator = torch.Generator().manual_seed(seed)
+        actor = list(policy.actor.parameters()) + [policy.log_std]
+        self.optimizer = torch.optim.Adam([{"params": actor, "lr": config.actor_lr},
+                                           {"params": policy.critic.parameters(), "lr": config.critic_lr}], eps=1e-5)
+
+    def update(self, events: EventBatch) -> dict[str, float]:
+        c, policy = self.config, self.policy
+        n = len(events)
+        if n < 2:
+            return {"skill_transitions": n}
+        batch = events.arrays()
+        adv, returns = event_gae(batch, c.gae_lambda)
+        with torch.no_grad():
+            features = policy.features(torch.as_tensor(batch["obs"]))
+        actions = torch.as_tensor(batch["actions"], dtype=torch.float32)
+        old_logp = torch.as_tensor(batch["logp"], dtype=torch.float32)
+        adv_t = torch.as_tensor(adv, dtype=torch.float32)
+        adv_t = (adv_t - adv_t.mean()) / (adv_t.std() + 1e-8)
+        returns_t = torch.as_tensor(returns, dtype=torch.float64).unsqueeze(-1)
+        policy.value_norm.update(returns_t)
+        target = policy.value_norm.normalize(returns_t).squeeze(-1).to(torch.float32)
+
+        def evaluate(idx: torch.Tensor):
+            x = features[idx]
+            dist = policy.distribution(x)
+            value_loss = 0.5 * (policy.value(x) - target[idx]).pow(2).mean()
+            return dist.log_prob(actions[idx]).sum(-1), value_loss, dist.entropy().sum(-1).mean()
+
+        stats = clipped_epochs(policy, self.optimizer, c, self.generator, n, old_logp, adv_t, evaluate)
+        return {"skill_transitions": n, "skill_mean_return": float(returns.mean()),
+                **{f"skill_{k}": v for k, v in stats.items()}}
+
+
+def refinable(skills: list[str]) -> None:
+    bad = [s for s in skills if s not in REFINABLE]
+    if bad or not skills:
+        raise UserError(f"skills to refine: {bad or skills}; each one of {list(REFINABLE)}")
+
+
+REFINE_DEFAULTS = {"actor_lr": 1e-4, "critic_lr": 5e-4, "minibatches": 4}  # the refinement's PPO settings
+REFINE_PPO = ("actor_lr", "critic_lr", "epochs", "minibatches", "clip", "entropy", "gae_lambda", "gamma")
+
+
+def start_trainee(skill: str, ppo: PPOConfig) -> tuple[SkillPolicy, Path, PPOConfig]:
+    """The shipped skill as the network to refine (a fresh value head and value normaliser: the
+    returns are now the high level's), its checkpoint (the KL reference), and its PPO settings:
+    the network's shape from the shipped skill, the update's settings (`REFINE_PPO`) from `ppo`."""
+    reference = checkpoint.shipped_checkpoint(skill)
+    shipped, manifest, _ = checkpoint.load(reference, skill=skill)
+    config = PPOConfig.model_validate({**manifest["config"].get("ppo", {}),
+                                       **{k: getattr(ppo, k) for k in REFINE_PPO}})
+    policy = SkillPolicy(shipped.obs_dim, 4, config)
+    fresh = {k: v for k, v in policy.state_dict().items() if k.startswith(("critic.", "value_norm."))}
+    policy.load_state_dict({**shipped.state_dict(), **fresh})
+    return policy, reference, config
+
+
+def refine_skill(skills: list[str], high_level: str | Path, opponents: list[dict], weights: list[float],
+                 updates: int, checkpoint_every: int, out: Path, games: int = 64, rollout_steps: int = 200,
+                 seed: int = 0, kl_coef: float = 1e-4, ppo: PPOConfig | None = None,
+                 high_level_ppo: HighLevelPPOConfig | None = None, win_reward: float = 20.0,
+                 hit_reward: float = 2.0, eval_episodes: int = 200, eval_seeds: int = 1, threshold: float = 0.7,
+                 nthread: int = 1, rollouts: Any = None, log=print) -> dict:
+    """Algorithm 1 for `skills` (one, or several at once for the ablation): `updates` joint updates
+    of the skills and a copy of `high_level` against `opponents` (high-level specs with
+    `weights`), a checkpoint every `checkpoint_every` updates, then each checkpoint against the
+    opponents. Returns the checkpoints' win rates and the best, `kept` when it reaches `threshold`."""
+    from workers.rollout import Rollouts
+
+    refinable(skills)
+    if updates < 1 or checkpoint_every < 1:
+        raise UserError(f"updates {updates} and checkpoint_every {checkpoint_every}: both at least 1")
+    torch.set_num_threads(1)
+    torch.manual_seed(seed)
+    out.mkdir(parents=True, exist_ok=True)
+    ppo = ppo or PPOConfig(**REFINE_DEFAULTS)
+    hl_config = high_level_ppo or HighLevelPPOConfig()
+    hl_policy, hl_manifest = highlevel.load(high_level)
+    if tuple(hl_policy.head_sizes) != DEFAULT_POOL.head_sizes:
+        raise UserError(f"{high_level}: Stage III refines skills under a high level of the shipped pool "
+                        f"{list(DEFAULT_POOL.head_sizes)}, this one has heads {list(hl_policy.head_sizes)}")
+    hl_policy.train()
+    hl_learner = HighLevelPPO(hl_policy, hl_config, seed=seed)
+    trainees = {s: start_trainee(s, ppo) for s in skills}
+    learners = {s: SkillEventPPO(p, config, seed=seed + 1 + k)
+                for k, (s, (p, _, config)) in enumerate(trainees.items())}
+    last = out / "last.pt"
+    done, steps, wall_before, saved = 0, 0, 0.0, []
+    if last.exists():
+        payload = torch.load(last, weights_only=True)
+        hl_policy.load_state_dict(payload["high_level"])
+        hl_learner.optimizer.load_state_dict(payload["high_level_optimizer"])
+        for s in skills:
+            trainees[s][0].load_state_dict(payload["skills"][s])
+            learners[s].optimizer.load_state_dict(payload["skill_optimizers"][s])
+        meta = json.loads(payload["meta_json"])
+        done, steps, wall_before, saved = meta["updates"], meta["steps"], meta["wall_time_s"], meta["checkpoints"]
+        log(f"resuming the refinement of {skills} from {last} at update {done}")
+    rollouts = rollouts or Rollouts(games, nthread=nthread)
+    start = time.perf_counter()
+    history = out / "progress.jsonl"
+    recent: deque[tuple[int, int, int]] = deque(maxlen=WINDOW)
+    from torch.utils.tensorboard import SummaryWriter
+
+    writer = SummaryWriter(str(out / "tb"))
+
+    def meta() -> dict:
+        return {"updates": done, "steps": steps, "wall_time_s": wall_before + time.perf_counter() - start,
+                "checkpoints": saved, "skills": skills, "high_level": str(high_level), "kl_coef": kl_coef}
+
+    def save_last() -> None:
+        checkpoint.atomic_torch_save({
+            "high_level": hl_policy.state_dict(), "high_level_optimizer": hl_learner.optimizer.state_dict(),
+            "skills": {s: t[0].state_dict() for s, t in trainees.items()},
+            "skill_optimizers": {s: learners[s].optimizer.state_dict() for s in skills},
+            "meta_json": json.dumps(meta())}, last)
+
+    def save_checkpoint() -> None:
+        folder = out / f"checkpoint-{done:05d}"
+        folder.mkdir(exist_ok=True)
+        paths = {}
+        for s, (p, reference, config) in trainees.items():
+            paths[s] = str(folder / f"{s}.pt")
+            checkpoint.save(paths[s], p, s, {"ppo": config.model_dump(), "stage": 3, "kl_coef": kl_coef,
+                                             "parent_sha256": checkpoint.file_sha256(reference)},
+                            steps, wall_before + time.perf_counter() - start)
+        hl_path = folder / "high_level.pt"
+        highlevel.save(hl_path, hl_policy, hl_manifest.get("pool", {}), {"stage": 3, "updates": done, "steps": steps,
+                                                                          "parent": str(high_level)})
+        saved.append({"update": done, "steps": steps, "high_level": str(hl_path), "skills": paths})
+
+    bar = tqdm(total=updates, initial=min(done, updates), unit="update", dynamic_ncols=True,
+               disable=not sys.stderr.isatty(), desc=f"refine {'+'.join(skills)}")
+    try:
+        while done < updates:
+            refine = {"kl_coef": kl_coef, "trainees": {
+                s: trainee_state(p, s, s, config, ref) for s, (p, ref, config) in trainees.items()}}
+            state = {"head_sizes": list(hl_policy.head_sizes), "weights": hl_policy.state_dict()}
+            got = rollouts.collect_high_level(state, opponents, weights, rollout_steps, seed=seed + 7919 * done,
+                                              reset=done == 0 or not getattr(rollouts, "_train", None),
+                                              gamma=hl_config.gamma, win_reward=win_reward, hit_reward=hit_reward,
+                                              refine=refine)
+            hl_policy.train()
+            stats = hl_learner.update(got["events"])
+            for s in skills:
+                trainees[s][0].train()
+                stats.update({f"{s}/{k}": v for k, v in learners[s].update(got["skill_events"][s]).items()})
+            done += 1
+            steps += got["env_steps"]
+            recent.append((got["wins"], got["draws"], got["losses"]))
+            w, d, lo = (sum(r[i] for r in recent) for i in range(3))
+            summary = {"update": done, "steps": steps, "win_rate": (w + 0.5 * d) / max(w + d + lo, 1),
+                       "mean_kl": got["mean_kl"], **stats, "wall_time_s": wall_before + time.perf_counter() - start}
+            for key, value in summary.items():
+                if isinstance(value, (int, float)):
+                    writer.add_scalar(f"refine/{key}", value, steps)
+            with history.open("a") as f:
+                f.write(json.dumps({k: round(v, 5) if isinstance(v, float) else v for k, v in summary.items()}) + "\n")
+            bar.update(1)
+            bar.set_postfix(win=f"{summary['win_rate']:.3f}")
+            if bar.disable and done % 5 == 0:
+                log(json.dumps({"refine": skills, "update": done, "of": updates, "steps": steps,
+                                "win_rate": round(summary["win_rate"], 4), "mean_kl": got["mean_kl"]}))
+            if done % checkpoint_every == 0 or done == updates:
+                save_checkpoint()
+            save_last()
+    finally:
+        bar.close()
+        writer.close()
+    return evaluate_checkpoints(out, saved, opponents, weights, eval_episodes, eval_seeds, seed, threshold,
+                                rollouts, steps, wall_before + time.perf_counter() - start, log)
+
+
+def candidate_spec(saved: Mapping[str, Any]) -> dict:
+    """A checkpoint's candidate as a side: the high level copy, its drones running the refined skills."""
+    return {"kind": "high_level", "path": saved["high_level"], "skills": dict(saved["skills"])}
+
+
+def evaluate_checkpoints(out: Path, saved: list[dict], opponents: list[dict], weights: list[float], episodes: int,
+                         seeds: int, seed: int, threshold: float, rollouts: Any, steps: int, wall_s: float,
+                         log=print) -> dict:
+    """Each saved checkpoint against the opponents (draws as half a win); the best, kept if it
+    passes `threshold`. Results are cached in OUT/evaluation.json, so a resumed job re-plays none."""
+    cache = out / "evaluation.json"
+    results = json.loads(cache.read_text()) if cache.exists() else {}
+    for entry in saved:
+        name = f"checkpoint-{entry['update']:05d}"
+        if name in results:
+            continue
+        w = d = lo = 0
+        for k in range(seeds):
+            got = rollouts.play([candidate_spec(entry)], [1.0], opponents, weights, episodes, seed=seed + 104729 + k)
+            w, d, lo = w + got["wins"], d + got["draws"], lo + got["losses"]
+        results[name] = {**entry, "wins": w, "draws": d, "losses": lo, "win_rate": (w + 0.5 * d) / max(w + d + lo, 1)}
+        log(json.dumps({"evaluated": name, "win_rate": round(results[name]["win_rate"], 4), "wins": w, "draws": d,
+                        "losses": lo}))
+        checkpoint.atomic_write_text(cache, json.dumps(results, indent=1))
+    best = max(results.values(), key=lambda r: r["win_rate"]) if results else None
+    return {"checkpoints": list(results.values()), "best": best, "threshold": threshold,
+            "kept": best is not None and best["win_rate"] >= threshold, "env_steps": steps, "wall_time_s": wall_s}
