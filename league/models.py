@@ -26,6 +26,7 @@ from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 POLICY_KINDS = ("skill", "high_level", "flat")
 JOB_STATES = ("queued", "running", "done", "failed")
 RUN_STATES = ("created", "running", "done", "failed")
+FINISHED_RUN_STATES = ("done", "failed")
 
 
 def utcnow() -> datetime:

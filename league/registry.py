@@ -15,7 +15,9 @@ from sqlalchemy.orm import Session
 
 from league.errors import UnknownId
 from league.models import (
+    FINISHED_RUN_STATES,
     POLICY_KINDS,
+    RUN_STATES,
     MetaStrategy,
     Policy,
     Population,
@@ -23,6 +25,7 @@ from league.models import (
     Run,
     SkillPoolEntry,
     SkillPoolVersion,
+    utcnow,
 )
 from league.solvers import get_solver
 from sim.errors import UserError
@@ -52,6 +55,16 @@ def get_row(session: Session, model: type[T], row_id: int, what: str) -> T:
 
 def get_run(session: Session, run_id: int) -> Run:
     return get_row(session, Run, run_id, "run")
+
+
+def set_run_status(session: Session, run_id: int, status: str) -> Run:
+    """The run's status; a finished one (done or failed) says when, a created or running one has not finished."""
+    if status not in RUN_STATES:
+        raise UserError(f"unknown run status {status!r}; one of {', '.join(RUN_STATES)}")
+    run = get_run(session, run_id)
+    run.status = status
+    run.finished_at = utcnow() if status in FINISHED_RUN_STATES else None
+    return run
 
 
 def latest_run(session: Session) -> Run | None:

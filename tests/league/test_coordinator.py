@@ -21,7 +21,7 @@ import sqlalchemy as sa
 from league.config import LeagueConfig
 from league.db import open_database, read_session
 from league.errors import DatabaseUnavailable
-from league.models import Job, MatchResult, NashEvaluation, Policy
+from league.models import Job, MatchResult, NashEvaluation, Policy, Run
 from league.registry import latest_meta_strategy, member_ids
 from workers import flat
 from workers.rollout import Rollouts
@@ -127,6 +127,9 @@ def test_a_run_goes_to_the_end_with_every_result_counted_once(request, tmp_path,
         stop(coordinator)
     engine = open_database(url)
     check_exact(engine, progress["run_id"], config)
+    with read_session(engine) as s:  # the run says when it finished (the API's /runs shows it)
+        run = s.get(Run, progress["run_id"])
+        assert run.status == "done" and run.finished_at is not None
     # started again, the run is already done: nothing is redone
     coordinator = start(config, url)
     try:

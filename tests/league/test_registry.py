@@ -6,6 +6,7 @@ import pytest
 
 from league.db import read_session, write_session
 from league.errors import UnknownId
+from league.models import Run
 from league.registry import (
     PoolOption,
     add_member,
@@ -19,6 +20,7 @@ from league.registry import (
     member_ids,
     record_meta_strategy,
     register_policy,
+    set_run_status,
 )
 from sim.errors import UserError
 from tests.league.seed import seed_policies
@@ -118,3 +120,21 @@ def test_skill_pool_versions_count_up_and_hold_their_options(engine):
             ("SecPass", 1, "set", ids[0]),
             ("SecPass", 3, "set", ids[1]),
         ]
+
+
+def test_a_finished_run_has_its_finish_time_and_a_resumed_one_loses_it(engine):
+    """A run marked done or failed says when it finished; one that runs again has not finished."""
+    from league.registry import create_run
+
+    with write_session(engine) as s:
+        run_id = create_run(s, "finishing").id
+    for status, finished in (("running", False), ("done", True), ("running", False), ("failed", True)):
+        with write_session(engine) as s:
+            set_run_status(s, run_id, status)
+        with read_session(engine) as s:
+            run = s.get(Run, run_id)
+            assert run.status == status and (run.finished_at is not None) == finished, (status, run.finished_at)
+            if finished:
+                assert run.finished_at >= run.created_at.replace(tzinfo=run.finished_at.tzinfo)
+    with write_session(engine) as s, pytest.raises(UserError, match="'paused'.*created, running, done, failed"):
+        set_run_status(s, run_id, "paused")
