@@ -99,7 +99,8 @@ class SkillPool:
     def skills(self) -> tuple[str, ...]:
         """Every network (option key) the pool's options and the serve override run, each once, in
         a fixed order: the shipped skills first, then refined ones in the order they joined."""
-        return tuple(dict.fromkeys([*OVERRIDE_SKILLS, *(o.key for head in self.heads for o in head)]))
+        shipped = [o.skill for head in self.heads for o in head if o.policy is None]
+        return tuple(dict.fromkeys([*OVERRIDE_SKILLS, *shipped, *(key for _, key in self.refined())]))
 
     def base_skill(self, key: str) -> str:
         """The skill (observation layout) of the network `key`."""

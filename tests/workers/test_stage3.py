@@ -1,0 +1,162 @@
+"""Stage III's pieces without Ray: the KL penalty, the grown skill pool and its heads, the skill
+under refinement in the live game, and a refinement killed and resumed."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from sim.errors import UserError
+from sim.options import DEFAULT_POOL, grown_pool
+from workers import checkpoint, highlevel
+from workers.hierarchy import TeamController, high_level_from_spec, load_pool_skills, pool_of
+from workers.highlevel import HighLevelPolicy
+from workers.rollout import Rollouts
+from workers.stage3 import SkillTrainee, gaussian_kl, refine_skill, start_trainee, trainee_state
+
+SHIPPED_STAGE2 = checkpoint.REPO / "checkpoints" / "league" / "stage2"
+
+
+def test_the_kl_penalty_matches_hand_computed_gaussians():
+    # dim 1: log(2/1) + (1 + (0-1)^2) / (2*4) - 1/2 = ln 2 - 1/4; dim 2: log(2/2) + (4 + 0) / 8 - 1/2 = 0
+    kl = gaussian_kl(np.array([0.0, 1.0]), np.array([1.0, 2.0]), np.array([1.0, 1.0]), np.array([2.0, 2.0]))
+    assert kl == pytest.approx(np.log(2.0) - 0.25)
+    assert gaussian_kl(np.zeros(4), np.full(4, 0.3), np.zeros(4), np.full(4, 0.3)) == pytest.approx(0.0)
+    rng = np.random.default_rng(0)
+    mean, ref_mean = rng.normal(size=(5, 4)), rng.normal(size=(5, 4))
+    std, ref_std = rng.uniform(0.1, 1.0, (5, 4)), rng.uniform(0.1, 1.0, (5, 4))
+    p = torch.distributions.Normal(torch.as_tensor(mean), torch.as_tensor(std))
+    q = torch.distributions.Normal(torch.as_tensor(ref_mean), torch.as_tensor(ref_std))
+    expected = torch.distributions.kl_divergence(p, q).sum(-1).numpy()
+    np.testing.assert_allclose(gaussian_kl(mean, std, ref_mean, ref_std), expected, rtol=1e-10)
+    assert (gaussian_kl(mean, std, ref_mean, ref_std) > 0).all()
+
+
+def test_a_head_grows_with_the_pool_and_old_options_keep_their_indices():
+    pool = DEFAULT_POOL.grow("set", "set@aaaa")
+    assert pool.head_sizes == (6, 4, 4) and pool.heads[1][:3] == DEFAULT_POOL.heads[1]
+    new = pool.heads[1][3]
+    assert (new.skill, new.key, new.name) == ("set", "set@aaaa", "set@set@aaaa")
+    assert pool.base_skill("set@aaaa") == "set" and pool.skills()[-1] == "set@aaaa"
+    both = pool.grow("attack", "attack@bbbb")  # attack has a left and a right option: two new ones
+    assert both.head_sizes == (6, 4, 6)
+    assert [(o.side, o.key) for o in both.heads[2][4:]] == [(0, "attack@bbbb"), (1, "attack@bbbb")]
+    assert grown_pool([("set", "set@aaaa"), ("attack", "attack@bbbb")]) == both
+    assert both.refined() == (("set", "set@aaaa"), ("attack", "attack@bbbb"))
+    assert both.fits((6, 3, 4)) and both.fits((6, 4, 6)) and not DEFAULT_POOL.fits((6, 4, 4))
+    with pytest.raises(UserError, match="cannot be refined"):
+        DEFAULT_POOL.grow("serve", "serve@cccc")
+    with pytest.raises(UserError, match="already runs"):
+        pool.grow("set", "set@aaaa")
+
+
+def test_a_grown_high_level_copies_and_averages_its_heads():
+    torch.manual_seed(0)
+    old = HighLevelPolicy((6, 3, 4))
+    new = old.grown((6, 4, 4))
+    obs = torch.randn(7, old.obs_dim)
+    before, after = old.logits(obs), new.logits(obs)
+    for k, (a, b) in enumerate(zip(before, after, strict=True)):
+        torch.testing.assert_close(b[:, : a.shape[1]], a)
+        if b.shape[1] > a.shape[1]:
+            assert k == 1
+            torch.testing.assert_close(new.heads[1].weight[3], old.heads[1].weight.mean(0))
+            torch.testing.assert_close(b[:, 3], a.mean(1))  # the mean row's logit is the mean logit
+    with pytest.raises(UserError, match="do not extend"):
+        old.grown((6, 2, 4))
+
+
+@pytest.fixture(scope="module")
+def refined_set(tmp_path_factory):
+    """A 'refined' Set network: the shipped one with its actor's last bias shifted, saved as a checkpoint."""
+    policy, manifest, _ = checkpoint.load(checkpoint.shipped_checkpoint("set"), skill="set")
+    with torch.no_grad():
+        policy.actor[-1].bias.add_(0.05)
+    path = tmp_path_factory.mktemp("refined") / "set.pt"
+    checkpoint.save(path, policy, "set", manifest["config"], 0, 0.0)
+    return str(path)
+
+
+def test_an_old_high_level_plays_in_a_grown_pool_and_a_grown_one_only_there(tmp_path, refined_set):
+    old_path, grown_path = tmp_path / "old.pt", tmp_path / "grown.pt"
+    highlevel.save(old_path, HighLevelPolicy((6, 3, 4)), {})
+    highlevel.save(grown_path, HighLevelPolicy((6, 4, 4)), {})
+    refined = [{"skill": "set", "key": "set@1234abcd", "path": refined_set}]
+    pool, paths = pool_of([{"kind": "high_level", "path": str(old_path)},
+                           {"kind": "high_level", "path": str(grown_path), "refined": refined}])
+    assert pool.head_sizes == (6, 4, 4) and paths == {"set@1234abcd": refined_set}
+    assert high_level_from_spec({"kind": "high_level", "path": str(old_path)}, pool).policy.head_sizes == (6, 3, 4)
+    assert high_level_from_spec({"kind": "high_level", "path": str(old_path)}).policy.head_sizes == (6, 3, 4)
+    with pytest.raises(UserError, match="does not hold"):
+        high_level_from_spec({"kind": "high_level", "path": str(grown_path)})  # the shipped pool: SecPass has 3
+    with pytest.raises(UserError, match="not grown one from the other"):
+        pool_of([{"kind": "high_level", "refined": refined},
+                 {"kind": "high_level", "refined": [{**refined[0], "key": "set@ffffffff"}]}])
+    skills, identities = load_pool_skills(pool, paths)
+    assert identities[-1]["key"] == "set@1234abcd" and identities[-1]["sha256"] == checkpoint.file_sha256(refined_set)
+    # the refined option runs its own network: it acts differently from the shipped Set on the same input
+    controller = TeamController(2, skills, pool)
+    obs = np.random.default_rng(0).normal(size=(3, skills["set"].policy.obs_dim))
+    assert not np.allclose(skills["set"](obs), skills["set@1234abcd"](obs))
+    assert controller.names[controller.option_skill[1, 3]] == "set@1234abcd"
+    assert controller.base[controller.option_skill[1, 3]] == "set"
+
+
+def test_a_skill_under_refinement_records_its_own_steps_with_the_kl_penalty():
+    policy, reference, config = start_trainee("set", start_trainee_defaults())
+    with torch.no_grad():
+        policy.actor[-1].bias.add_(0.2)  # away from the reference: a positive KL at every step
+    state = trainee_state(policy, "set", "set", config, reference)
+    penalised = SkillTrainee(state, batch=4, gamma=0.99, kl_coef=0.5, seed=0)
+    free = SkillTrainee(state, batch=4, gamma=0.99, kl_coef=0.0, seed=0)
+    obs = np.random.default_rng(1).normal(size=(2, policy.obs_dim))
+    games, teams, roles = np.array([0, 3]), np.array([0, 1]), np.array([1, 1])
+    for trainee in (penalised, free):
+        a1 = trainee(obs, games, teams, roles)
+        trainee.add_reward(np.array([2.0, 0.0, 0.0, 0.0]))  # game 0's team hit the ball
+        trainee.end_points(np.array([0, 3]))
+        assert a1.shape == (2, 4)
+    p, f = penalised.cut(), free.cut()
+    assert len(p) == len(f) == 2  # one transition per drone stream that ran the skill
+    assert f.rewards == pytest.approx([2.0, 0.0]) and f.discounts == [0.0, 0.0]  # the points ended: no bootstrap
+    # each stream's reward is its team's less c3 x the KL of its step
+    assert penalised.kl_sum > 0 and all(np.subtract(f.rewards, p.rewards) > 0)
+    assert np.subtract(f.rewards, p.rewards).sum() == pytest.approx(0.5 * penalised.kl_sum)
+
+
+def start_trainee_defaults():
+    from workers.config import PPOConfig
+    from workers.stage3 import REFINE_DEFAULTS
+
+    return PPOConfig(**REFINE_DEFAULTS)
+
+
+def test_a_refinement_killed_after_its_first_update_resumes_and_evaluates_its_checkpoints(tmp_path):
+    # the shipped Stage II leader: it plays pass, set, attack, so Set runs within a few seconds
+    document = json.loads((SHIPPED_STAGE2 / "population.json").read_text())
+    leader = max(document["members"], key=lambda m: m["weight"])
+    stage2 = SHIPPED_STAGE2 / leader["checkpoint"]
+    opponents, weights = [{"kind": "random"}, {"kind": "bot"}], [0.5, 0.5]
+    rollouts = Rollouts(4)
+    kwargs = dict(skills=["set"], high_level=str(stage2), opponents=opponents, weights=weights,
+                  checkpoint_every=1, out=tmp_path / "refine", rollout_steps=150, eval_episodes=4,
+                  threshold=0.0, rollouts=rollouts, log=lambda _: None)
+    first = refine_skill(updates=1, **kwargs)
+    assert [c["update"] for c in first["checkpoints"]] == [1]
+    resumed = refine_skill(updates=2, **kwargs)  # the same folder: resumes at update 1
+    lines = [json.loads(line) for line in (tmp_path / "refine" / "progress.jsonl").read_text().splitlines()]
+    assert [line["update"] for line in lines] == [1, 2]
+    assert [c["update"] for c in resumed["checkpoints"]] == [1, 2] and resumed["env_steps"] == 2 * 150 * 4
+    assert resumed["checkpoints"][0] == first["checkpoints"][0]  # evaluated once, not re-played
+    assert resumed["kept"] and resumed["best"]["win_rate"] == max(c["win_rate"] for c in resumed["checkpoints"])
+    refined, manifest, _ = checkpoint.load(resumed["best"]["skills"]["set"], skill="set")
+    assert manifest["config"]["stage"] == 3
+    assert manifest["config"]["parent_sha256"] == checkpoint.file_sha256(checkpoint.shipped_checkpoint("set"))
+    shipped, _, _ = checkpoint.load(checkpoint.shipped_checkpoint("set"), skill="set")
+    moved = any(not torch.equal(a, b) for a, b in zip(refined.actor.parameters(), shipped.actor.parameters(),
+                                                      strict=True))
+    assert moved  # the skill was trained
+    assert all(line["set/skill_transitions"] > 1 for line in lines)
