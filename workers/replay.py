@@ -227,15 +227,20 @@ class EpisodeRecorder:
 
     def begin(self, worlds: np.ndarray, metadata: dict[int, dict[str, Any]] | None = None) -> None:
         """Points that start now in `worlds` (after a reset); each is logged with probability
-        `rate`. Callers that reset games themselves (`auto_begin=False`) call this after."""
+        `rate`. Callers that reset games themselves (`auto_begin=False`) call this after. Every
+        point begun is an episode numbered from 0 (or the number its `metadata` gives under
+        "episode"); a logged one's file is PREFIX-<episode>.mcap and its metadata says that episode."""
         if self.rate <= 0.0:
             return
-        chosen = worlds[self.rng.random(worlds.size) < self.rate]
+        numbers = self.count + np.arange(worlds.size)
+        self.count += worlds.size
+        chosen = self.rng.random(worlds.size) < self.rate
         qpos = self.game.sim.qpos()
-        for b in chosen:
-            self.count += 1
-            path = self.out_dir / f"{self.prefix}-{self.count:06d}.mcap"
-            meta = {**self.metadata, **(metadata or {}).get(int(b), {}), "world": int(b),
+        for b, number in zip(worlds[chosen], numbers[chosen], strict=True):
+            given = (metadata or {}).get(int(b), {})
+            episode = int(given.get("episode", number))
+            path = self.out_dir / f"{self.prefix}-{episode:06d}.mcap"
+            meta = {**self.metadata, **given, "episode": episode, "world": int(b),
                     "serving_team": int(self.game.serving[b])}
             writer = ReplayWriter(path, self.game.spec, meta, self.config_text)
             writer.step(0.0, qpos[b])

@@ -1,6 +1,7 @@
 """MCAP replays: exact read-back, Foxglove schemas, bad files, plots, database registration."""
 
 import json
+from pathlib import Path
 
 import jsonschema
 import numpy as np
@@ -160,3 +161,26 @@ def test_replays_are_registered_under_the_artifact_dir(logged, tmp_path):
         assert row.meta["reason"] == replay.metadata["reason"]
     with pytest.raises(ValueError):
         register_replay(engine, files[0], tmp_path / "elsewhere", metadata={}, duration_s=1.0)
+
+
+@pytest.mark.parametrize("rate", [1.0, 0.5])
+def test_a_matchup_replay_file_is_named_by_the_episode_its_metadata_gives(tmp_path, rate):
+    """A played matchup's replay file seedS-episode-N.mcap holds scheduled episode N (its
+    metadata says so), whether every episode is logged or only a share."""
+    from workers import flat
+    from workers.config import PPOConfig
+    from workers.rollout import Rollouts
+
+    small = PPOConfig(hidden=[8])
+    side = [flat.state_of(flat.new_policy(0, small), small)]
+    out = Rollouts(4).play(side, [1.0], side, [1.0], 6, 5, {"dir": str(tmp_path), "rate": rate, "metadata": {}})
+    assert out["replays"] and (rate < 1.0 or len(out["replays"]) == 6)
+    numbers = []
+    for logged in out["replays"]:
+        path = Path(logged["path"])
+        number = int(path.stem.removeprefix("seed5-episode-"))
+        assert int(logged["meta"]["episode"]) == number and int(read_replay(path).metadata["episode"]) == number
+        numbers.append(number)
+    assert len(set(numbers)) == len(numbers) and set(numbers) <= set(range(6))
+    if rate == 1.0:
+        assert sorted(numbers) == list(range(6))
