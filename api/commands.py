@@ -7,6 +7,7 @@ import ipaddress
 import json
 from pathlib import Path
 
+from api.body_limit import DEFAULT_MAX_BODY_BYTES
 from league.errors import UserError
 
 DEFAULT_HOST = "127.0.0.1"
@@ -24,6 +25,13 @@ def register(add) -> None:
         metavar="DIR",
         type=Path,
         help="where replay files lie (default: each run's artifact directory, from the current directory)",
+    )
+    serve.add_argument(
+        "--max-body-bytes",
+        type=int,
+        default=DEFAULT_MAX_BODY_BYTES,
+        metavar="N",
+        help=f"largest request body accepted, in bytes (default {DEFAULT_MAX_BODY_BYTES}; more is a 413)",
     )
     serve.add_argument(
         "--log-level", default="info", choices=LOG_LEVELS, help="uvicorn's log level (info logs each request)"
@@ -57,13 +65,21 @@ def run_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     from api.app import create_app
+    from api.browser_safety import allowed_hosts_for
     from league.db import open_database
 
     check_bind(args.host, args.port)
+    if args.max_body_bytes < 1:
+        raise UserError(f"--max-body-bytes must be at least 1, got {args.max_body_bytes}")
     engine = open_database(args.db)
     if args.artifacts is not None and not args.artifacts.is_dir():
         raise UserError(f"--artifacts {str(args.artifacts)!r} is not a directory")
-    app = create_app(engine, artifacts=args.artifacts)
+    app = create_app(
+        engine,
+        artifacts=args.artifacts,
+        max_body_bytes=args.max_body_bytes,
+        allowed_hosts=allowed_hosts_for(args.host),
+    )
     writes = "enabled" if app.state.token else "disabled (set HCSP_API_TOKEN to enable them)"
     print(f"hcsp api: serving {engine.url.render_as_string(hide_password=True)}; write routes {writes}", flush=True)
     uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level)

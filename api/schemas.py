@@ -214,7 +214,6 @@ class ReplayOut(BaseModel):
 
 class Health(BaseModel):
     status: Literal["ok"]
-    database: str
     schema_version: str | None
     schema_head: str
 

@@ -10,6 +10,7 @@ from fastapi.responses import JSONResponse, Response
 from sqlalchemy.exc import SQLAlchemyError
 
 from api.deps import EngineDep, MetricsDep
+from api.health import database_unavailable
 from api.metrics import CONTENT_TYPE
 from api.schemas import Health
 from league.db import head_version, read_session, schema_version
@@ -30,13 +31,13 @@ ASSETS = {
     "/health", response_model=Health, responses={503: {"description": "the database is unreachable"}}, tags=["service"]
 )
 def health(engine: EngineDep) -> Health | JSONResponse:
-    """Whether the database answers, and the schema version it is at."""
-    shown = engine.url.render_as_string(hide_password=True)
+    """Whether the database answers, and the schema version it is at (not where the database is:
+    that is the operator's, and the console of `hcsp api` shows it)."""
     try:
         version = schema_version(engine)
     except SQLAlchemyError as exc:
-        return JSONResponse({"status": "unavailable", "database": shown, "detail": str(exc.orig)}, status_code=503)
-    return Health(status="ok", database=shown, schema_version=version, schema_head=head_version())
+        return JSONResponse({"status": "unavailable", **database_unavailable(exc)}, status_code=503)
+    return Health(status="ok", schema_version=version, schema_head=head_version())
 
 
 @router.get("/metrics", response_class=Response, responses={200: {"content": {CONTENT_TYPE: {}}}}, tags=["service"])

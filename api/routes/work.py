@@ -7,9 +7,9 @@ from collections.abc import Sequence
 from typing import Annotated
 
 import sqlalchemy as sa
-from fastapi import APIRouter, Depends, Query, Response
+from fastapi import APIRouter, Query, Response
 
-from api.auth import require_token
+from api.auth import TokenRoute
 from api.deps import EngineDep
 from api.pagination import Cursor, Limit, each, fetch_page
 from api.params import IdPath, NameFilter, RunFilter
@@ -31,6 +31,7 @@ from league.registry import get_row
 from league.requests import request_matchup, request_nash_average
 
 router = APIRouter()
+writes = APIRouter(route_class=TokenRoute)  # the token is checked before the body is read
 
 
 @router.get("/jobs", response_model=Page[JobOut], tags=["jobs"])
@@ -145,13 +146,7 @@ def _accepted(job: Job, response: Response) -> JobAccepted:
     return JobAccepted(job_id=job.id, kind=job.kind, state=job.state, url=url)
 
 
-@router.post(
-    "/nash-evaluations",
-    status_code=202,
-    response_model=JobAccepted,
-    dependencies=[Depends(require_token)],
-    tags=["nash averaging"],
-)
+@writes.post("/nash-evaluations", status_code=202, response_model=JobAccepted, tags=["nash averaging"])
 def request_nash(engine: EngineDep, request: NashEvaluationRequest, response: Response) -> JobAccepted:
     """Queue a Nash averaging of the population (a ``nash_average`` job of its run, played by the
     run's Coordinator); answers with the job to watch."""
@@ -163,9 +158,7 @@ def request_nash(engine: EngineDep, request: NashEvaluationRequest, response: Re
     return with_retry(attempt)
 
 
-@router.post(
-    "/matchups", status_code=202, response_model=JobAccepted, dependencies=[Depends(require_token)], tags=["jobs"]
-)
+@writes.post("/matchups", status_code=202, response_model=JobAccepted, tags=["jobs"])
 def request_match(engine: EngineDep, request: MatchupRequest, response: Response) -> JobAccepted:
     """Queue a matchup evaluation: ``episodes`` games of policy ``a`` against policy ``b`` (a
     ``matchup`` job of their run); answers with the job to watch."""

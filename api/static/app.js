@@ -1,7 +1,9 @@
 // The dashboard: reads the API every few seconds and redraws. No build step, no dependencies.
 "use strict";
 
-const REFRESH_MS = Number(new URLSearchParams(location.search).get("refresh_ms")) || 5000;
+// ?refresh_ms below the floor is raised to it: a shared link cannot make every open page poll hard.
+const MIN_REFRESH_MS = 1000;
+const REFRESH_MS = Math.max(MIN_REFRESH_MS, Number(new URLSearchParams(location.search).get("refresh_ms")) || 5000);
 
 async function getJson(path) {
   const response = await fetch(path, { headers: { Accept: "application/json" } });
@@ -132,7 +134,7 @@ async function refresh() {
     fillTable("results", results.items.map((r) => [
       r.id, r.side_a.name, r.side_b.name, `${r.wins} / ${r.draws} / ${r.losses}`, when(r.created_at),
     ]));
-    status.textContent = `updated ${new Date().toLocaleTimeString()}`;
+    status.textContent = `updated ${new Date().toLocaleTimeString()} (every ${REFRESH_MS / 1000} s)`;
   } catch (error) {
     status.textContent = `could not refresh: ${error.message}`;
   }

@@ -1,13 +1,20 @@
 """A seeded league per test, on a SQLite file and (when HCSP_TEST_POSTGRES_URL is set) in a fresh
-PostgreSQL schema, and clients of the app over it (FastAPI's TestClient)."""
+PostgreSQL schema, clients of the app over it (FastAPI's TestClient), and uvicorn serving an app
+on a free loopback port for the tests that need a real HTTP server."""
 
 from __future__ import annotations
 
+import socket
+import threading
+import time
 import warnings
 from collections.abc import Iterator
+from contextlib import contextmanager
 
 import pytest
 import sqlalchemy as sa
+import uvicorn
+from fastapi import FastAPI
 
 from api.app import create_app
 from league.db import open_database
@@ -51,3 +58,22 @@ def guarded_client(engine, league) -> Iterator[TestClient]:
     """The API with a bearer token configured."""
     with TestClient(create_app(engine, token=TOKEN)) as client:
         yield client
+
+
+@contextmanager
+def serving(app: FastAPI) -> Iterator[str]:
+    """uvicorn serving ``app`` on a free 127.0.0.1 port, in a thread; yields its base URL."""
+    sock = socket.socket()
+    sock.bind(("127.0.0.1", 0))
+    server = uvicorn.Server(uvicorn.Config(app, log_level="warning"))
+    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
+    thread.start()
+    try:
+        while not server.started:
+            assert thread.is_alive(), "uvicorn did not start"
+            time.sleep(0.02)
+        yield f"http://127.0.0.1:{sock.getsockname()[1]}"
+    finally:
+        server.should_exit = True
+        thread.join(timeout=10)
+        sock.close()

@@ -9,11 +9,13 @@ import socket
 import subprocess
 import sys
 import time
+import urllib.error
 import urllib.request
 
 import pytest
 
 from api.auth import TOKEN_ENV
+from api.browser_safety import LOOPBACK_HOSTS, allowed_hosts_for
 from league.cli import build_parser, main
 
 
@@ -27,6 +29,7 @@ def test_the_default_bind_is_loopback_port_8000():
     [
         (["api", "--port", "70000"], "--port 70000 is outside 0..65535"),
         (["api", "--host", "example.com"], "--host 'example.com' is not an IP address"),
+        (["api", "--max-body-bytes", "0"], "--max-body-bytes must be at least 1, got 0"),
         (["api", "--db", "mysql://localhost/league"], "unsupported database backend 'mysql'"),
         (["bench", "api", "--seconds", "0"], "--seconds must be in (0, 600], got 0.0"),
         (["bench", "api", "--policies", "1"], "--policies must be at least 2"),
@@ -37,6 +40,21 @@ def test_bad_arguments_are_errors_naming_the_value(capsys, argv, message):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize(
+    ("bind", "hosts"),
+    [
+        ("127.0.0.1", LOOPBACK_HOSTS),
+        ("127.0.0.2", LOOPBACK_HOSTS),
+        ("::1", LOOPBACK_HOSTS),
+        ("localhost", LOOPBACK_HOSTS),
+        ("0.0.0.0", None),
+        ("10.1.2.3", None),
+    ],
+)
+def test_a_loopback_bind_answers_loopback_host_names_only(bind, hosts):
+    assert allowed_hosts_for(bind) == hosts
 
 
 def _free_port() -> int:
@@ -66,6 +84,10 @@ def test_hcsp_api_serves_the_database(tmp_path):
                 assert server.poll() is None and time.monotonic() < deadline, "hcsp api did not come up"
                 time.sleep(0.2)
         assert health["status"] == "ok" and health["schema_version"] == health["schema_head"]
+        rebound = urllib.request.Request(f"http://127.0.0.1:{port}/health", headers={"Host": "rebound.example"})
+        with pytest.raises(urllib.error.HTTPError) as refused:
+            urllib.request.urlopen(rebound, timeout=10)
+        assert refused.value.code == 400
     finally:
         server.terminate()
         output, _ = server.communicate(timeout=30)

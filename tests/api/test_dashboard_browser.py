@@ -1,24 +1,24 @@
 """The dashboard in a real headless Chromium against uvicorn on loopback and a seeded league:
-what a person sees (runs, populations with Nash weights, the heatmap, jobs, results), and that
-it refreshes by itself while the run goes on."""
+what a person sees (runs, populations with Nash weights, the heatmap, jobs, results), that it
+refreshes by itself while the run goes on, and that it and the API docs (/docs, /redoc) work
+offline under the API's Content-Security-Policy: the browser may reach nothing but the server."""
 
 from __future__ import annotations
 
 import os
 import shutil
-import socket
-import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
 import sqlalchemy as sa
-import uvicorn
 
 from api.app import create_app
 from league.db import open_database, write_session
 from league.jobs import enqueue
 from league.results import Side, record_result
+from tests.api.conftest import serving
 
 CHROMIUM_ENV = "HCSP_CHROMIUM"
 REQUIRE_ENV = "HCSP_REQUIRE_BROWSER"
@@ -32,7 +32,7 @@ CHROMIUM_ARGS = [
     "--no-first-run",
 ]
 TIMEOUT_MS = 30_000
-REFRESH_MS = 500
+REFRESH_MS = 1000  # the dashboard's floor
 
 
 def chromium_or_skip() -> str:
@@ -55,34 +55,57 @@ def engine(sqlite_url) -> Iterator[sa.Engine]:
 
 @pytest.fixture
 def server_url(engine, league) -> Iterator[str]:
-    """uvicorn serving the seeded league on a free loopback port, in a thread."""
-    sock = socket.socket()
-    sock.bind(("127.0.0.1", 0))
-    config = uvicorn.Config(create_app(engine, token=""), log_level="warning")
-    server = uvicorn.Server(config)
-    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
-    thread.start()
-    try:
-        yield f"http://127.0.0.1:{sock.getsockname()[1]}"
-    finally:
-        server.should_exit = True
-        thread.join(timeout=10)
-        sock.close()
+    with serving(create_app(engine, token="")) as url:
+        yield url
+
+
+@dataclass
+class Visit:
+    page: object  # playwright's Page
+    offsite: list[str] = field(default_factory=list)  # requests for anywhere but the server, refused
+    refused_by_policy: list[str] = field(default_factory=list)  # the console's CSP violations
 
 
 @pytest.fixture
-def page(server_url):
+def visit(server_url) -> Iterator[Callable[[str], Visit]]:
+    """Opens a path of the server in a fresh page that can reach nothing else (as offline)."""
     from playwright.sync_api import sync_playwright
 
     executable = chromium_or_skip()
     with sync_playwright() as playwright:
         browser = playwright.chromium.launch(executable_path=executable, args=CHROMIUM_ARGS, headless=True)
-        page = browser.new_page(viewport={"width": 1400, "height": 1000})
-        page.set_default_timeout(TIMEOUT_MS)
-        page.goto(f"{server_url}/?refresh_ms={REFRESH_MS}")
-        page.wait_for_selector("text=updated")
-        yield page
+
+        def open_path(path: str) -> Visit:
+            page = browser.new_page(viewport={"width": 1400, "height": 1000})
+            page.set_default_timeout(TIMEOUT_MS)
+            seen = Visit(page)
+
+            def only_the_server(route) -> None:
+                if route.request.url.startswith(f"{server_url}/"):
+                    route.continue_()
+                else:
+                    seen.offsite.append(route.request.url)
+                    route.abort()
+
+            page.route("**/*", only_the_server)
+            page.on("console", lambda m: "Content Security Policy" in m.text and seen.refused_by_policy.append(m.text))
+            page.goto(f"{server_url}{path}")
+            return seen
+
+        yield open_path
         browser.close()
+
+
+@pytest.fixture
+def dashboard(visit) -> Visit:
+    seen = visit(f"/?refresh_ms={REFRESH_MS}")
+    seen.page.wait_for_selector("text=updated")
+    return seen
+
+
+@pytest.fixture
+def page(dashboard):
+    return dashboard.page
 
 
 def test_dashboard_shows_the_league(page, league, tmp_path):
@@ -115,6 +138,31 @@ def test_dashboard_shows_the_league(page, league, tmp_path):
     width, src = heatmap
     assert width > 200 and src.startswith(f"/populations/{league.fsp}/matrix.png")
     page.screenshot(path=str(tmp_path / "dashboard.png"), full_page=True)
+
+
+def test_the_dashboard_needs_nothing_its_policy_refuses(dashboard):
+    assert dashboard.offsite == [] and dashboard.refused_by_policy == []
+
+
+def test_a_refresh_interval_below_the_floor_is_raised_to_it(visit):
+    page = visit("/?refresh_ms=1").page
+    assert "(every 1 s)" in page.wait_for_selector("text=updated").inner_text()
+
+
+def test_swagger_ui_renders_offline(visit):
+    docs = visit("/docs")
+    docs.page.wait_for_selector('[data-path="/matchups"]')
+    assert docs.page.locator(".opblock").count() >= 20
+    assert docs.offsite == [] and docs.refused_by_policy == []
+
+
+def test_redoc_renders_offline(visit):
+    redoc = visit("/redoc")
+    redoc.page.wait_for_selector("h1:has-text('hcsp league API')")
+    redoc.page.wait_for_selector("h2:has-text('Request Match')")
+    assert redoc.offsite == []
+    # ReDoc's footer links its logo from its own site; the policy refuses it and the page needs it not.
+    assert all("redoc.ly/redoc/logo-mini.svg" in refusal for refusal in redoc.refused_by_policy)
 
 
 def test_dashboard_refreshes_while_the_run_trains(page, engine, league):

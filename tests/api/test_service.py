@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 from api.app import create_app
@@ -22,6 +24,8 @@ def test_health_is_503_when_the_database_cannot_be_reached(tmp_path):
         assert response.status_code == 503 and response.json()["status"] == "unavailable"
         listing = client.get("/runs")
         assert listing.status_code == 503 and "unavailable" in listing.json()["message"]
+        for answer in (response, listing):  # where the database is stays with the operator
+            assert "no-such-dir" not in answer.text and "sqlite" not in answer.text
 
 
 def _samples(text: str) -> dict[str, float]:
@@ -86,3 +90,12 @@ def test_openapi_documents_every_route_and_the_bearer_scheme(client):
         assert path in schema["paths"], path
     assert schema["components"]["securitySchemes"]["HTTPBearer"]["scheme"] == "bearer"
     assert schema["paths"]["/matchups"]["post"]["security"] == [{"HTTPBearer": []}]
+
+
+@pytest.mark.parametrize(("page", "assets"), [("/docs", 3), ("/redoc", 2)])
+def test_the_api_docs_load_only_this_servers_files(client, page, assets):
+    html = client.get(page).text
+    urls = re.findall(r'(?:src|href|url)\s*[=:]\s*["\']([^"\']+)["\']', html)
+    assert len(urls) >= assets and all(url.startswith("/") and not url.startswith("//") for url in urls), urls
+    for url in urls:
+        assert client.get(url).status_code == 200, url

@@ -1,4 +1,4 @@
-"""The routes that queue work: disabled with no token configured, refused with a wrong or missing
+"""The routes that queue work: disabled (403) with no token configured, refused with a wrong or missing
 token, and otherwise a 202 with the id of a job in league's queue, of the kind and payload the
 Coordinator plays, under the run of what it names."""
 
@@ -34,8 +34,9 @@ def test_without_a_configured_token_the_write_routes_are_disabled(client, engine
     body = matchup(league) if path == "/matchups" else nash(league)
     for headers in ({}, AUTH, {"Authorization": "Bearer "}):
         response = client.post(path, json=body, headers=headers)
-        assert response.status_code == 503
-        assert "HCSP_API_TOKEN" in response.json()["detail"]
+        assert response.status_code == 403
+        detail = response.json()["detail"]
+        assert "write routes are disabled" in detail and "HCSP_API_TOKEN" in detail
     assert job_count(engine) == SEEDED_JOBS
 
 
