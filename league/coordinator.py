@@ -40,7 +40,7 @@ from league.matrix import load_counts
 from league.models import Job, MatchResult, NashEvaluation, Policy, Run
 from league.nash_averaging import evaluate
 from league.planner import Snapshot, plan
-from league.replays import register_replay
+from league.replays import matchup_replay, register_replay
 from league.results import Side, record_result
 from sim.errors import UserError
 from sim.options import DEFAULT_POOL, SkillPool, grown_pool
@@ -309,10 +309,7 @@ class Coordinator:
     def _start_matchup(self, job: Job) -> None:
         k = self.idle.pop()
         p = job.payload
-        replays = self.config.replays
-        replay = {"dir": str(self.artifacts / "replays" / f"job{job.id}"),
-                  "rate": 1.0 if replays.all_evaluation_episodes else replays.rate,
-                  "metadata": {"run": self.config.run.name, "job": job.id, "policies": f"{p['a']} vs {p['b']}"}}
+        replay = matchup_replay(self.config, self.artifacts, job.id, p["a"], p["b"])
         ref = self.workers[k].play.remote(self._side(p["a"]), [1.0], self._side(p["b"]), [1.0],
                                           p["episodes"], p["seed"], replay)
         self.pending[ref] = ("matchup", k, job.id)

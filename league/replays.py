@@ -4,11 +4,25 @@ from __future__ import annotations
 
 import hashlib
 from pathlib import Path
+from typing import Any
 
 from sqlalchemy import Engine, select
 
+from league.config import LeagueConfig
 from league.db import with_retry, write_session
 from league.models import Replay
+from sim.tomlfiles import to_toml
+
+
+def matchup_replay(config: LeagueConfig, artifacts: str | Path, job_id: int, a: int, b: int) -> dict[str, Any]:
+    """What a worker playing a matchup job is told about its replays (`workers.rollout.Rollouts.play`):
+    the folder ARTIFACTS/replays/job<id>, the share of episodes logged, the metadata each file
+    carries, and the run's config, attached to each file as config.toml."""
+    replays = config.replays
+    return {"dir": str(Path(artifacts) / "replays" / f"job{job_id}"),
+            "rate": 1.0 if replays.all_evaluation_episodes else replays.rate,
+            "metadata": {"run": config.run.name, "job": job_id, "policies": f"{a} vs {b}"},
+            "config": to_toml(config.model_dump(mode="json", exclude_none=True))}
 
 
 def register_replay(engine: Engine, path: str | Path, artifact_dir: str | Path, *, metadata: dict[str, str],

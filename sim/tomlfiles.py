@@ -1,4 +1,5 @@
-"""Reading user TOML files and naming what is wrong in them: one place for every room.
+"""Reading user TOML files and naming what is wrong in them, and writing configs back as TOML:
+one place for every room.
 
 Every config and scenario model derives from `StrictModel`, which holds the rules that apply to
 all of their values: no unknown key, every float finite, every integer within 64 bits (the
@@ -8,6 +9,8 @@ characters, so that a huge key or value still gives a one-line error.
 
 from __future__ import annotations
 
+import json
+import re
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any
@@ -75,3 +78,40 @@ def problems(exc: ValidationError, top: str = "(top)") -> str:
         + ("unknown key" if e["type"] == "extra_forbidden" else shown(e["msg"], 200))
         for e in exc.errors()
     )
+
+
+def to_toml(data: dict[str, Any]) -> str:
+    """``data`` (string keys; strings, booleans, integers, finite floats, lists and tables; None
+    values left out, as a config's unset options are) as TOML text that `tomllib` reads back to
+    the same data."""
+    lines: list[str] = []
+    _write_table(data, [], lines)
+    return "\n".join(lines) + "\n"
+
+
+def _write_table(data: dict[str, Any], path: list[str], lines: list[str]) -> None:
+    values = {k: v for k, v in data.items() if v is not None and not isinstance(v, dict)}
+    tables = {k: v for k, v in data.items() if isinstance(v, dict)}
+    if path and (values or not tables):
+        lines.append(f"[{'.'.join(_toml_key(p) for p in path)}]")
+    lines.extend(f"{_toml_key(k)} = {_toml_value(v)}" for k, v in values.items())
+    for key, table in tables.items():
+        _write_table(table, [*path, key], lines)
+
+
+def _toml_key(key: str) -> str:
+    return key if re.fullmatch(r"[A-Za-z0-9_-]+", key) else _toml_value(key)
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        return repr(value)
+    if isinstance(value, str):  # JSON's escapes (without ensure_ascii) are all TOML basic-string escapes
+        return json.dumps(value, ensure_ascii=False)
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{_toml_key(k)} = {_toml_value(v)}" for k, v in value.items() if v is not None) + "}"
+    raise TypeError(f"{type(value).__name__} has no TOML form")

@@ -139,9 +139,10 @@ class Rollouts:
              weights_b: list[float], episodes: int, seed: int, replay: dict[str, Any] | None = None) -> dict[str, Any]:
         """Play ``episodes`` episodes; counts from side A's point of view. A side's members are flat
         `PolicyState`s or high-level specs (`workers.hierarchy`: bot, random, a checkpoint). With
-        ``replay`` ({"dir", "rate", "metadata"}) a share of the episodes is logged to MCAP files
-        there (returned under "replays" with their metadata). "rally" counts the points' hits, net
-        crossings, drone faults and second attacks (both teams attacked over the net)."""
+        ``replay`` ({"dir", "rate", "metadata"}, and "config": TOML text attached to each file) a share
+        of the episodes is logged to MCAP files there (returned under "replays" with their metadata).
+        "rally" counts the points' hits, net crossings, drone faults and second attacks (both teams
+        attacked over the net)."""
         start = time.perf_counter()
         rng = np.random.default_rng(seed)
         torch.manual_seed(seed)
@@ -187,7 +188,7 @@ class Rollouts:
         if replay is not None and replay["rate"] > 0:
             recorder = EpisodeRecorder(game, replay["dir"], replay["rate"], seed=seed, auto_begin=False,
                                        metadata={**replay.get("metadata", {}), "seed": seed},
-                                       prefix=f"seed{seed}-episode")
+                                       config_text=replay.get("config"), prefix=f"seed{seed}-episode")
         logged: list[dict[str, Any]] = []
         assign(np.arange(batch))
         view = game._observe()  # the views of the points just set (VolleyballGame has no public re-observe)
