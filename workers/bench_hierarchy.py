@@ -95,3 +95,61 @@ def bench_stage2(batch: int = 256, nthread: int | None = None, rollout_steps: in
             "raw_steps_per_s": round(batch * raw_rate, 1), "stage2_steps_per_s": round(batch * our_rate, 1),
             "ratio": round(our_rate / raw_rate, 4), "update_share": round(update_s / (collect_s + update_s), 4),
             "transitions_per_update": round(transitions / updates, 1)}
+
+
+def bench_stage3(batch: int = 256, nthread: int | None = None, rollout_steps: int = 100, updates: int = 3,
+                 skill: str = "set", seed: int = 0) -> dict:
+    """Stage III's loop on one machine: a refinement's collection in the live game (the shipped
+    Stage II leader's copy with `skill` under training, sampled, against the Bot; every other skill
+    inferred) and its two updates (the skill's PPO, the high level's MAPPO), against bare
+    `mujoco.rollout` of the same world and batch. Rounds alternate between the two."""
+    import json
+    import time
+
+    from workers import checkpoint, highlevel
+    from workers.config import PPOConfig
+    from workers.mappo import HighLevelPPO
+    from workers.rollout import Rollouts
+    from workers.stage3 import REFINE_DEFAULTS, SkillEventPPO, start_trainee, trainee_state
+
+    nthread = nthread or os.cpu_count() or 1
+    torch.set_num_threads(1)
+    shipped = checkpoint.REPO / "checkpoints" / "league" / "stage2"
+    leader = max(json.loads((shipped / "population.json").read_text())["members"], key=lambda m: m["weight"])
+    policy, _ = highlevel.load(shipped / leader["checkpoint"])
+    hl_learner = HighLevelPPO(policy.train())
+    trainee, reference, config = start_trainee(skill, PPOConfig(**REFINE_DEFAULTS))
+    skill_learner = SkillEventPPO(trainee, config)
+    rollouts = Rollouts(batch, nthread=nthread)
+    opponents = [{"kind": "bot"}]
+
+    def collect(steps: int, k: int, reset: bool) -> dict:
+        state = {"head_sizes": list(policy.head_sizes), "weights": policy.state_dict()}
+        refine = {"kl_coef": 1e-4, "trainees": {skill: trainee_state(trainee, skill, skill, config, reference)}}
+        return rollouts.collect_high_level(state, opponents, [1.0], steps, seed=seed + k, reset=reset, refine=refine)
+
+    collect(20, 0, True)  # warm-up
+    bare = BareRollout(rollouts.game.sim, rollouts.game.sim.state,
+                       prt_to_ctrl(np.full((batch, rollouts.game.n, 4), HOVER_ACTION)))
+    raw, ours, collect_s, update_s, transitions = [], [], 0.0, 0.0, 0
+    for k in range(updates):
+        start = time.perf_counter()
+        for _ in range(rollout_steps):
+            bare.step()
+        raw.append(rollout_steps / (time.perf_counter() - start))
+        start = time.perf_counter()
+        got = collect(rollout_steps, k + 1, False)
+        middle = time.perf_counter()
+        hl_learner.update(got["events"])
+        skill_learner.update(got["skill_events"][skill])
+        end = time.perf_counter()
+        collect_s, update_s = collect_s + middle - start, update_s + end - middle
+        transitions += len(got["skill_events"][skill])
+        ours.append(rollout_steps / (end - start))
+    bare.close()
+    rollouts.game.close()
+    raw_rate, our_rate = float(np.median(raw)), float(np.median(ours))
+    return {"batch": batch, "threads": nthread, "rollout_steps": rollout_steps, "updates": updates, "skill": skill,
+            "raw_steps_per_s": round(batch * raw_rate, 1), "stage3_steps_per_s": round(batch * our_rate, 1),
+            "ratio": round(our_rate / raw_rate, 4), "update_share": round(update_s / (collect_s + update_s), 4),
+            "skill_transitions_per_update": round(transitions / updates, 1)}

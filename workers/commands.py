@@ -161,6 +161,15 @@ def _bench_stage2(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_stage3(args: argparse.Namespace) -> int:
+    from workers.bench_hierarchy import bench_stage3
+
+    result = bench_stage3(batch=args.batch, nthread=args.threads, rollout_steps=args.rollout_steps,
+                          updates=args.updates, skill=args.skill)
+    print(json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items()))
+    return 0
+
+
 def register(add) -> None:
     from workers import replay_commands
 
@@ -245,3 +254,14 @@ def register(add) -> None:
     p.add_argument("--updates", type=_positive_int, default=3, help="rounds (collection + update each)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_bench_stage2)
+
+    p = add("bench", "stage3", "Stage III's loop: a refinement's collection (a skill sampled under training, the "
+                               "others inferred) and its skill and high-level updates, against bare mujoco.rollout")
+    p.add_argument("--batch", type=_positive_int, default=256, help="games stepped together (default 256)")
+    p.add_argument("--threads", type=_positive_int, help="MuJoCo threads (default: the CPU count)")
+    p.add_argument("--rollout-steps", type=_positive_int, default=100, help="control steps per update")
+    p.add_argument("--updates", type=_positive_int, default=3, help="rounds (collection + updates each)")
+    p.add_argument("--skill", default="set", choices=("pass", "pass_hover", "set", "set_hover", "attack",
+                                                       "attack_hover"), help="the skill refined (default set)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_bench_stage3)

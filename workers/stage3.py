@@ -72,6 +72,8 @@ class SkillTrainee:
         self.policy = policy_from_state(state)
         reference, _, _ = checkpoint.load(state["reference"], skill=state["skill"])
         self.reference = reference.eval()
+        self.same_norm = all(torch.equal(a, b) for a, b in zip(self.policy.obs_norm.buffers(),
+                                                                reference.obs_norm.buffers(), strict=True))
         self.kl_coef = kl_coef
         self.pending = PendingTransitions(batch * TEAM, gamma)
         self.penalty = np.zeros(batch * TEAM)
@@ -82,11 +84,12 @@ class SkillTrainee:
     def __call__(self, obs: np.ndarray, games: np.ndarray, teams: np.ndarray, roles: np.ndarray) -> np.ndarray:
         raw = torch.as_tensor(obs, dtype=torch.float32)
         p, ref = self.policy, self.reference
-        dist = p.distribution(p.features(raw))
+        x = p.features(raw)  # the reference's own statistics (frozen), so its features too
+        dist = p.distribution(x)
         action = dist.mean + dist.stddev * torch.randn(dist.mean.shape, generator=self.generator)
         logp = dist.log_prob(action).sum(-1).numpy()
-        value = p.value_norm.denormalize(p.value(p.features(raw)).unsqueeze(-1)).squeeze(-1).numpy()
-        ref_dist = ref.distribution(ref.features(raw))
+        value = p.value_norm.denormalize(p.value(x).unsqueeze(-1)).squeeze(-1).numpy()
+        ref_dist = ref.distribution(x if self.same_norm else ref.features(raw))
         kl = gaussian_kl(dist.mean.numpy().astype(np.float64), dist.stddev.numpy().astype(np.float64),
                          ref_dist.mean.numpy().astype(np.float64), ref_dist.stddev.numpy().astype(np.float64))
         streams = np.asarray(games) * TEAM + np.asarray(roles)

@@ -1,0 +1,93 @@
+"""The quickstart preset end to end at a smaller budget, as `make run` runs it: Stage II, one Set
+refinement that grows the skill pool, the Stage III high level over it, then the finish (Stage III
+against Stage II, heatmaps, replays, the summary); a second run of the finished run says so."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import tomllib
+from pathlib import Path
+
+import sqlalchemy as sa
+
+from league.db import open_database, read_session
+from league.models import Policy, SkillPoolVersion
+from league.population_files import load_population_side
+from tests.e2e.test_smoke import HCSP, REPO, clean_env, ray_tmp  # noqa: F401  (ray_tmp is a fixture)
+
+QUICKSTART = REPO / "presets" / "quickstart.toml"
+# the quickstart's own sections and keys, at a test's budget (every other setting as shipped)
+SMALLER = {
+    "workers": {"games_per_worker": 4},
+    "high_level": {"rollout_steps": 50, "min_steps": 400, "max_steps": 800},
+    "stage3": {"updates": 2, "checkpoint_every": 1, "rollout_steps": 100, "games": 4, "eval_episodes": 4,
+               "threshold": 0.0},
+    "evaluation": {"episodes": 4, "budget_episodes": 100},
+    "finish": {"episodes": 4, "games": 4, "replay_points": 2},
+}
+
+
+def toml_text(config: dict) -> str:
+    def value(v) -> str:
+        return json.dumps(v) if not isinstance(v, bool) else str(v).lower()
+
+    return "\n".join(f"[{section}]\n" + "\n".join(f"{k} = {value(v)}" for k, v in keys.items()) + "\n"
+                     for section, keys in config.items())
+
+
+def smaller_quickstart(path: Path, artifacts: Path) -> Path:
+    config = tomllib.loads(QUICKSTART.read_text())
+    for section, keys in SMALLER.items():
+        assert set(keys) <= set(config[section]), f"the quickstart preset has no {section}.{set(keys)}"
+        config[section].update(keys)
+    config["run"]["artifacts"] = str(artifacts)
+    path.write_text(toml_text(config))
+    return path
+
+
+def test_the_quickstart_runs_end_to_end_and_a_second_run_says_it_is_complete(tmp_path, ray_tmp):  # noqa: F811
+    artifacts = tmp_path / "art"
+    preset = smaller_quickstart(tmp_path / "quickstart.toml", artifacts)
+    db = f"sqlite:///{tmp_path / 'quickstart.db'}"
+    command = [HCSP, "league", "run", str(preset), "--db", db, "--cpus", "2"]
+    out = subprocess.run(command, cwd=tmp_path, env=clean_env(ray_tmp), capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    stages = {json.loads(line)["progress"]["stage"] for line in out.stderr.splitlines()
+              if line.startswith('{"progress"')}
+    assert {"seed", "train", "evaluate", "refine", "stage3_train", "done"} <= stages
+    # the summary: what ran, the figures, where the files are, what to run next
+    text = out.stdout
+    assert "population stage2: 2 members" in text and "population stage3: 1 members" in text
+    assert "refined set: checkpoints' win rates vs Stage II" in text and "kept: the pool grew" in text
+    assert "stage3 vs stage2: win rate" in text and "next:" in text and "hcsp api" in text
+    summary = json.loads((artifacts / "summary.json").read_text())
+    h = summary["head_to_head"]
+    assert h["wins"] + h["draws"] + h["losses"] == 4 and 0.0 <= h["win_rate"] <= 1.0
+    for name in ("stage2", "stage3"):
+        assert Path(summary["populations"][name]["heatmap"]).read_bytes()[:4] == b"\x89PNG"
+    replays = sorted((artifacts / "replays" / "head_to_head").glob("*.mcap"))
+    assert len(replays) == 2
+    # the Stage III population plays from its exported file, refined Set included
+    label, sides, weights = load_population_side(summary["populations"]["stage3"]["population_file"])
+    [side] = sides
+    assert [r["skill"] for r in side["refined"]] == ["set"] and Path(side["refined"][0]["path"]).is_file()
+    # the database: the grown pool version (SecPass 3 -> 4 options) filled by the refined Set, whose
+    # parent is the shipped Set; the Stage III high level built for it
+    engine = open_database(db)
+    with read_session(engine) as s:
+        versions = s.scalars(sa.select(SkillPoolVersion).order_by(SkillPoolVersion.version)).all()
+        assert [v.version for v in versions] == [1, 2]
+        sec_pass = [e for e in versions[1].entries if e.role == "SecPass"]
+        assert len(sec_pass) == 4 and len(versions[1].entries) == 6 + 4 + 4
+        refined = s.get(Policy, sec_pass[3].policy_id)
+        assert (refined.kind, refined.skill, refined.stage) == ("skill", "set", 3)
+        assert s.get(Policy, refined.parent_id).name == "skill-set"
+        stage3 = s.scalars(sa.select(Policy).where(Policy.stage == 3, Policy.kind == "high_level")).one()
+        assert stage3.meta["skill_pool_version"] == 2 and stage3.meta["refined"][0]["skill"] == "set"
+    engine.dispose()
+    again = subprocess.run(command, cwd=tmp_path, env=clean_env(ray_tmp), capture_output=True, text=True,
+                           timeout=120)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert "is complete" in again.stdout and "stage3 vs stage2: win rate" in again.stdout
+    assert '{"run"' not in again.stderr  # no Ray was started

@@ -1,0 +1,111 @@
+"""Stage III in the league on a real local Ray and a real database: a Coordinator killed while a
+refinement runs comes back, the refinement resumes from its folder, and the run ends with the
+same skill pool versions as one never killed: the shipped pool, then SecPass grown by the refined
+Set, with a Stage III high level built for it."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import uuid
+
+import pytest
+import sqlalchemy as sa
+
+from league.config import LeagueConfig
+from league.db import open_database, read_session
+from league.matrix import MatchCounts
+from league.models import Job, Policy, SkillPoolVersion
+from league.planner import Snapshot, plan
+from tests.league.test_coordinator import drive, running_jobs, start, step, stop
+from workers import highlevel
+
+pytestmark = pytest.mark.usefixtures("ray_cluster")
+
+
+def stage3_config(tmp_path, name: str) -> LeagueConfig:
+    return LeagueConfig.model_validate({
+        "run": {"name": f"{name}-{uuid.uuid4().hex[:8]}", "artifacts": str(tmp_path / name)},
+        "workers": {"rollout_workers": 2, "games_per_worker": 4},
+        "population": {"name": "stage2", "kind": "high_level", "solver": "psro_nash", "size": 2},
+        "high_level": {"rollout_steps": 50, "min_steps": 400, "max_steps": 800},
+        "stage3": {"skills": ["set"], "updates": 3, "checkpoint_every": 1, "rollout_steps": 60, "games": 4,
+                   "eval_episodes": 4, "threshold": 0.0},
+        "evaluation": {"episodes": 4, "seeds": 1, "budget_episodes": 100, "nash_average": False},
+        "jobs": {"max_attempts": 5, "heartbeat_s": 0.5},
+    })
+
+
+def pool_versions(engine: sa.Engine, run_id: int) -> list[list[tuple[str, int, str, str]]]:
+    """Each version's options as (role, option, skill, the filling policy's stage and skill)."""
+    with read_session(engine) as s:
+        versions = s.scalars(sa.select(SkillPoolVersion).where(SkillPoolVersion.run_id == run_id)
+                             .order_by(SkillPoolVersion.version)).all()
+        return [[(e.role, e.option, e.skill, f"{s.get(Policy, e.policy_id).stage}:{s.get(Policy, e.policy_id).skill}")
+                 for e in v.entries] for v in versions]
+
+
+def test_a_stage3_run_killed_while_refining_resumes_to_the_same_skill_pool(tmp_path, sqlite_url):
+    import ray
+
+    engine = open_database(sqlite_url)
+    results = {}
+    for name, kill in (("killed", True), ("straight", False)):
+        config = stage3_config(tmp_path, name)
+        coordinator = start(config, sqlite_url)
+        try:
+            if kill:
+                pid = ray.get(coordinator.pid.remote())
+                # once the refinement has saved an update, the Coordinator (and the workers it owns) dies
+                progress = drive(coordinator, until=lambda p: (p.get("training") or {}).get("kind") == "refine_skill"
+                                 and (p["training"]["updates"] or 0) >= 1)
+                [orphan] = running_jobs(engine, progress["run_id"], "refine_skill")
+                os.kill(pid, signal.SIGKILL)
+                assert step(coordinator)["requeued_at_start"] == [orphan]
+            progress = drive(coordinator)
+            assert progress["stage"] == "done", progress
+        finally:
+            stop(coordinator)
+        results[name] = (progress["run_id"], config)
+    killed, straight = (pool_versions(engine, results[k][0]) for k in ("killed", "straight"))
+    assert killed == straight and len(killed) == 2
+    grown = killed[1]
+    assert [o for o in grown if o[0] == "SecPass"][-1] == ("SecPass", 3, "set", "3:set")
+    assert len(grown) == 6 + 4 + 4 and killed[0] == [o for o in grown if o[:2] != ("SecPass", 3)]
+    run_id, config = results["killed"]
+    with read_session(engine) as s:
+        [refine] = s.scalars(sa.select(Job).where(Job.run_id == run_id, Job.kind == "refine_skill")).all()
+        assert refine.state == "done" and refine.attempts == 2 and refine.result["kept"]
+        stage3 = s.scalars(sa.select(Policy).where(Policy.run_id == run_id, Policy.kind == "high_level",
+                                                   Policy.stage == 3)).one()
+        _, manifest = highlevel.load(stage3.checkpoint_path)
+        assert manifest["head_sizes"] == [6, 4, 4] and stage3.meta["skill_pool_version"] == 2
+    # the refinement resumed where it stopped: every update once in its progress lines
+    [folder] = (config.artifact_dir() / "stage3").iterdir()
+    updates = [json.loads(line)["update"] for line in (folder / "progress.jsonl").read_text().splitlines()]
+    assert updates == [1, 2, 3]
+    engine.dispose()
+
+
+def test_the_planner_refines_in_order_then_trains_over_the_grown_pool():
+    config = LeagueConfig.model_validate({
+        "run": {"name": "plan"}, "population": {"kind": "high_level", "size": 2},
+        "stage3": {"skills": ["set", "attack"]}, "evaluation": {"episodes": 4, "seeds": 1, "nash_average": False}})
+    counts = MatchCounts.from_results([1, 2], [(1, 2, 2, 0, 2)])  # the one cell played in full
+    base = dict(failed=[], members=[1, 2], counts=counts, spent_episodes=4, strategy_ids=[1, 2], nash_done=False,
+                population_id=1)
+    first = plan(config, Snapshot(**base))
+    assert (first.stage, first.jobs[0].kind, first.jobs[0].payload) == ("refine", "refine_skill", {"skills": ["set"]})
+    second = plan(config, Snapshot(**base, refined=[(["set"], {"kept": False})]))
+    assert second.jobs[0].payload == {"skills": ["attack"]}
+    none_kept = plan(config, Snapshot(**base, refined=[(["set"], {"kept": False}), (["attack"], {"kept": False})]))
+    assert none_kept.stage == "done"
+    kept = plan(config, Snapshot(**base, refined=[(["set"], {"kept": True}), (["attack"], {"kept": False})]))
+    assert (kept.stage, kept.jobs[0].kind, kept.jobs[0].payload) == ("stage3_train", "train_high_level",
+                                                                      {"generation": 0, "stage": 3})
+    done = plan(config, Snapshot(**base, refined=[(["set"], {"kept": True}), (["attack"], {})], stage3_members=[9]))
+    assert done.stage == "done"
+    together = LeagueConfig.model_validate({**config.model_dump(), "stage3": {"skills": ["set", "attack"],
+                                                                               "all_at_once": True}})
+    assert plan(together, Snapshot(**base)).jobs[0].payload == {"skills": ["set", "attack"]}
