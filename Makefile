@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml requirements/install.sh
 install: $(STAMP)
 
 run: install
-	$(BIN)/hcsp league run presets/smoke.toml
+	$(BIN)/hcsp league run presets/quickstart.toml --db sqlite:///runs/quickstart.db
 
 test: install
 	$(BIN)/ruff check .
