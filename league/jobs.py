@@ -112,28 +112,31 @@ def fail(engine: Engine, job_id: int, worker: str, error: str) -> Job:
     return with_retry(attempt)
 
 
-def requeue_stale(engine: Engine, older_than: timedelta, now: datetime | None = None) -> list[int]:
-    """Put running jobs whose last heartbeat is older than ``older_than`` back in the queue
-    (their worker is presumed dead; the attempt still counts). Returns their ids."""
+def requeue_stale(engine: Engine, older_than: timedelta, now: datetime | None = None,
+                  run_id: int | None = None) -> list[int]:
+    """Take back running jobs (of run ``run_id``, if given) whose last heartbeat is older than
+    ``older_than``: their worker is dead or hung. Each goes back to the queue, its attempt counted,
+    or, at its last attempt, fails for good with the reason. Returns their ids."""
     cutoff = (now or utcnow()) - older_than
 
     def attempt() -> list[int]:
         with write_session(engine) as session:
-            stale = list(
-                session.scalars(
-                    sa.select(Job.id)
-                    .where(Job.state == "running", Job.heartbeat_at < cutoff)
-                    .order_by(Job.id)
-                )
-            )
-            if stale:
-                session.execute(
-                    sa.update(Job)
-                    .where(Job.id.in_(stale), Job.state == "running")
-                    .values(state="queued", worker=None)
-                    .execution_options(synchronize_session=False)
-                )
-            return stale
+            query = sa.select(Job).where(Job.state == "running", Job.heartbeat_at < cutoff).order_by(Job.id)
+            if run_id is not None:
+                query = query.where(Job.run_id == run_id)
+            if session.bind.dialect.name == "postgresql":
+                query = query.with_for_update(skip_locked=True)
+            stale = list(session.scalars(query))
+            for job in stale:
+                job.error = (f"no heartbeat from worker {job.worker!r} for {older_than.total_seconds():g} s "
+                             f"(attempt {job.attempts} of {job.max_attempts})")
+                job.worker = None
+                if job.attempts < job.max_attempts:
+                    job.state = "queued"
+                else:
+                    job.state = "failed"
+                    job.finished_at = utcnow()
+            return [job.id for job in stale]
 
     return with_retry(attempt)
 

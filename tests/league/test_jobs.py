@@ -70,6 +70,38 @@ def test_stale_running_jobs_go_back_to_the_queue(engine):
         assert session.get(Job, fresh_id).state == "running"
 
 
+def test_a_stale_job_at_its_last_attempt_fails_with_the_reason(engine):
+    """A job whose every attempt went silent is failed for good, saying so, not requeued forever."""
+    with write_session(engine) as session:
+        job_id = enqueue(session, "matchup", max_attempts=2).id
+    for attempt in (1, 2):
+        assert claim(engine, f"w{attempt}").id == job_id
+        with write_session(engine) as session:
+            session.get(Job, job_id).heartbeat_at = utcnow() - timedelta(minutes=10)
+        assert requeue_stale(engine, timedelta(minutes=5)) == [job_id]
+    with read_session(engine) as session:
+        job = session.get(Job, job_id)
+    assert job.state == "failed" and job.finished_at is not None and job.worker is None
+    assert job.error == "no heartbeat from worker 'w2' for 300 s (attempt 2 of 2)"
+    assert claim(engine, "w3") is None
+
+
+def test_requeue_stale_takes_back_only_the_runs_jobs_it_is_asked_for(engine):
+    from league.registry import create_run
+
+    with write_session(engine) as session:
+        runs = [create_run(session, name).id for name in ("mine", "theirs")]
+        ids = [enqueue(session, "matchup", run_id=run).id for run in runs]
+    for _ in ids:
+        claim(engine, "w")
+    with write_session(engine) as session:
+        for job_id in ids:
+            session.get(Job, job_id).heartbeat_at = utcnow() - timedelta(minutes=10)
+    assert requeue_stale(engine, timedelta(minutes=5), run_id=runs[0]) == [ids[0]]
+    with read_session(engine) as session:
+        assert [session.get(Job, j).state for j in ids] == ["queued", "running"]
+
+
 def _claim_all(url: str, worker: str) -> list[int]:
     from league.db import open_database
 
