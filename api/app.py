@@ -21,6 +21,7 @@ from api.matrices import MatrixCache
 from api.metrics import Metrics, MetricsMiddleware
 from api.routes import docs, league_state, matrices, replays, service, work
 from league.errors import UnknownId, UserError
+from league.replay_files import RUNS_FOLDER
 
 DESCRIPTION = """Read the state of a league while it trains: runs, policies, populations and their
 meta-strategies, the win-rate matrix (JSON and PNG), jobs, results and Nash-averaging evaluations.
@@ -33,20 +34,23 @@ def create_app(
     engine: Engine,
     token: str | None = None,
     workdir: Path | None = None,
-    artifacts: Path | None = None,
+    artifact_roots: Sequence[Path] | None = None,
     max_body_bytes: int = DEFAULT_MAX_BODY_BYTES,
     allowed_hosts: Sequence[str] | None = None,
 ) -> FastAPI:
     """The app serving ``engine``'s database. ``token`` guards the write routes (default:
     ``$HCSP_API_TOKEN``; empty or unset disables them). Replay files lie in their run's artifact
-    directory, relative to ``workdir`` (where the league ran; default the current directory),
-    unless ``artifacts`` names one directory for all of them. Request bodies over
+    directory, relative to ``workdir`` (where the league ran; default the current directory), and
+    are served only from inside ``artifact_roots`` (default: the runs folder in ``workdir``).
+    Request bodies over
     ``max_body_bytes`` are refused; with ``allowed_hosts``, so is a Host header naming another."""
     app = FastAPI(title="hcsp league API", version="1", description=DESCRIPTION, docs_url=None, redoc_url=None)
     app.state.engine = engine
     app.state.token = token if token is not None else os.environ.get(TOKEN_ENV) or None
     app.state.workdir = (workdir or Path.cwd()).resolve()
-    app.state.artifacts = artifacts
+    app.state.artifact_roots = [
+        (app.state.workdir / root).resolve() for root in (artifact_roots or [Path(RUNS_FOLDER)])
+    ]
     app.state.metrics = Metrics()
     app.state.matrices = MatrixCache(engine, app.state.metrics)
     for module in (service, league_state, matrices, work, replays):

@@ -24,7 +24,10 @@ def register(add) -> None:
         "--artifacts",
         metavar="DIR",
         type=Path,
-        help="where replay files lie (default: each run's artifact directory, from the current directory)",
+        action="append",
+        help="a directory replay files are served from, repeatable; a replay lies in its run's artifact "
+        "directory (relative to the current directory) and is served only inside one of these "
+        "(default: the runs folder)",
     )
     serve.add_argument(
         "--max-body-bytes",
@@ -72,11 +75,12 @@ def run_serve(args: argparse.Namespace) -> int:
     if args.max_body_bytes < 1:
         raise UserError(f"--max-body-bytes must be at least 1, got {args.max_body_bytes}")
     engine = open_database(args.db)
-    if args.artifacts is not None and not args.artifacts.is_dir():
-        raise UserError(f"--artifacts {str(args.artifacts)!r} is not a directory")
+    for root in args.artifacts or []:
+        if not root.is_dir():
+            raise UserError(f"--artifacts {str(root)!r} is not a directory")
     app = create_app(
         engine,
-        artifacts=args.artifacts,
+        artifact_roots=args.artifacts,
         max_body_bytes=args.max_body_bytes,
         allowed_hosts=allowed_hosts_for(args.host),
     )

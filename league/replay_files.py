@@ -3,6 +3,7 @@ league recorded (``league.replays``), never by a path a client names."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 from sqlalchemy.orm import Session
@@ -12,31 +13,45 @@ from league.models import Replay, Run
 
 # The artifact directory a run gets when its config's [run] artifacts is unset (league.config);
 # written here too because league.config needs workers, which readers of the database may lack.
-DEFAULT_ARTIFACTS = "runs/{name}/artifacts"
+RUNS_FOLDER = "runs"  # every run's default artifact directory lies in it: the default root to serve
+DEFAULT_ARTIFACTS = RUNS_FOLDER + "/{name}/artifacts"
 
 
 def run_artifact_dir(run: Run, workdir: Path) -> Path:
     """The run's artifact directory; a relative one is relative to ``workdir`` (where the league ran)."""
     section = run.config.get("run") if isinstance(run.config, dict) else None
     configured = section.get("artifacts") if isinstance(section, dict) else None
+    if not isinstance(configured, str | None):
+        raise ValueError(f"run {run.id}'s artifacts {configured!r} is not a directory name")
     directory = Path(configured or DEFAULT_ARTIFACTS.format(name=run.name))
     return directory if directory.is_absolute() else workdir / directory
 
 
-def replay_file(session: Session, replay_id: int, workdir: Path, artifacts: Path | None = None) -> tuple[Replay, Path]:
-    """The replay and its file. ``artifacts`` overrides the run's artifact directory (and serves
-    replays that belong to no run). A file that is missing, or whose recorded path would leave
-    the directory, is a ``FileNotFoundError`` saying which."""
+def replay_file(session: Session, replay_id: int, workdir: Path, roots: Sequence[Path]) -> tuple[Replay, Path]:
+    """The replay and its file: under its run's artifact directory (a replay of no run: under one
+    of ``roots``), and only if that lies inside one of ``roots``, the directories the reader
+    serves; a stored config names any directory it likes. A file that is missing, or that would
+    leave its directory or the roots, or a name the system cannot hold, is a
+    ``FileNotFoundError`` saying which."""
     replay = session.get(Replay, replay_id)
     if replay is None:
         raise UnknownId("replay", [replay_id])
-    if artifacts is None and replay.run_id is None:
-        raise FileNotFoundError(f"replay {replay_id} belongs to no run: serve it with an artifact directory given")
-    root = artifacts if artifacts is not None else run_artifact_dir(session.get(Run, replay.run_id), workdir)
-    root = root.resolve()
-    path = (root / replay.path).resolve()
-    if not path.is_relative_to(root):
-        raise FileNotFoundError(f"replay {replay_id}'s recorded path leaves its artifact directory")
-    if not path.is_file():
-        raise FileNotFoundError(f"replay {replay_id}'s file is missing from its artifact directory")
-    return replay, path
+    resolved_roots = [root.resolve() for root in roots]
+    try:
+        if replay.run_id is None:
+            directories = resolved_roots
+        else:
+            directories = [run_artifact_dir(session.get(Run, replay.run_id), workdir).resolve()]
+        for directory in directories:
+            path = (directory / replay.path).resolve()
+            if not path.is_relative_to(directory):
+                raise FileNotFoundError(f"replay {replay_id}'s recorded path leaves its artifact directory")
+            if not any(path.is_relative_to(root) for root in resolved_roots):
+                raise FileNotFoundError(f"replay {replay_id}'s file lies outside the directories this API serves")
+            if path.is_file():
+                return replay, path
+    except (ValueError, OSError) as exc:  # a NUL byte, a name too long for the system, a config not a name
+        if isinstance(exc, FileNotFoundError):
+            raise
+        raise FileNotFoundError(f"replay {replay_id}'s recorded location is not a file name ({exc})") from None
+    raise FileNotFoundError(f"replay {replay_id}'s file is missing from its artifact directory")

@@ -69,7 +69,7 @@ def show_replay(engine: EngineDep, replay_id: IdPath) -> ReplayOut:
 def download_replay(engine: EngineDep, request: Request, replay_id: IdPath) -> FileResponse:
     """The file by the replay's id; its sha256 (as recorded) is the ETag."""
     with read_session(engine) as session:
-        replay, path = replay_file(session, replay_id, request.app.state.workdir, request.app.state.artifacts)
+        replay, path = replay_file(session, replay_id, request.app.state.workdir, request.app.state.artifact_roots)
         return FileResponse(
             path,
             media_type="application/octet-stream",

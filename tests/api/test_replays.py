@@ -1,5 +1,6 @@
 """Replays: listed from the league's table, downloaded by id from the run's artifact directory,
-and never from anywhere a recorded path (or a client) would lead outside it."""
+and only from inside the artifact roots the API was started with: never from anywhere a recorded
+path, a run's stored config (or a client) would lead outside them."""
 
 from __future__ import annotations
 
@@ -72,8 +73,10 @@ def replay_ids(engine, league, workdir, tmp_path) -> dict[str, int]:
 
 
 @pytest.fixture
-def replay_client(engine, workdir) -> Iterator[TestClient]:
-    with TestClient(create_app(engine, token="", workdir=workdir)) as client:
+def replay_client(engine, workdir, tmp_path) -> Iterator[TestClient]:
+    """Serving the default root (the runs folder where the league ran) and the other run's folder."""
+    roots = [workdir / "runs", tmp_path / "elsewhere"]
+    with TestClient(create_app(engine, token="", workdir=workdir, artifact_roots=roots)) as client:
         yield client
 
 
@@ -115,10 +118,57 @@ def test_an_unknown_replay_is_404_naming_it(replay_client, replay_ids):
         assert response.status_code == 404 and "9999" in response.json()["detail"]
 
 
-def test_a_replay_of_no_run_needs_an_artifact_directory(engine, league, tmp_path):
+def test_a_replay_of_no_run_is_looked_for_in_the_artifact_roots(engine, league, tmp_path):
     (tmp_path / "loose.mcap").write_bytes(MCAP_BYTES)
     replay_id = register_replay(engine, tmp_path / "loose.mcap", tmp_path, metadata={}, duration_s=1.0)
-    with TestClient(create_app(engine, token="")) as client:
+    with TestClient(create_app(engine, token="", workdir=tmp_path / "empty")) as client:
         assert client.get(f"/replays/{replay_id}/file").status_code == 404
-    with TestClient(create_app(engine, token="", artifacts=tmp_path)) as client:
+    with TestClient(create_app(engine, token="", artifact_roots=[tmp_path / "empty", tmp_path])) as client:
         assert client.get(f"/replays/{replay_id}/file").content == MCAP_BYTES
+
+
+def test_the_default_root_is_the_runs_folder_where_the_api_runs(engine, league, workdir, replay_ids):
+    with TestClient(create_app(engine, token="", workdir=workdir)) as client:
+        assert client.get(f"/replays/{replay_ids['default']}/file").content == MCAP_BYTES
+        outside = client.get(f"/replays/{replay_ids['configured']}/file")  # its run's folder is elsewhere
+        assert outside.status_code == 404 and "outside" in outside.json()["detail"]
+
+
+def _replay_of_a_run(engine, config, path: str) -> int:
+    with write_session(engine) as session:
+        run = create_run(session, f"run-{len(path)}-{abs(hash(str(config))) % 10**6}", config)
+        replay = Replay(run_id=run.id, path=path, sha256="0" * 64, size_bytes=1, episodes=1, duration_s=1.0)
+        session.add(replay)
+        session.flush()
+        return replay.id
+
+
+@pytest.mark.parametrize(
+    ("config", "path", "reason"),
+    [
+        ({"run": {"artifacts": "/etc"}}, "passwd", "outside"),
+        ({"run": {"artifacts": "/"}}, "etc/passwd", "outside"),
+        ({}, "../../../../../../etc/passwd", "leaves its artifact directory"),
+        ({}, "pass\x00wd", "not a file name"),
+        ({"run": {"artifacts": "/et\x00c"}}, "passwd", "not a file name"),
+        ({"run": {"artifacts": 5}}, "passwd", "not a directory name"),
+    ],
+)
+def test_a_stored_config_or_path_cannot_lead_outside_the_roots(replay_client, engine, league, config, path, reason):
+    if "\x00" in f"{config}{path}" and engine.dialect.name == "postgresql":
+        pytest.skip("PostgreSQL's text holds no NUL byte: only a SQLite database can store one")
+    replay_id = _replay_of_a_run(engine, config, path)
+    response = replay_client.get(f"/replays/{replay_id}/file")
+    assert response.status_code == 404
+    assert reason in response.json()["detail"] and str(replay_id) in response.json()["detail"]
+    assert "root:" not in response.text
+
+
+def test_a_link_inside_a_root_to_a_file_outside_is_refused(replay_client, engine, league, workdir, tmp_path):
+    replays = workdir / "runs" / "hcsp-demo" / "artifacts" / "replays"
+    replays.mkdir(parents=True, exist_ok=True)
+    (replays / "linked.mcap").symlink_to(tmp_path / "secret.txt")
+    (tmp_path / "secret.txt").write_text("not a replay")
+    replay_id = _replay_of_a_run(engine, {"run": {"artifacts": str(replays.parent)}}, "replays/linked.mcap")
+    response = replay_client.get(f"/replays/{replay_id}/file")
+    assert response.status_code == 404 and "not a replay" not in response.text
