@@ -6,19 +6,23 @@ from __future__ import annotations
 import itertools
 import threading
 import time
+import weakref
 from collections import OrderedDict
 from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass
+from functools import cache
 
+import anyio
 import numpy as np
 import sqlalchemy as sa
 from sqlalchemy.engine import Connection, Engine
 from sqlalchemy.orm import Session
 
-from league.heatmap import render_heatmap
 from api.metrics import Metrics
-from api.schemas import MatrixOut
+from api.schemas import MAX_MATRIX_POLICIES, MatrixOut
 from league.db import read_session
+from league.errors import UserError
+from league.heatmap import render_heatmap
 from league.matrix import MatchCounts, load_counts
 from league.models import MatchResult, Policy, PopulationMember
 from league.registry import get_policies, get_population, member_ids
@@ -28,6 +32,7 @@ CACHE_ENTRIES = 64
 # not notice; so an entry is also re-derived once it is this old.
 MAX_AGE_S = 10.0
 DECIMALS = 6  # win rates and interval bounds to 1e-6: the counts alongside are exact
+RENDER_THREADS = 4  # matrix work runs on these, never on the threads that answer other routes
 
 DataVersion = tuple[int, int, int]
 
@@ -70,6 +75,25 @@ def matrix_json(counts: MatchCounts, names: Sequence[str], last_result_id: int) 
     return body.model_dump_json().encode()
 
 
+@cache
+def render_limiter() -> anyio.CapacityLimiter:
+    """The threads matrix routes run on (``anyio.to_thread.run_sync(..., limiter=...)``): a
+    request queued for one waits without holding a thread."""
+    return anyio.CapacityLimiter(RENDER_THREADS)
+
+
+def canonical_ids(policy_ids: Sequence[int]) -> tuple[int, ...]:
+    """The policies of a matrix as its cache key and its order: sorted, each once."""
+    return tuple(sorted(set(policy_ids)))
+
+
+class _Flight:
+    """The lock of one key's render (weakly held by the cache: gone once no request holds it)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+
+
 @dataclass(frozen=True)
 class _Entry:
     version: DataVersion
@@ -81,10 +105,10 @@ class _Entry:
 class MatrixCache:
     """Rendered matrices by key, each valid while the data version it was derived from holds.
 
-    One render runs at a time. A request whose entry is out of date while another render runs
-    gets the previous body at once (counted ``stale``) rather than queueing behind it; with no
-    render running it derives the matrix itself, so a client that asks after a result was
-    recorded always sees it.
+    One render per key runs at a time, and renders of different keys never wait for each other.
+    A request whose entry is out of date while its key renders gets the previous body at once
+    (counted ``stale``) rather than queueing behind it; with no render of its key running it
+    derives the matrix itself, so a client that asks after a result was recorded always sees it.
     """
 
     def __init__(self, engine: Engine, metrics: Metrics, entries: int = CACHE_ENTRIES) -> None:
@@ -94,7 +118,7 @@ class MatrixCache:
         self._entries: OrderedDict[Hashable, _Entry] = OrderedDict()
         self._reads = itertools.count()
         self._lock = threading.Lock()
-        self._render_lock = threading.Lock()
+        self._flights: weakref.WeakValueDictionary[Hashable, _Flight] = weakref.WeakValueDictionary()
 
     def get(self, key: Hashable, render: Callable[[], bytes]) -> bytes:
         read = next(self._reads)
@@ -103,12 +127,15 @@ class MatrixCache:
         entry = self._current(key, version)
         if entry is not None:
             return entry.body
-        if not self._render_lock.acquire(blocking=False):
-            previous = self._entries.get(key)
+        with self._lock:
+            flight = self._flights.setdefault(key, _Flight())
+        if not flight.lock.acquire(blocking=False):
+            with self._lock:
+                previous = self._entries.get(key)
             if previous is not None and time.monotonic() - previous.rendered_at < MAX_AGE_S:
                 self._metrics.cache["stale"] += 1
                 return previous.body
-            self._render_lock.acquire()
+            flight.lock.acquire()
         try:
             entry = self._current(key, version)  # rendered while this request waited
             if entry is not None:
@@ -124,7 +151,7 @@ class MatrixCache:
                         self._entries.popitem(last=False)
             return body
         finally:
-            self._render_lock.release()
+            flight.lock.release()
 
     def _current(self, key: Hashable, version: DataVersion) -> _Entry | None:
         with self._lock:
@@ -136,23 +163,31 @@ class MatrixCache:
             return entry
 
     def population(self, population_id: int, fmt: str) -> bytes:
-        """The matrix over a population's members, in member order, as ``fmt`` (json or png)."""
+        """The matrix over a population's members, in member order, as ``fmt`` (json or png);
+        a population of more than ``MAX_MATRIX_POLICIES`` members is a ``UserError``."""
 
         def render() -> bytes:
             with read_session(self._engine) as session:
                 name = get_population(session, population_id).name
-                return self._render(session, member_ids(session, population_id), fmt, f"{name}: win rates")
+                members = member_ids(session, population_id)
+                if len(members) > MAX_MATRIX_POLICIES:
+                    raise UserError(
+                        f"population {population_id} has {len(members)} members: a matrix shows at most "
+                        f"{MAX_MATRIX_POLICIES} policies (ask /matrix?policy_ids=... for some of them)"
+                    )
+                return self._render(session, members, fmt, f"{name}: win rates")
 
         return self.get((fmt, "population", population_id), render)
 
     def policies(self, policy_ids: Sequence[int], fmt: str) -> bytes:
-        """The matrix over ``policy_ids`` in the order given, as ``fmt`` (json or png)."""
+        """The matrix over ``policy_ids`` in ascending id order, each once, as ``fmt`` (json or png)."""
+        ids = canonical_ids(policy_ids)
 
         def render() -> bytes:
             with read_session(self._engine) as session:
-                return self._render(session, policy_ids, fmt, "win rates")
+                return self._render(session, ids, fmt, "win rates")
 
-        return self.get((fmt, "policies", tuple(policy_ids)), render)
+        return self.get((fmt, "policies", ids), render)
 
     @staticmethod
     def _render(session: Session, policy_ids: Sequence[int], fmt: str, title: str) -> bytes:

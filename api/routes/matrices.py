@@ -1,14 +1,18 @@
-"""The win-rate matrix of a population or of an explicit policy list, as JSON and as a PNG heatmap."""
+"""The win-rate matrix of a population or of an explicit policy list, as JSON and as a PNG heatmap.
+The work runs on the matrix cache's own threads (``render_limiter``): a queue of renders never
+holds the threads that answer the other routes."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Annotated
 
+import anyio
 from fastapi import APIRouter, Query
-from fastapi.exceptions import RequestValidationError
 from fastapi.responses import Response
 
 from api.deps import MatricesDep
+from api.matrices import render_limiter
 from api.params import IdPath
 from api.schemas import ID_MAX, MAX_MATRIX_POLICIES, MatrixOut
 
@@ -17,35 +21,37 @@ router = APIRouter(tags=["matrix"])
 PNG = {200: {"content": {"image/png": {}}, "description": "the win-rate heatmap"}}
 PolicyIds = Annotated[
     list[Annotated[int, Query(ge=1, le=ID_MAX)]],
-    Query(min_length=1, max_length=MAX_MATRIX_POLICIES, description="repeat the parameter: ?policy_ids=3&policy_ids=7"),
+    Query(
+        min_length=1,
+        max_length=MAX_MATRIX_POLICIES,
+        description="repeat the parameter: ?policy_ids=3&policy_ids=7 (answered in ascending id order, each once)",
+    ),
 ]
 
 
-def _distinct(policy_ids: list[int]) -> list[int]:
-    if len(set(policy_ids)) != len(policy_ids):
-        raise RequestValidationError(
-            [{"loc": ("query", "policy_ids"), "msg": f"policy ids repeat in {policy_ids}", "type": "value_error"}]
-        )
-    return policy_ids
+async def _rendered(render: Callable[[], bytes], media_type: str) -> Response:
+    return Response(await anyio.to_thread.run_sync(render, limiter=render_limiter()), media_type=media_type)
 
 
 @router.get("/populations/{population_id}/matrix", response_model=MatrixOut)
-def population_matrix(matrices: MatricesDep, population_id: IdPath) -> Response:
-    """The matrix over the population's members, in member order."""
-    return Response(matrices.population(population_id, "json"), media_type="application/json")
+async def population_matrix(matrices: MatricesDep, population_id: IdPath) -> Response:
+    """The matrix over the population's members, in member order; a population of more members than
+    `/matrix` takes policies is a 422 naming the cap."""
+    return await _rendered(lambda: matrices.population(population_id, "json"), "application/json")
 
 
 @router.get("/populations/{population_id}/matrix.png", response_class=Response, responses=PNG)
-def population_heatmap(matrices: MatricesDep, population_id: IdPath) -> Response:
-    return Response(matrices.population(population_id, "png"), media_type="image/png")
+async def population_heatmap(matrices: MatricesDep, population_id: IdPath) -> Response:
+    return await _rendered(lambda: matrices.population(population_id, "png"), "image/png")
 
 
 @router.get("/matrix", response_model=MatrixOut)
-def policies_matrix(matrices: MatricesDep, policy_ids: PolicyIds) -> Response:
-    """The matrix over the given policies, in the order given."""
-    return Response(matrices.policies(_distinct(policy_ids), "json"), media_type="application/json")
+async def policies_matrix(matrices: MatricesDep, policy_ids: PolicyIds) -> Response:
+    """The matrix over the given policies, in ascending id order, each once (`policy_ids` in the
+    answer says the order): every order of one set is one cached matrix."""
+    return await _rendered(lambda: matrices.policies(policy_ids, "json"), "application/json")
 
 
 @router.get("/matrix.png", response_class=Response, responses=PNG)
-def policies_heatmap(matrices: MatricesDep, policy_ids: PolicyIds) -> Response:
-    return Response(matrices.policies(_distinct(policy_ids), "png"), media_type="image/png")
+async def policies_heatmap(matrices: MatricesDep, policy_ids: PolicyIds) -> Response:
+    return await _rendered(lambda: matrices.policies(policy_ids, "png"), "image/png")

@@ -15,7 +15,7 @@ from api.matrices import MatrixCache
 from api.metrics import Metrics
 from api.schemas import MAX_MATRIX_POLICIES
 from league.db import write_session
-from league.registry import add_member
+from league.registry import add_member, create_population, register_policy
 from league.results import Side, record_result
 
 Z = 1.959963984540054
@@ -67,11 +67,32 @@ def test_cells_carry_a_95_percent_wilson_interval(client, league):
     assert (m["ci_low"][1][2], m["ci_high"][1][2]) == (0.0, 1.0)  # never played: no information
 
 
-def test_explicit_policy_list_keeps_the_order_given(client, league):
+def test_an_explicit_policy_list_is_answered_in_ascending_id_order(client, league):
     hl0, _, hl2 = league.hl
     m = client.get("/matrix", params={"policy_ids": [hl2, hl0]}).json()
-    assert m["policy_names"] == ["hl-2", "hl-0"]
-    assert m["win_rates"] == [[0.5, pytest.approx(0.7)], [pytest.approx(0.3), 0.5]]
+    assert m["policy_ids"] == [hl0, hl2] and m["policy_names"] == ["hl-0", "hl-2"]
+    assert m["win_rates"] == [[0.5, pytest.approx(0.3)], [pytest.approx(0.7), 0.5]]
+
+
+def test_every_order_and_repetition_of_a_list_is_one_cached_matrix(client, league):
+    """The cache key is the sorted set of ids: permutations cannot make a render each."""
+    hl0, hl1, hl2 = league.hl
+    orders = [[hl0, hl1, hl2], [hl2, hl0, hl1], [hl1, hl2, hl0, hl1], [hl2, hl2, hl1, hl0]]
+    bodies = {client.get("/matrix", params={"policy_ids": order}).content for order in orders}
+    assert len(bodies) == 1
+    assert _cache_counts(client) == {"hit": len(orders) - 1, "miss": 1}
+
+
+def test_a_population_over_the_matrix_cap_is_refused_naming_it(client, engine, league):
+    with write_session(engine) as session:
+        population = create_population(session, league.run_id, "crowd", "fsp").id
+        for k in range(MAX_MATRIX_POLICIES + 1):
+            add_member(session, population, register_policy(session, league.run_id, f"crowd-{k}", "flat").id)
+    for suffix in ("matrix", "matrix.png"):
+        response = client.get(f"/populations/{population}/{suffix}")
+        assert response.status_code == 422
+        message = response.json()["message"]
+        assert f"{MAX_MATRIX_POLICIES + 1} members" in message and f"at most {MAX_MATRIX_POLICIES}" in message
 
 
 def test_explicit_list_with_an_unknown_id_is_404_naming_it(client, league):
@@ -164,6 +185,26 @@ def test_while_a_matrix_is_rederived_other_requests_get_the_previous_one(engine,
         release.set()
         assert fresh.result() == b"new"
     assert cache.get("key", lambda: b"not again") == b"new"
+
+
+def test_a_render_does_not_wait_for_another_keys_render(engine, league):
+    cache = MatrixCache(engine, Metrics())
+    rendering, release = threading.Event(), threading.Event()
+
+    def slow_render() -> bytes:
+        rendering.set()
+        release.wait(30)
+        return b"slow"
+
+    with ThreadPoolExecutor(2) as pool:
+        slow = pool.submit(cache.get, "slow key", slow_render)
+        assert rendering.wait(10)
+        other = pool.submit(cache.get, "other key", lambda: b"other")
+        try:
+            assert other.result(timeout=20) == b"other" and not slow.done()
+        finally:
+            release.set()
+        assert slow.result() == b"slow"
 
 
 def test_an_entry_is_rederived_once_it_is_too_old(engine, league, monkeypatch):

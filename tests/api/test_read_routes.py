@@ -141,7 +141,6 @@ def test_unknown_ids_are_404_naming_the_id(client, path):
         ("/jobs", {"state": "sleeping"}, "state"),
         ("/runs", {"cursor": "abc"}, "cursor"),
         ("/policies", {"skill": "no spaces/please"}, "skill"),
-        ("/matrix", {"policy_ids": [1, 1]}, "policy_ids"),
         ("/matrix", {}, "policy_ids"),
         ("/policies/0", {}, "policy_id"),
     ],
