@@ -57,11 +57,16 @@ class PopulationSection(_Strict):
     kind: Literal["flat", "high_level"] = "flat"
     solver: str = "psro_nash"
     size: int = Field(3, ge=2)
+    # a shipped population.json whose members start the population (a high-level run then goes
+    # straight to evaluating them, and on to Stage III when its size is theirs)
+    start_from: str | None = None
 
     @model_validator(mode="after")
     def _known_solver(self) -> PopulationSection:
         if self.solver not in SOLVERS:
             raise ValueError(f"unknown solver {shown(repr(self.solver))}; choose one of {', '.join(SOLVERS)}")
+        if self.start_from is not None and self.kind != "high_level":
+            raise ValueError("start_from names a population of high levels: it needs kind = \"high_level\"")
         return self
 
 

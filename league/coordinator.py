@@ -126,9 +126,11 @@ class Coordinator:
                 if run is None:
                     run = registry.create_run(s, self.config.run.name, self.config.model_dump(mode="json"))
                     p = self.config.population
-                    registry.create_population(s, run.id, p.name, p.solver)
+                    main = registry.create_population(s, run.id, p.name, p.solver)
                     if p.kind == "high_level":
                         register_skill_pool(s, run.id)
+                    if p.start_from:
+                        import_members(s, main, p.start_from, p.size)
                     if self.config.stage3.skills:
                         registry.create_population(s, run.id, self.config.stage3.population, p.solver)
                 if run.status != "done":
@@ -698,6 +700,26 @@ def register_skill_pool(s: Any, run_id: int) -> None:
                                               checkpoint_path=str(path),
                                               checkpoint_sha256=checkpoint.file_sha256(path)).id
     registry.add_skill_pool_version(s, run_id, pool_options(DEFAULT_POOL, ids))
+
+
+def import_members(s: Any, population: Any, path: str, size: int) -> None:
+    """The members of a shipped population.json, registered (kind high_level, stage 2, by their
+    checkpoint and sha256 there) and added to `population` in their order."""
+    from league.population_files import read_population_file
+
+    members = read_population_file(path)
+    if len(members) > size:
+        raise UserError(f"population.start_from {path} has {len(members)} members, more than population.size {size}")
+    for m in members:
+        meta = {k: m[k] for k in ("steps", "wall_time_s") if k in m}
+        meta.update({"env_steps": m.get("steps", 0), "win_rate": m.get("win_rate_when_joining"), "imported_from": path})
+        if "builtin" in m:
+            row = registry.register_policy(s, population.run_id, m["name"], "high_level", stage=2,
+                                           meta={**meta, "builtin": m["builtin"]})
+        else:
+            row = registry.register_policy(s, population.run_id, m["name"], "high_level", stage=2,
+                                           checkpoint_path=m["path"], checkpoint_sha256=m["sha256"], meta=meta)
+        registry.add_member(s, population.id, row.id)
 
 
 def pool_options(pool: SkillPool, ids: dict[str, int]) -> list[registry.PoolOption]:

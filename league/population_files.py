@@ -76,10 +76,9 @@ def export_population(engine: sa.Engine, name: str, out: str | Path, run: str | 
     return document
 
 
-def load_population_side(path: str | Path) -> tuple[str, list[dict], list[float]]:
-    """(label, members as playable sides, weights) of a shipped population.json."""
-    from league.matchup import member
-
+def read_population_file(path: str | Path) -> list[dict[str, Any]]:
+    """The members of a shipped population.json, each checkpoint (and refined network) checked
+    against its sha256 and given its absolute "path"."""
     path = Path(path)
     try:
         document = json.loads(path.read_text())
@@ -89,19 +88,31 @@ def load_population_side(path: str | Path) -> tuple[str, list[dict], list[float]
         raise UserError(f"{path} is not a population file (format {FORMAT}): {type(exc).__name__}: {exc}") from None
     if document.get("format") != FORMAT or not members or min(weights) < 0 or sum(weights) <= 0:
         raise UserError(f"{path}: a population file of format {FORMAT} with members and non-negative weights")
+    out = []
+    for m in members:
+        m = {**m, "label": f"{document.get('population')}, {len(members)} members"}
+        for r in [m, *m.get("refined", [])] if "builtin" not in m else []:
+            checkpoint = path.parent / r["checkpoint"]
+            if not checkpoint.is_file() or file_sha256(checkpoint) != r["sha256"]:
+                raise UserError(f"{path}: member {m['name']!r}: {checkpoint} is missing or its sha256 differs")
+            r["path"] = str(checkpoint.resolve())
+        out.append(m)
+    return out
+
+
+def load_population_side(path: str | Path) -> tuple[str, list[dict], list[float]]:
+    """(label, members as playable sides, weights) of a shipped population.json."""
+    from league.matchup import member
+
+    members = read_population_file(path)
     sides = []
     for m in members:
         if "builtin" in m:
             sides.append(member(m["kind"], None, meta={"builtin": m["builtin"]}))
             continue
-        refined = []
-        for r in [m, *m.get("refined", [])]:
-            checkpoint = path.parent / r["checkpoint"]
-            if not checkpoint.is_file() or file_sha256(checkpoint) != r["sha256"]:
-                raise UserError(f"{path}: member {m['name']!r}: {checkpoint} is missing or its sha256 differs")
-            if r is not m:
-                refined.append({"skill": r["skill"], "key": r["key"], "path": str(checkpoint.resolve())})
-        sides.append(member(m["kind"], str(path.parent / m["checkpoint"]), m["sha256"], meta={"refined": refined}))
+        refined = [{"skill": r["skill"], "key": r["key"], "path": r["path"]} for r in m.get("refined", [])]
+        sides.append(member(m["kind"], m["path"], m["sha256"], meta={"refined": refined}))
+    weights = [float(m["weight"]) for m in members]
     total = sum(weights)
-    label = f"population file {path} ({document.get('population')}, {len(members)} members)"
+    label = f"population file {path} ({members[0]['label']})"
     return label, sides, [w / total for w in weights]

@@ -18,6 +18,7 @@ from league.db import open_database, read_session
 from league.matrix import MatchCounts
 from league.models import Job, Policy, SkillPoolVersion
 from league.planner import Snapshot, plan
+from league.registry import member_ids
 from tests.league.test_coordinator import drive, running_jobs, start, step, stop
 from workers import highlevel
 
@@ -109,3 +110,33 @@ def test_the_planner_refines_in_order_then_trains_over_the_grown_pool():
     together = LeagueConfig.model_validate({**config.model_dump(), "stage3": {"skills": ["set", "attack"],
                                                                                "all_at_once": True}})
     assert plan(together, Snapshot(**base)).jobs[0].payload == {"skills": ["set", "attack"]}
+
+
+def test_a_run_starts_from_a_shipped_population(sqlite_url, tmp_path):
+    from league.coordinator import import_members
+    from league.db import write_session
+    from league.population_files import read_population_file
+    from league.registry import create_population, create_run
+    from sim.errors import UserError
+    from workers import checkpoint
+
+    shipped = checkpoint.REPO / "checkpoints" / "league" / "stage2" / "population.json"
+    engine = open_database(sqlite_url)
+    with write_session(engine) as s:
+        run = create_run(s, "imported")
+        population = create_population(s, run.id, "stage2", "psro_nash")
+        import_members(s, population, str(shipped), size=4)
+        rows = [s.get(Policy, pid) for pid in member_ids(s, population.id)]
+        with pytest.raises(UserError, match="more than population.size 3"):
+            import_members(s, create_population(s, run.id, "small", "psro_nash"), str(shipped), size=3)
+    document = read_population_file(shipped)
+    assert [r.name for r in rows] == [m["name"] for m in document]
+    assert rows[0].meta["builtin"] == "random" and rows[0].checkpoint_path is None
+    for row in rows[1:]:
+        assert (row.kind, row.stage) == ("high_level", 2)
+        assert checkpoint.file_sha256(row.checkpoint_path) == row.checkpoint_sha256
+    engine.dispose()
+    bad = tmp_path / "population.json"
+    bad.write_text(shipped.read_text().replace(document[1]["sha256"], "0" * 64))
+    with pytest.raises(UserError, match="missing or its sha256 differs"):
+        read_population_file(bad)
