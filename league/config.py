@@ -188,6 +188,16 @@ class ReplaysSection(_Strict):
 class JobsSection(_Strict):
     max_attempts: int = Field(3, ge=1)
     heartbeat_s: float = Field(5.0, gt=0)
+    # A running job whose workers answered no liveness check for this long (a dead or hung worker)
+    # goes back to the queue, or fails at its last attempt (`league.jobs.requeue_stale`).
+    stale_s: float = Field(60.0, gt=0)
+
+    @model_validator(mode="after")
+    def _stale_after_two_heartbeats(self) -> JobsSection:
+        if self.stale_s <= 2 * self.heartbeat_s:
+            raise ValueError(f"stale_s {self.stale_s} must exceed twice heartbeat_s {self.heartbeat_s}: a live "
+                             "worker's job is heartbeated a round after its worker answers")
+        return self
 
 
 class DatabaseSection(_Strict):

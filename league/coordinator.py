@@ -25,6 +25,7 @@ import json
 import os
 import time
 from dataclasses import dataclass, field
+from datetime import timedelta
 from pathlib import Path
 from typing import Any
 
@@ -49,7 +50,7 @@ from workers import checkpoint, flat
 from workers.highlevel import HighLevelPolicy
 from workers.highlevel import save_content_addressed as save_high_level
 from workers.learner import HighLevelLearner, remote_learner
-from workers.rollout import remote_worker
+from workers.rollout import LIVENESS, remote_worker
 from workers.stage2 import pool_identity
 
 NAMESPACE = "hcsp"
@@ -104,6 +105,7 @@ class Coordinator:
         self.idle = set(range(len(self.workers)))
         self.pending: dict[Any, tuple[str, int | None, int | None]] = {}  # ref -> (what, worker, job id)
         self.reprobe: dict[int, float] = {}  # worker -> when to ask again whether it is back
+        self.liveness: dict[int, Any] = {}  # worker -> its liveness check out (`load` in the liveness group)
         self.matchups: dict[int, dict[str, Any]] = {}  # job id -> payload
         self.training: Training | None = None
         self.refining: dict[str, Any] | None = None  # the refine_skill job in flight: job id, worker, folder
@@ -190,13 +192,45 @@ class Coordinator:
                 Job.run_id == self.run_id, Job.state.in_(("queued", "running")))) or 0
 
     def _heartbeat(self) -> None:
+        """Heartbeat the jobs whose workers all answered their last liveness check, and take back
+        those that stayed silent for `jobs.stale_s` (a dead or hung worker: it is restarted)."""
         if time.monotonic() - self.last_heartbeat < self.config.jobs.heartbeat_s:
             return
         self.last_heartbeat = time.monotonic()
-        live = list(self.matchups) + ([self.training.job_id] if self.training else [])
-        live += [self.refining["job_id"]] if self.refining else []
-        for job_id in live:
-            jobs.heartbeat(self.engine, job_id, self.name)
+        alive = self._answered_liveness()
+        live = {j: {k} for what, k, j in self.pending.values() if what in ("matchup", "refine")}
+        if self.training is not None:
+            live[self.training.job_id] = set(range(len(self.workers)))
+        for job_id, workers in live.items():
+            if workers <= alive:
+                jobs.heartbeat(self.engine, job_id, self.name)
+        for job_id in jobs.requeue_stale(self.engine, timedelta(seconds=self.config.jobs.stale_s), run_id=self.run_id):
+            self._take_back(job_id, live.get(job_id, set()) - alive)
+
+    def _answered_liveness(self) -> set[int]:
+        """The workers that answered their last liveness check; a new one goes to each of them and
+        to every worker without one out."""
+        out = list(self.liveness.values())
+        ready = set(ray.wait(out, num_returns=len(out), timeout=0)[0]) if out else set()
+        alive = {k for k, ref in self.liveness.items() if ref in ready}
+        for k, worker in enumerate(self.workers):
+            if k in alive or k not in self.liveness:
+                self.liveness[k] = worker.load.options(concurrency_group=LIVENESS).remote()
+        return alive
+
+    def _take_back(self, job_id: int, silent: set[int]) -> None:
+        """A job of ours that `league.jobs.requeue_stale` took back: its tasks are dropped and its
+        silent workers restarted (each is idle again once it answers)."""
+        refs = [ref for ref, (_, _, j) in self.pending.items() if j == job_id]
+        if not refs:
+            return
+        what, worker, _ = self.pending[refs[0]]
+        for ref in refs:
+            del self.pending[ref]
+        for k in silent:
+            ray.kill(self.workers[k], no_restart=False)
+            self.liveness.pop(k, None)
+        self._abandon(what, worker, job_id)
 
     def _plan(self) -> None:
         """Read the database's state, let the planner decide the next stage, and apply its
@@ -337,16 +371,22 @@ class Coordinator:
         if what == "probe":
             self.reprobe[worker] = time.monotonic() + PROBE_EVERY_S
             return
+        failed = self._abandon(what, worker, job_id)
+        if failed is not None:
+            jobs.fail(self.engine, failed, self.name, error)
+
+    def _abandon(self, what: str, worker: int | None, job_id: int | None) -> int | None:
+        """Forget a job in flight whose task failed or which was taken back; returns its id (None
+        when a training job was already abandoned through another of its tasks)."""
         if what in ("matchup", "refine"):
             self.matchups.pop(job_id, None)
             if what == "refine":
                 self.refining = None
             self._probe(worker)
-            jobs.fail(self.engine, job_id, self.name, error)
-            return
+            return job_id
         training = self.training
         if training is None:  # the training already failed through another of its tasks
-            return
+            return None
         self.training = None
         if training.writer is not None:
             training.writer.close()
@@ -356,7 +396,7 @@ class Coordinator:
         self.learner = None
         for worker in range(len(self.workers)):  # each comes back when it answers (after its last collect)
             self._probe(worker)
-        jobs.fail(self.engine, training.job_id, self.name, error)
+        return training.job_id
 
     # ---------------------------------------------------------------------------- training
     def _start_training(self, job: Job) -> None:

@@ -403,10 +403,16 @@ class Rollouts:
         return {"node_id": ray.get_runtime_context().get_node_id(), "pid": os.getpid()}
 
 
+LIVENESS = "liveness"  # the worker's concurrency group for liveness checks
+
+
 def remote_worker(num_cpus: int = 1):
     """`Rollouts` as a Ray actor class with ``num_cpus`` CPUs (its MuJoCo threads). It restarts
     when its process dies; a task it was running fails (no task retries) so that the
-    Coordinator re-queues that job through the database, where the attempt is counted."""
+    Coordinator re-queues that job through the database, where the attempt is counted. `load`
+    called in the "liveness" group answers while a game task runs (a stopped or hung process
+    does not)."""
     import ray
 
-    return ray.remote(num_cpus=num_cpus, max_restarts=-1, max_task_retries=0)(Rollouts)
+    return ray.remote(num_cpus=num_cpus, max_restarts=-1, max_task_retries=0,
+                      concurrency_groups={LIVENESS: 1})(Rollouts)

@@ -8,6 +8,7 @@ each recorded result must equal the job replayed here, and no job may be recorde
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import sqlite3
@@ -30,14 +31,14 @@ pytestmark = pytest.mark.usefixtures("ray_cluster")
 
 
 def league_config(tmp_path, *, size: int = 2, episodes: int = 8, seeds: int = 1, workers: int = 2,
-                  games: int = 4, busy_timeout_s: float = 30.0) -> LeagueConfig:
+                  games: int = 4, busy_timeout_s: float = 30.0, stale_s: float = 60.0) -> LeagueConfig:
     return LeagueConfig.model_validate({
         "run": {"name": f"test-{uuid.uuid4().hex[:8]}", "artifacts": str(tmp_path / "artifacts")},
         "workers": {"rollout_workers": workers, "games_per_worker": games},
         "population": {"name": "flat", "solver": "psro_nash", "size": size},
         "train": {"iterations": 1, "rollout_steps": 8, "ppo": {"hidden": [32, 32], "minibatches": 2, "epochs": 1}},
         "evaluation": {"episodes": episodes, "seeds": seeds, "budget_episodes": 10_000},
-        "jobs": {"max_attempts": 5, "heartbeat_s": 0.5},
+        "jobs": {"max_attempts": 5, "heartbeat_s": 0.5, "stale_s": stale_s},
         "database": {"busy_timeout_s": busy_timeout_s},
     })
 
@@ -156,6 +157,35 @@ def test_a_worker_killed_mid_job_has_its_job_redone_and_counted_once(tmp_path, s
         stop(coordinator)
     jobs = {j.id: j for j in check_exact(engine, progress["run_id"], config)["jobs"]}
     assert jobs[job_id].attempts == 2 and jobs[job_id].error.startswith(("ActorDiedError", "ActorUnavailableError"))
+    engine.dispose()
+
+
+def test_a_hung_worker_has_its_job_taken_back_and_finished_by_another(tmp_path, sqlite_url):
+    """A worker stopped mid-job (alive, not dead: SIGSTOP) answers no liveness check, so its job
+    gets no heartbeat, goes back to the queue after jobs.stale_s and is played by the other
+    worker; the stopped one is restarted. Counted once, as an undisturbed run."""
+    import ray
+
+    config = league_config(tmp_path, episodes=60, stale_s=3.0)
+    engine = open_database(sqlite_url)
+    coordinator = start(config, sqlite_url)
+    stopped = None
+    try:
+        pids = [w["pid"] for w in ray.get(coordinator.worker_nodes.remote())]
+        progress = drive(coordinator, until=lambda p: bool(running_jobs(engine, p["run_id"], "matchup")))
+        [(job_id, worker)] = ray.get(coordinator.assignments.remote()).items()
+        stopped = pids[worker]
+        os.kill(stopped, signal.SIGSTOP)
+        progress = drive(coordinator)
+        assert progress["stage"] == "done"
+        assert stopped not in {w["pid"] for w in ray.get(coordinator.worker_nodes.remote())}  # replaced
+    finally:
+        if stopped is not None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(stopped, signal.SIGCONT)
+        stop(coordinator)
+    jobs = {j.id: j for j in check_exact(engine, progress["run_id"], config)["jobs"]}
+    assert jobs[job_id].attempts == 2 and jobs[job_id].error.startswith("no heartbeat from worker")
     engine.dispose()
 
 
