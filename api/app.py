@@ -52,6 +52,7 @@ def create_app(
         (app.state.workdir / root).resolve() for root in (artifact_roots or [Path(RUNS_FOLDER)])
     ]
     app.state.metrics = Metrics()
+    app.state.metrics.add_gauges(lambda: service.league_gauges(engine))
     app.state.matrices = MatrixCache(engine, app.state.metrics)
     for module in (service, league_state, matrices, work, replays):
         app.include_router(module.router)

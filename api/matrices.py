@@ -133,14 +133,14 @@ class MatrixCache:
             with self._lock:
                 previous = self._entries.get(key)
             if previous is not None and time.monotonic() - previous.rendered_at < MAX_AGE_S:
-                self._metrics.cache["stale"] += 1
+                self._metrics.count_cache("stale")
                 return previous.body
             flight.lock.acquire()
         try:
             entry = self._current(key, version)  # rendered while this request waited
             if entry is not None:
                 return entry.body
-            self._metrics.cache["miss"] += 1
+            self._metrics.count_cache("miss")
             body = render()
             with self._lock:
                 previous = self._entries.get(key)
@@ -159,7 +159,7 @@ class MatrixCache:
             if entry is None or entry.version != version or time.monotonic() - entry.rendered_at >= MAX_AGE_S:
                 return None
             self._entries.move_to_end(key)
-            self._metrics.cache["hit"] += 1
+            self._metrics.count_cache("hit")
             return entry
 
     def population(self, population_id: int, fmt: str) -> bytes:

@@ -1,91 +1,83 @@
-"""Prometheus text exposition (format 0.0.4), written by hand: request counts and latencies per
-route, matrix cache hits, and gauges of the league's state read at scrape time."""
+"""Prometheus metrics through prometheus-client, in a registry per app (never the process-wide
+one, so that many apps can be built in one process): request counts and latencies per route,
+matrix cache outcomes, and gauges of the league's state, read from the database at scrape time."""
 
 from __future__ import annotations
 
-import bisect
 import time
-from collections import defaultdict
-from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterable, Iterator, Mapping
 
+from prometheus_client import CollectorRegistry, Counter, Histogram, generate_latest
+from prometheus_client.exposition import CONTENT_TYPE_PLAIN_0_0_4
+from prometheus_client.metrics_core import GaugeMetricFamily, Metric
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-CONTENT_TYPE = "text/plain; version=0.0.4; charset=utf-8"
+CONTENT_TYPE = CONTENT_TYPE_PLAIN_0_0_4
 LATENCY_BUCKETS_S = (0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5)
 UNMATCHED_ROUTE = "unmatched"  # 404s share one label so that clients cannot grow the label set
+CACHE_OUTCOMES = ("hit", "miss", "stale")
+
+# name -> (help, [(labels, value), ...])
+Gauges = Mapping[str, tuple[str, Iterable[tuple[dict[str, str], float]]]]
 
 
-@dataclass
-class Histogram:
-    buckets: list[int] = field(default_factory=lambda: [0] * len(LATENCY_BUCKETS_S))
-    total_s: float = 0.0
-    count: int = 0
+class _GaugeCollector:
+    """Gauges whose values ``read`` returns when Prometheus scrapes."""
 
-    def observe(self, seconds: float) -> None:
-        index = bisect.bisect_left(LATENCY_BUCKETS_S, seconds)
-        if index < len(self.buckets):
-            self.buckets[index] += 1
-        self.total_s += seconds
-        self.count += 1
+    def __init__(self, read: Callable[[], Gauges]) -> None:
+        self.read = read
+
+    def collect(self) -> Iterator[Metric]:
+        for name, (help_text, samples) in self.read().items():
+            samples = list(samples)
+            names = sorted({k for labels, _ in samples for k in labels})
+            family = GaugeMetricFamily(name, help_text, labels=names)
+            for labels, value in samples:
+                family.add_metric([labels[k] for k in names], value)
+            yield family
+
+    def describe(self) -> list[Metric]:
+        return []  # read only at scrape time: registering must not touch the database
 
 
 class Metrics:
     def __init__(self) -> None:
-        self.requests: dict[tuple[str, str, str], int] = defaultdict(int)
-        self.latency: dict[tuple[str, str], Histogram] = defaultdict(Histogram)
-        self.cache: dict[str, int] = {"hit": 0, "miss": 0, "stale": 0}
+        self.registry = CollectorRegistry()
+        self.requests = Counter(
+            "hcsp_http_requests",
+            "HTTP requests answered, by route template and status.",
+            ["method", "route", "status"],
+            registry=self.registry,
+        )
+        self.latency = Histogram(
+            "hcsp_http_request_duration_seconds",
+            "Time to answer an HTTP request, by route template.",
+            ["method", "route"],
+            buckets=LATENCY_BUCKETS_S,
+            registry=self.registry,
+        )
+        self._cache = Counter(
+            "hcsp_matrix_cache",
+            "Win-rate matrix look-ups: cached (hit), derived (miss), or the previous one while another "
+            "was being derived (stale).",
+            ["outcome"],
+            registry=self.registry,
+        )
+        for outcome in CACHE_OUTCOMES:
+            self._cache.labels(outcome)  # each outcome shows, at 0, before it first happens
 
     def observe(self, method: str, route: str, status: int, seconds: float) -> None:
-        self.requests[(method, route, str(status))] += 1
-        self.latency[(method, route)].observe(seconds)
+        self.requests.labels(method, route, str(status)).inc()
+        self.latency.labels(method, route).observe(seconds)
 
-    def render(self, gauges: Mapping[str, tuple[str, Iterable[tuple[dict[str, str], float]]]]) -> str:
-        """The exposition text; ``gauges``: name -> (help, [(labels, value), ...])."""
-        lines = [
-            "# HELP hcsp_http_requests_total HTTP requests answered, by route template and status.",
-            "# TYPE hcsp_http_requests_total counter",
-        ]
-        for (method, route, status), count in sorted(self.requests.items()):
-            lines.append(
-                _sample("hcsp_http_requests_total", {"method": method, "route": route, "status": status}, count)
-            )
-        lines += [
-            "# HELP hcsp_http_request_duration_seconds Time to answer an HTTP request, by route template.",
-            "# TYPE hcsp_http_request_duration_seconds histogram",
-        ]
-        for (method, route), hist in sorted(self.latency.items()):
-            labels = {"method": method, "route": route}
-            cumulative = 0
-            for bound, count in zip(LATENCY_BUCKETS_S, hist.buckets, strict=True):
-                cumulative += count
-                lines.append(
-                    _sample("hcsp_http_request_duration_seconds_bucket", {**labels, "le": repr(bound)}, cumulative)
-                )
-            lines.append(_sample("hcsp_http_request_duration_seconds_bucket", {**labels, "le": "+Inf"}, hist.count))
-            lines.append(_sample("hcsp_http_request_duration_seconds_sum", labels, hist.total_s))
-            lines.append(_sample("hcsp_http_request_duration_seconds_count", labels, hist.count))
-        lines += [
-            "# HELP hcsp_matrix_cache_total Win-rate matrix look-ups: cached (hit), derived (miss), or the previous "
-            "one while another was being derived (stale).",
-            "# TYPE hcsp_matrix_cache_total counter",
-        ]
-        lines += [_sample("hcsp_matrix_cache_total", {"outcome": k}, v) for k, v in sorted(self.cache.items())]
-        for name, (help_text, samples) in gauges.items():
-            lines += [f"# HELP {name} {help_text}", f"# TYPE {name} gauge"]
-            lines += [_sample(name, labels, value) for labels, value in samples]
-        return "\n".join(lines) + "\n"
+    def count_cache(self, outcome: str) -> None:
+        self._cache.labels(outcome).inc()
 
+    def add_gauges(self, read: Callable[[], Gauges]) -> None:
+        self.registry.register(_GaugeCollector(read))
 
-def _sample(name: str, labels: Mapping[str, str], value: float) -> str:
-    if not labels:
-        return f"{name} {value}"
-    inner = ",".join(f'{k}="{_escape(v)}"' for k, v in labels.items())
-    return f"{name}{{{inner}}} {value}"
-
-
-def _escape(value: str) -> str:
-    return value.replace("\\", "\\\\").replace("\n", "\\n").replace('"', '\\"')
+    def render(self) -> bytes:
+        return generate_latest(self.registry)
 
 
 class MetricsMiddleware:

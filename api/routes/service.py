@@ -7,11 +7,12 @@ from importlib.resources import files
 import sqlalchemy as sa
 from fastapi import APIRouter
 from fastapi.responses import JSONResponse, Response
+from sqlalchemy.engine import Engine
 from sqlalchemy.exc import SQLAlchemyError
 
 from api.deps import EngineDep, MetricsDep
 from api.health import database_unavailable
-from api.metrics import CONTENT_TYPE
+from api.metrics import CONTENT_TYPE, Gauges
 from api.schemas import Health
 from league.db import head_version, read_session, schema_version
 from league.models import JOB_STATES, Job, MatchResult, Policy, Population, Run
@@ -41,8 +42,13 @@ def health(engine: EngineDep) -> Health | JSONResponse:
 
 
 @router.get("/metrics", response_class=Response, responses={200: {"content": {CONTENT_TYPE: {}}}}, tags=["service"])
-def metrics(engine: EngineDep, registry: MetricsDep) -> Response:
+def metrics(registry: MetricsDep) -> Response:
     """Prometheus text: request counts and latencies per route, and gauges of the league's state."""
+    return Response(registry.render(), media_type=CONTENT_TYPE)
+
+
+def league_gauges(engine: Engine) -> Gauges:
+    """The league's state for /metrics, read at each scrape."""
     with read_session(engine) as session:
 
         def count(model) -> int:
@@ -50,7 +56,7 @@ def metrics(engine: EngineDep, registry: MetricsDep) -> Response:
 
         by_state = dict(session.execute(sa.select(Job.state, sa.func.count()).group_by(Job.state)).all())
         episodes = session.scalar(sa.select(sa.func.coalesce(sa.func.sum(MatchResult.episodes), 0)))
-        gauges = {
+        return {
             "hcsp_runs": ("Runs in the database.", [({}, count(Run))]),
             "hcsp_policies": ("Policies registered.", [({}, count(Policy))]),
             "hcsp_populations": ("Populations.", [({}, count(Population))]),
@@ -58,7 +64,6 @@ def metrics(engine: EngineDep, registry: MetricsDep) -> Response:
             "hcsp_match_episodes": ("Episodes over all recorded match results.", [({}, episodes)]),
             "hcsp_jobs": ("Jobs by state.", [({"state": s}, by_state.get(s, 0)) for s in JOB_STATES]),
         }
-    return Response(registry.render(gauges), media_type=CONTENT_TYPE)
 
 
 def _asset(name: str) -> Response:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 
 import pytest
+from prometheus_client.parser import text_string_to_metric_families
 
 from api.app import create_app
 from league.db import head_version, make_engine
@@ -28,9 +29,12 @@ def test_health_is_503_when_the_database_cannot_be_reached(tmp_path):
             assert "no-such-dir" not in answer.text and "sqlite" not in answer.text
 
 
-def _samples(text: str) -> dict[str, float]:
+def _samples(text: str) -> dict[tuple[str, tuple[tuple[str, str], ...]], float]:
+    """(sample name, its labels sorted) -> value, as Prometheus' own parser reads the exposition."""
     return {
-        line.rsplit(" ", 1)[0]: float(line.rsplit(" ", 1)[1]) for line in text.splitlines() if not line.startswith("#")
+        (sample.name, tuple(sorted(sample.labels.items()))): sample.value
+        for family in text_string_to_metric_families(text)
+        for sample in family.samples
     }
 
 
@@ -42,16 +46,20 @@ def test_metrics_count_requests_by_route_template_and_gauge_the_league(client, l
     response = client.get("/metrics")
     assert response.headers["content-type"].startswith("text/plain; version=0.0.4")
     samples = _samples(response.text)
-    route = 'method="GET",route="/policies/{policy_id}"'
-    assert samples[f'hcsp_http_requests_total{{{route},status="200"}}'] == 3
-    assert samples[f'hcsp_http_requests_total{{{route},status="404"}}'] == 1
-    assert samples['hcsp_http_requests_total{method="GET",route="unmatched",status="404"}'] == 1
-    assert samples[f"hcsp_http_request_duration_seconds_count{{{route}}}"] == 4
-    assert samples[f'hcsp_http_request_duration_seconds_bucket{{{route},le="+Inf"}}'] == 4
-    assert samples["hcsp_policies"] == 5
-    assert samples["hcsp_match_results"] == 4
-    assert samples["hcsp_match_episodes"] == 40  # four results of 10 episodes
-    assert (samples['hcsp_jobs{state="queued"}'], samples['hcsp_jobs{state="running"}']) == (1, 1)
+    route = (("method", "GET"), ("route", "/policies/{policy_id}"))
+
+    def requests(*labels: tuple[str, str]) -> float:
+        return samples[("hcsp_http_requests_total", tuple(sorted(labels)))]
+
+    assert requests(*route, ("status", "200")) == 3
+    assert requests(*route, ("status", "404")) == 1
+    assert requests(("method", "GET"), ("route", "unmatched"), ("status", "404")) == 1
+    assert samples[("hcsp_http_request_duration_seconds_count", route)] == 4
+    assert samples[("hcsp_http_request_duration_seconds_bucket", tuple(sorted((*route, ("le", "+Inf")))))] == 4
+    assert samples[("hcsp_policies", ())] == 5
+    assert samples[("hcsp_match_results", ())] == 4
+    assert samples[("hcsp_match_episodes", ())] == 40  # four results of 10 episodes
+    assert (samples[("hcsp_jobs", (("state", "queued"),))], samples[("hcsp_jobs", (("state", "running"),))]) == (1, 1)
 
 
 @pytest.mark.parametrize(
@@ -99,3 +107,23 @@ def test_the_api_docs_load_only_this_servers_files(client, page, assets):
     assert len(urls) >= assets and all(url.startswith("/") and not url.startswith("//") for url in urls), urls
     for url in urls:
         assert client.get(url).status_code == 200, url
+
+
+def test_each_app_counts_in_a_registry_of_its_own(engine, league):
+    """prometheus-client's per-app registry, not the process-wide one: apps built side by side
+    (as tests and benches do) neither collide on metric names nor count each other's requests."""
+    from prometheus_client import REGISTRY
+
+    with TestClient(create_app(engine, token="")) as first, TestClient(create_app(engine, token="")) as second:
+        for _ in range(3):
+            first.get("/runs")
+        second.get("/runs")
+        counts = []
+        for client in (first, second):
+            assert client.app.state.metrics.registry is not REGISTRY
+            families = {f.name: f for f in text_string_to_metric_families(client.get("/metrics").text)}
+            counts.append(
+                sum(s.value for s in families["hcsp_http_requests"].samples if s.labels.get("route") == "/runs")
+            )
+        assert counts == [3, 1]
+    assert not any(name.startswith("hcsp_") for name in REGISTRY._names_to_collectors)
