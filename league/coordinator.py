@@ -506,15 +506,15 @@ class Coordinator:
 
     def _curve(self, t: Training, stats: dict[str, Any]) -> None:
         """The best response's learning curve: TensorBoard scalars in ARTIFACTS/tb/generationN
-        (win rate against the mixture it trains against, per update, and the losses)."""
-        from torch.utils.tensorboard import SummaryWriter
+        (win rate against the mixture it trains against, per update, and the losses), through the
+        one progress logger (`workers.progress.ProgressLog`; the progress line is the Coordinator's)."""
+        from workers.progress import ProgressLog
 
         if t.writer is None:
-            t.writer = SummaryWriter(str(self.artifacts / "tb" / f"generation{t.generation}-job{t.job_id}"))
-        for key in ("win_rate", "mean_return", "policy_loss", "value_loss", "entropy", "approx_kl", "transitions"):
-            if stats.get(key) is not None:
-                t.writer.add_scalar(f"best_response/{key}", stats[key], stats["env_steps"])
-        t.writer.flush()
+            t.writer = ProgressLog(None, "best_response", self.config.high_level.max_steps, log=None, bar=False,
+                                   tb=self.artifacts / "tb" / f"generation{t.generation}-job{t.job_id}", every=1)
+        keys = ("win_rate", "mean_return", "policy_loss", "value_loss", "entropy", "approx_kl", "transitions")
+        t.writer.record({k: stats[k] for k in keys if stats.get(k) is not None}, stats["env_steps"])
 
     def _finish_high_level_training(self, t: Training, stats: dict[str, Any]) -> None:
         state = ray.get(t.learner.state.remote())

@@ -6,16 +6,13 @@ TensorBoard scalars and a checkpoint every few minutes, and resumes from its las
 
 from __future__ import annotations
 
-import json
 import signal
-import sys
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from sim.errors import UserError
 from sim.tasks import SkillTask, task_class
@@ -24,6 +21,7 @@ from workers.config import SkillTrainConfig
 from workers.imitation import imitate_autopilot
 from workers.policy import FrozenSkill, SkillPolicy
 from workers.ppo import PPO, Rollout
+from workers.progress import ProgressLog
 
 
 def load_partners(task_cls: type[SkillTask], config: SkillTrainConfig) -> tuple[dict, list[dict]]:
@@ -123,16 +121,12 @@ def train_skill(name: str, config: SkillTrainConfig, steps: int, out: Path, log=
         wall_before = time.perf_counter() - began  # the checkpoint's wall time includes the imitation
         with torch.no_grad():  # PPO explores around the imitated mean with the configured noise
             policy.log_std.fill_(float(np.log(config.ppo.init_std)))
-    from torch.utils.tensorboard import SummaryWriter
-
-    writer = SummaryWriter(str(out / "tb"))
     stats = EpisodeStats(config.envs)
     c = config.ppo
     rollout = Rollout.empty(c.rollout_steps, config.envs, task.obs_dim, 4)
     obs = task.reset()
     start, last_save = time.perf_counter(), time.perf_counter()
     per_update = c.rollout_steps * config.envs
-    history = out / "progress.jsonl"
 
     def save(path: Path) -> dict:
         return checkpoint.save(path, policy, name, config.model_dump(), done_steps,
@@ -141,8 +135,8 @@ def train_skill(name: str, config: SkillTrainConfig, steps: int, out: Path, log=
 
     first_step = done_steps
     stop = _StopOnSignal()
-    bar = tqdm(total=steps, initial=min(done_steps, steps), unit="step", unit_scale=True, dynamic_ncols=True,
-               disable=not sys.stderr.isatty(), desc=name)
+    progress = ProgressLog(out, name, steps, done=done_steps, postfix=("mean_return", "success_rate", "steps_per_s"),
+                           every=10, log=log)
     try:
         while done_steps < steps and not stop.requested:
             for t in range(c.rollout_steps):
@@ -162,25 +156,16 @@ def train_skill(name: str, config: SkillTrainConfig, steps: int, out: Path, log=
             summary = {**stats.summary(), **losses, "steps": done_steps,
                        "steps_per_s": (done_steps - first_step) / max(elapsed, 1e-9),
                        "wall_time_s": wall_before + elapsed}
-            for key, value in summary.items():
-                writer.add_scalar(f"{name}/{key}", value, done_steps)
-            with history.open("a") as f:
-                f.write(json.dumps({k: round(v, 5) if isinstance(v, float) else v for k, v in summary.items()}) + "\n")
-            bar.update(per_update)
-            bar.set_postfix(ret=f"{summary['mean_return']:.1f}", succ=f"{summary['success_rate']:.3f}",
-                            sps=f"{summary['steps_per_s']:.0f}")
-            if bar.disable and updates % 10 == 0:  # not a terminal: structured progress lines
-                eta = (steps - done_steps) / max(summary["steps_per_s"], 1e-9)
-                log(json.dumps({"skill": name, "steps": done_steps, "steps_per_s": round(summary["steps_per_s"]),
-                                "eta_s": round(eta), "mean_return": round(summary["mean_return"], 3),
-                                "success_rate": round(summary["success_rate"], 4)}))
+            eta = (steps - done_steps) / max(summary["steps_per_s"], 1e-9)
+            progress.record(summary, done_steps, per_update, line={
+                "steps_per_s": round(summary["steps_per_s"]), "eta_s": round(eta),
+                "mean_return": summary["mean_return"], "success_rate": summary["success_rate"]})
             if time.perf_counter() - last_save > config.checkpoint_every_s:
                 save(last)
                 last_save = time.perf_counter()
     finally:
         stop.restore()
-        bar.close()
-        writer.close()
+        progress.close()
         manifest = save(last)
         task.close()
     if stop.requested:

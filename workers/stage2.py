@@ -9,18 +9,16 @@ counted over the points of the last updates (draws as half).
 
 from __future__ import annotations
 
-import json
-import sys
 import time
 from collections import deque
 from pathlib import Path
 
 import torch
-from tqdm import tqdm
 
 from sim.options import DEFAULT_POOL
 from workers import checkpoint, highlevel
 from workers.mappo import HighLevelPPO, HighLevelPPOConfig
+from workers.progress import ProgressLog
 from workers.rollout import Rollouts
 
 WINDOW = 20  # updates over which the win rate is counted
@@ -59,13 +57,9 @@ def train_high_level(opponents: list[dict], steps: int, out: Path, games: int = 
     pool = pool_identity()
     rollouts = Rollouts(games, nthread=nthread)
     weights = [1.0 / len(opponents)] * len(opponents)
-    from torch.utils.tensorboard import SummaryWriter
-
-    writer = SummaryWriter(str(out / "tb"))
     recent: deque[tuple[int, int, int]] = deque(maxlen=WINDOW)
     start, last_save = time.perf_counter(), time.perf_counter()
     first = done_steps
-    history = out / "progress.jsonl"
 
     def save() -> dict:
         meta = {"steps": done_steps, "wall_time_s": wall_before + time.perf_counter() - start,
@@ -77,8 +71,7 @@ def train_high_level(opponents: list[dict], steps: int, out: Path, games: int = 
         w, d, l = (sum(r[i] for r in recent) for i in range(3))
         return (w + 0.5 * d) / (w + d + l) if w + d + l else None
 
-    bar = tqdm(total=steps, initial=min(done_steps, steps), unit="step", unit_scale=True, dynamic_ncols=True,
-               disable=not sys.stderr.isatty(), desc="high level")
+    progress = ProgressLog(out, "high_level", steps, done=done_steps, postfix=("win_rate", "transitions"), log=log)
     updates = 0
     try:
         while done_steps < steps:
@@ -94,23 +87,14 @@ def train_high_level(opponents: list[dict], steps: int, out: Path, games: int = 
             summary = {"steps": done_steps, "transitions": transitions, "win_rate": win_rate(),
                        "steps_per_s": (done_steps - first) / max(elapsed, 1e-9), **losses,
                        "wall_time_s": wall_before + elapsed}
-            for key, value in summary.items():
-                if isinstance(value, (int, float)):
-                    writer.add_scalar(f"high_level/{key}", value, done_steps)
-            with history.open("a") as f:
-                f.write(json.dumps({k: round(v, 5) if isinstance(v, float) else v for k, v in summary.items()}) + "\n")
-            bar.update(got["env_steps"])
-            bar.set_postfix(win=f"{summary['win_rate']:.3f}" if summary["win_rate"] is not None else "-")
-            if bar.disable and updates % 5 == 0:
-                eta = (steps - done_steps) / max(summary["steps_per_s"], 1e-9)
-                log(json.dumps({"high_level": str(out), "steps": done_steps, "eta_s": round(eta),
-                                "win_rate": summary["win_rate"], "transitions": transitions}))
+            eta = (steps - done_steps) / max(summary["steps_per_s"], 1e-9)
+            progress.record(summary, done_steps, got["env_steps"], line={
+                "eta_s": round(eta), "win_rate": summary["win_rate"], "transitions": transitions})
             if time.perf_counter() - last_save > checkpoint_every_s:
                 save()
                 last_save = time.perf_counter()
     finally:
-        bar.close()
-        writer.close()
+        progress.close()
         manifest = save()
     return {"checkpoint": str(last), "steps": done_steps, "transitions": transitions, "win_rate": win_rate(),
             "wall_time_s": round(manifest["meta"]["wall_time_s"], 1),

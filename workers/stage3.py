@@ -21,7 +21,6 @@ population (the head-to-head protocol) and keeps the best when its win rate pass
 from __future__ import annotations
 
 import json
-import sys
 import time
 from collections import deque
 from collections.abc import Mapping
@@ -30,7 +29,6 @@ from typing import Any
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from sim.errors import UserError
 from sim.options import DEFAULT_POOL, REFINABLE
@@ -40,6 +38,7 @@ from workers.config import PPOConfig
 from workers.mappo import EventBatch, HighLevelPPO, HighLevelPPOConfig, PendingTransitions, event_gae
 from workers.policy import SkillPolicy
 from workers.ppo import clipped_epochs
+from workers.progress import ProgressLog
 
 TEAM = len(ROLES)
 WINDOW = 20  # updates over which the training win rate is counted
@@ -227,11 +226,7 @@ def refine_skill(skills: list[str], high_level: str | Path, opponents: list[dict
         log(f"resuming the refinement of {skills} from {last} at update {done}")
     rollouts = rollouts or Rollouts(games, nthread=nthread)
     start = time.perf_counter()
-    history = out / "progress.jsonl"
     recent: deque[tuple[int, int, int]] = deque(maxlen=WINDOW)
-    from torch.utils.tensorboard import SummaryWriter
-
-    writer = SummaryWriter(str(out / "tb"))
 
     def meta() -> dict:
         return {"updates": done, "steps": steps, "wall_time_s": wall_before + time.perf_counter() - start,
@@ -258,8 +253,7 @@ def refine_skill(skills: list[str], high_level: str | Path, opponents: list[dict
                                                                           "parent": str(high_level)})
         saved.append({"update": done, "steps": steps, "high_level": str(hl_path), "skills": paths})
 
-    bar = tqdm(total=updates, initial=min(done, updates), unit="update", dynamic_ncols=True,
-               disable=not sys.stderr.isatty(), desc=f"refine {'+'.join(skills)}")
+    progress = ProgressLog(out, "refine", updates, done=done, unit="update", postfix=("win_rate", "mean_kl"), log=log)
     try:
         while done < updates:
             refine = {"kl_coef": kl_coef, "trainees": {
@@ -280,22 +274,13 @@ def refine_skill(skills: list[str], high_level: str | Path, opponents: list[dict
             w, d, lo = (sum(r[i] for r in recent) for i in range(3))
             summary = {"update": done, "steps": steps, "win_rate": (w + 0.5 * d) / max(w + d + lo, 1),
                        "mean_kl": got["mean_kl"], **stats, "wall_time_s": wall_before + time.perf_counter() - start}
-            for key, value in summary.items():
-                if isinstance(value, (int, float)):
-                    writer.add_scalar(f"refine/{key}", value, steps)
-            with history.open("a") as f:
-                f.write(json.dumps({k: round(v, 5) if isinstance(v, float) else v for k, v in summary.items()}) + "\n")
-            bar.update(1)
-            bar.set_postfix(win=f"{summary['win_rate']:.3f}")
-            if bar.disable and done % 5 == 0:
-                log(json.dumps({"refine": skills, "update": done, "of": updates, "steps": steps,
-                                "win_rate": round(summary["win_rate"], 4), "mean_kl": got["mean_kl"]}))
+            progress.record(summary, steps, 1, line={"skills": skills, "update": done, "win_rate": summary["win_rate"],
+                                                     "mean_kl": got["mean_kl"]})
             if done % checkpoint_every == 0 or done == updates:
                 save_checkpoint()
             save_last()
     finally:
-        bar.close()
-        writer.close()
+        progress.close()
     return evaluate_checkpoints(out, saved, opponents, weights, eval_episodes, eval_seeds, seed, threshold,
                                 rollouts, steps, wall_before + time.perf_counter() - start, log)
 
