@@ -70,31 +70,46 @@ def bench_stage2(batch: int = 256, nthread: int | None = None, rollout_steps: in
     learner = HighLevelPPO(policy)
     state = {"head_sizes": list(policy.head_sizes), "weights": policy.state_dict()}
     rollouts.collect_high_level(state, [{"kind": "random"}], [1.0], 20, seed=seed, reset=True)  # warm-up
-    bare = BareRollout(rollouts.game.sim, rollouts.game.sim.state,
-                       prt_to_ctrl(np.full((batch, rollouts.game.n, 4), HOVER_ACTION)))
-    raw, ours, collect_s, update_s, transitions = [], [], 0.0, 0.0, 0
-    for k in range(updates):
-        start = time.perf_counter()
-        for _ in range(rollout_steps):
-            bare.step()
-        raw.append(rollout_steps / (time.perf_counter() - start))
+
+    def round_(k: int) -> tuple[float, float, int]:
+        nonlocal state
         start = time.perf_counter()
         got = rollouts.collect_high_level(state, [{"kind": "random"}], [1.0], rollout_steps, seed=seed + k,
                                           reset=False)
         middle = time.perf_counter()
         learner.update(got["events"])
-        end = time.perf_counter()
-        collect_s, update_s = collect_s + middle - start, update_s + end - middle
-        transitions += len(got["events"])
-        ours.append(rollout_steps / (end - start))
         state = {"head_sizes": list(policy.head_sizes), "weights": policy.state_dict()}
+        return middle - start, time.perf_counter() - middle, len(got["events"])
+
+    figures = interleaved(rollouts, batch, rollout_steps, updates, round_)
+    return {"batch": batch, "threads": nthread, "rollout_steps": rollout_steps, "updates": updates,
+            "raw_steps_per_s": figures["raw_steps_per_s"], "stage2_steps_per_s": figures["steps_per_s"],
+            "ratio": figures["ratio"], "update_share": figures["update_share"],
+            "transitions_per_update": figures["transitions_per_update"]}
+
+
+def interleaved(rollouts, batch: int, rollout_steps: int, rounds: int, round_) -> dict:
+    """Rounds alternating bare `mujoco.rollout` of `rollouts`' world (hover actions) with one
+    collection and update, `round_(k)` -> (collection s, update s, transitions): median rates."""
+    import time
+
+    bare = BareRollout(rollouts.game.sim, rollouts.game.sim.state,
+                       prt_to_ctrl(np.full((batch, rollouts.game.n, 4), HOVER_ACTION)))
+    raw, ours, collect_s, update_s, transitions = [], [], 0.0, 0.0, 0
+    for k in range(rounds):
+        start = time.perf_counter()
+        for _ in range(rollout_steps):
+            bare.step()
+        raw.append(rollout_steps / (time.perf_counter() - start))
+        c, u, n = round_(k)
+        collect_s, update_s, transitions = collect_s + c, update_s + u, transitions + n
+        ours.append(rollout_steps / (c + u))
     bare.close()
     rollouts.game.close()
     raw_rate, our_rate = float(np.median(raw)), float(np.median(ours))
-    return {"batch": batch, "threads": nthread, "rollout_steps": rollout_steps, "updates": updates,
-            "raw_steps_per_s": round(batch * raw_rate, 1), "stage2_steps_per_s": round(batch * our_rate, 1),
+    return {"raw_steps_per_s": round(batch * raw_rate, 1), "steps_per_s": round(batch * our_rate, 1),
             "ratio": round(our_rate / raw_rate, 4), "update_share": round(update_s / (collect_s + update_s), 4),
-            "transitions_per_update": round(transitions / updates, 1)}
+            "transitions_per_update": round(transitions / rounds, 1)}
 
 
 def bench_stage3(batch: int = 256, nthread: int | None = None, rollout_steps: int = 100, updates: int = 3,
@@ -109,8 +124,9 @@ def bench_stage3(batch: int = 256, nthread: int | None = None, rollout_steps: in
     from workers import checkpoint, highlevel
     from workers.config import PPOConfig
     from workers.mappo import HighLevelPPO
+    from workers.ppo import PPO
     from workers.rollout import Rollouts
-    from workers.stage3 import REFINE_DEFAULTS, SkillEventPPO, start_trainee, trainee_state
+    from workers.stage3 import REFINE_DEFAULTS, start_trainee, trainee_state, update_from_events
 
     nthread = nthread or os.cpu_count() or 1
     torch.set_num_threads(1)
@@ -119,7 +135,7 @@ def bench_stage3(batch: int = 256, nthread: int | None = None, rollout_steps: in
     policy, _ = highlevel.load(shipped / leader["checkpoint"])
     hl_learner = HighLevelPPO(policy.train())
     trainee, reference, config = start_trainee(skill, PPOConfig(**REFINE_DEFAULTS))
-    skill_learner = SkillEventPPO(trainee, config)
+    skill_learner = PPO(trainee, config)
     rollouts = Rollouts(batch, nthread=nthread)
     opponents = [{"kind": "bot"}]
 
@@ -129,27 +145,17 @@ def bench_stage3(batch: int = 256, nthread: int | None = None, rollout_steps: in
         return rollouts.collect_high_level(state, opponents, [1.0], steps, seed=seed + k, reset=reset, refine=refine)
 
     collect(20, 0, True)  # warm-up
-    bare = BareRollout(rollouts.game.sim, rollouts.game.sim.state,
-                       prt_to_ctrl(np.full((batch, rollouts.game.n, 4), HOVER_ACTION)))
-    raw, ours, collect_s, update_s, transitions = [], [], 0.0, 0.0, 0
-    for k in range(updates):
-        start = time.perf_counter()
-        for _ in range(rollout_steps):
-            bare.step()
-        raw.append(rollout_steps / (time.perf_counter() - start))
+
+    def round_(k: int) -> tuple[float, float, int]:
         start = time.perf_counter()
         got = collect(rollout_steps, k + 1, False)
         middle = time.perf_counter()
         hl_learner.update(got["events"])
-        skill_learner.update(got["skill_events"][skill])
-        end = time.perf_counter()
-        collect_s, update_s = collect_s + middle - start, update_s + end - middle
-        transitions += len(got["skill_events"][skill])
-        ours.append(rollout_steps / (end - start))
-    bare.close()
-    rollouts.game.close()
-    raw_rate, our_rate = float(np.median(raw)), float(np.median(ours))
+        update_from_events(skill_learner, got["skill_events"][skill])
+        return middle - start, time.perf_counter() - middle, len(got["skill_events"][skill])
+
+    figures = interleaved(rollouts, batch, rollout_steps, updates, round_)
     return {"batch": batch, "threads": nthread, "rollout_steps": rollout_steps, "updates": updates, "skill": skill,
-            "raw_steps_per_s": round(batch * raw_rate, 1), "stage3_steps_per_s": round(batch * our_rate, 1),
-            "ratio": round(our_rate / raw_rate, 4), "update_share": round(update_s / (collect_s + update_s), 4),
-            "skill_transitions_per_update": round(transitions / updates, 1)}
+            "raw_steps_per_s": figures["raw_steps_per_s"], "stage3_steps_per_s": figures["steps_per_s"],
+            "ratio": figures["ratio"], "update_share": figures["update_share"],
+            "skill_transitions_per_update": figures["transitions_per_update"]}

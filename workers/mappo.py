@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from workers.highlevel import HighLevelPolicy
-from workers.ppo import clipped_epochs
+from workers.ppo import clipped_epochs, normalised
 
 
 @dataclass
@@ -163,11 +163,7 @@ class HighLevelPPO:
         policy.obs_norm.update(raw)
         actions = torch.as_tensor(batch["actions"].astype(np.int64))
         old_logp = torch.as_tensor(batch["logp"], dtype=torch.float32)
-        adv_t = torch.as_tensor(adv, dtype=torch.float32)
-        adv_t = (adv_t - adv_t.mean()) / (adv_t.std() + 1e-8)
-        returns_t = torch.as_tensor(returns, dtype=torch.float64).unsqueeze(-1)
-        policy.value_norm.update(returns_t)
-        target = policy.value_norm.normalize(returns_t).squeeze(-1).to(torch.float32)
+        adv_t, target = normalised(policy, adv, returns)
 
         def evaluate(idx: torch.Tensor):
             logp, entropy, value = policy.evaluate(raw[idx], actions[idx])

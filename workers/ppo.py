@@ -60,16 +60,21 @@ class PPO:
         )
 
     def update(self, rollout: Rollout, last_value: np.ndarray) -> dict[str, float]:
-        c, policy = self.config, self.policy
+        c = self.config
         adv, returns = gae(rollout.rewards, rollout.values, rollout.dones, last_value, c.gamma, c.gae_lambda)
-        features = torch.as_tensor(rollout.obs.reshape(-1, rollout.obs.shape[-1]))
-        actions = torch.as_tensor(rollout.actions.reshape(-1, rollout.actions.shape[-1]), dtype=torch.float32)
-        old_logp = torch.as_tensor(rollout.logp.reshape(-1), dtype=torch.float32)
-        adv_t = torch.as_tensor(adv.reshape(-1), dtype=torch.float32)
-        adv_t = (adv_t - adv_t.mean()) / (adv_t.std() + 1e-8)
-        returns_t = torch.as_tensor(returns.reshape(-1, 1), dtype=torch.float64)
-        policy.value_norm.update(returns_t)
-        target = policy.value_norm.normalize(returns_t).squeeze(-1).to(torch.float32)
+        return self.update_samples(rollout.obs.reshape(-1, rollout.obs.shape[-1]),
+                                   rollout.actions.reshape(-1, rollout.actions.shape[-1]), rollout.logp.reshape(-1),
+                                   adv.reshape(-1), returns.reshape(-1))
+
+    def update_samples(self, features: np.ndarray, actions: np.ndarray, logp: np.ndarray, advantages: np.ndarray,
+                       returns: np.ndarray) -> dict[str, float]:
+        """The PPO epochs over samples (N, ...): normalised features as the policy saw them, the
+        actions taken, their log-probabilities then, advantages and returns (real units)."""
+        c, policy = self.config, self.policy
+        features = torch.as_tensor(features, dtype=torch.float32)
+        actions = torch.as_tensor(actions, dtype=torch.float32)
+        old_logp = torch.as_tensor(logp, dtype=torch.float32)
+        adv_t, target = normalised(policy, advantages, returns)
 
         def evaluate(idx: torch.Tensor):
             x = features[idx]
@@ -78,6 +83,17 @@ class PPO:
             return dist.log_prob(actions[idx]).sum(-1), value_loss, dist.entropy().sum(-1).mean()
 
         return clipped_epochs(policy, self.optimizer, c, self.generator, features.shape[0], old_logp, adv_t, evaluate)
+
+
+def normalised(policy: torch.nn.Module, advantages: np.ndarray, returns: np.ndarray
+               ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Advantages standardised over the batch, and value targets: the returns normalised by the
+    policy's running return statistics (`value_norm`, updated with these returns first)."""
+    adv = torch.as_tensor(advantages, dtype=torch.float32)
+    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+    returns_t = torch.as_tensor(returns, dtype=torch.float64).reshape(-1, 1)
+    policy.value_norm.update(returns_t)
+    return adv, policy.value_norm.normalize(returns_t).squeeze(-1).to(torch.float32)
 
 
 def clipped_epochs(policy: torch.nn.Module, optimizer: torch.optim.Optimizer, c, generator: torch.Generator, n: int,

@@ -10,7 +10,7 @@ weights) with the original pool. Both learn from the same points:
   one control step the skill ran for it, with the reward summed (discounted) until the stream's
   next such step or the point's end: the high level's reward (c1 win or loss, c2 per legal team
   hit) minus c3 x KL(pi || pi_ref) of that step, pi_ref the skill before refinement. The update is
-  PPO on those transitions (`SkillEventPPO`), with the reference's observation statistics frozen,
+  PPO on those transitions (`update_from_events`), with the reference's observation statistics frozen,
   so that the KL measures the policy's change only.
 
 `refine_skill` runs it on one machine (resumable from OUT/last.pt) with a checkpoint of both
@@ -37,7 +37,7 @@ from workers import checkpoint, highlevel
 from workers.config import PPOConfig
 from workers.mappo import EventBatch, HighLevelPPO, HighLevelPPOConfig, PendingTransitions, event_gae
 from workers.policy import SkillPolicy
-from workers.ppo import clipped_epochs
+from workers.ppo import PPO
 from workers.progress import ProgressLog
 
 TEAM = len(ROLES)
@@ -119,44 +119,20 @@ class SkillTrainee:
         return self.kl_sum / self.kl_count if self.kl_count else None
 
 
-class SkillEventPPO:
+def update_from_events(ppo: PPO, events: EventBatch) -> dict[str, float]:
     """PPO of a skill from event transitions (`EventBatch` with continuous actions): GAE along each
-    stream's chain, the clipped surrogate of `workers.ppo.clipped_epochs`. The observation
+    stream's chain (`workers.mappo.event_gae`), then `PPO.update_samples`. The observation
     statistics stay the reference's; the value normaliser learns the new returns."""
-
-    def __init__(self, policy: SkillPolicy, config: PPOConfig, seed: int = 0) -> None:
-        self.policy, self.config = policy, config
-        self.generator = torch.Generator().manual_seed(seed)
-        actor = list(policy.actor.parameters()) + [policy.log_std]
-        self.optimizer = torch.optim.Adam([{"params": actor, "lr": config.actor_lr},
-                                           {"params": policy.critic.parameters(), "lr": config.critic_lr}], eps=1e-5)
-
-    def update(self, events: EventBatch) -> dict[str, float]:
-        c, policy = self.config, self.policy
-        n = len(events)
-        if n < 2:
-            return {"skill_transitions": n}
-        batch = events.arrays()
-        adv, returns = event_gae(batch, c.gae_lambda)
-        with torch.no_grad():
-            features = policy.features(torch.as_tensor(batch["obs"]))
-        actions = torch.as_tensor(batch["actions"], dtype=torch.float32)
-        old_logp = torch.as_tensor(batch["logp"], dtype=torch.float32)
-        adv_t = torch.as_tensor(adv, dtype=torch.float32)
-        adv_t = (adv_t - adv_t.mean()) / (adv_t.std() + 1e-8)
-        returns_t = torch.as_tensor(returns, dtype=torch.float64).unsqueeze(-1)
-        policy.value_norm.update(returns_t)
-        target = policy.value_norm.normalize(returns_t).squeeze(-1).to(torch.float32)
-
-        def evaluate(idx: torch.Tensor):
-            x = features[idx]
-            dist = policy.distribution(x)
-            value_loss = 0.5 * (policy.value(x) - target[idx]).pow(2).mean()
-            return dist.log_prob(actions[idx]).sum(-1), value_loss, dist.entropy().sum(-1).mean()
-
-        stats = clipped_epochs(policy, self.optimizer, c, self.generator, n, old_logp, adv_t, evaluate)
-        return {"skill_transitions": n, "skill_mean_return": float(returns.mean()),
-                **{f"skill_{k}": v for k, v in stats.items()}}
+    n = len(events)
+    if n < 2:
+        return {"skill_transitions": n}
+    batch = events.arrays()
+    adv, returns = event_gae(batch, ppo.config.gae_lambda)
+    with torch.no_grad():
+        features = ppo.policy.features(torch.as_tensor(batch["obs"])).numpy()
+    stats = ppo.update_samples(features, batch["actions"], batch["logp"], adv, returns)
+    return {"skill_transitions": n, "skill_mean_return": float(returns.mean()),
+            **{f"skill_{k}": v for k, v in stats.items()}}
 
 
 def refinable(skills: list[str]) -> None:
@@ -210,7 +186,7 @@ def refine_skill(skills: list[str], high_level: str | Path, opponents: list[dict
     hl_policy.train()
     hl_learner = HighLevelPPO(hl_policy, hl_config, seed=seed)
     trainees = {s: start_trainee(s, ppo) for s in skills}
-    learners = {s: SkillEventPPO(p, config, seed=seed + 1 + k)
+    learners = {s: PPO(p, config, seed=seed + 1 + k)
                 for k, (s, (p, _, config)) in enumerate(trainees.items())}
     last = out / "last.pt"
     done, steps, wall_before, saved = 0, 0, 0.0, []
@@ -267,7 +243,8 @@ def refine_skill(skills: list[str], high_level: str | Path, opponents: list[dict
             stats = hl_learner.update(got["events"])
             for s in skills:
                 trainees[s][0].train()
-                stats.update({f"{s}/{k}": v for k, v in learners[s].update(got["skill_events"][s]).items()})
+                skill_stats = update_from_events(learners[s], got["skill_events"][s])
+                stats.update({f"{s}/{k}": v for k, v in skill_stats.items()})
             done += 1
             steps += got["env_steps"]
             recent.append((got["wins"], got["draws"], got["losses"]))
