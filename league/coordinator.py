@@ -50,6 +50,7 @@ from workers import checkpoint, flat
 from workers.highlevel import HighLevelPolicy
 from workers.highlevel import save_content_addressed as save_high_level
 from workers.learner import HighLevelLearner, remote_learner
+from workers.ppo import Rollout
 from workers.rollout import LIVENESS, remote_worker
 from workers.stage2 import pool_identity
 
@@ -435,7 +436,7 @@ class Coordinator:
         if what == "collect":
             t.collecting.discard(ref)
             t.collected.append(ref)
-            self.env_steps += value["env_steps"]
+            self.env_steps += value.env_steps if isinstance(value, Rollout) else value["env_steps"]
             if not t.collecting:
                 self.pending[t.learner.update.remote(*t.collected)] = ("update", None, t.job_id)
             return

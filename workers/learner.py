@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
 import torch
 
 from workers.config import PPOConfig
@@ -36,17 +35,13 @@ class Learner:
     def state(self) -> PolicyState:
         return state_of(self.policy, self.config)
 
-    def update(self, *trajectories: dict[str, Any]) -> dict[str, float]:
-        def join(key: str) -> np.ndarray:
-            return np.concatenate([t[key] for t in trajectories], axis=1)
-
-        rollout = Rollout(obs=join("obs"), actions=join("actions"), logp=join("logp"), values=join("values"),
-                          rewards=join("rewards"), dones=join("dones"))
-        last_value = np.concatenate([t["last_value"] for t in trajectories])
-        stats = self.ppo.update(rollout, last_value)
-        self.policy.obs_norm.update(torch.as_tensor(join("raw_obs")))
+    def update(self, *rollouts: Rollout) -> dict[str, float]:
+        """One PPO update from the workers' rollouts (joined along the environment axis)."""
+        rollout = Rollout.concat(list(rollouts))
+        stats = self.ppo.update(rollout)
+        self.policy.obs_norm.update(torch.as_tensor(rollout.raw_obs))
         self.updates += 1
-        self.env_steps += sum(int(t["env_steps"]) for t in trajectories)
+        self.env_steps += rollout.env_steps
         return {**stats, "updates": self.updates, "env_steps": self.env_steps}
 
 

@@ -34,12 +34,33 @@ def gae(rewards: np.ndarray, values: np.ndarray, dones: np.ndarray, last_value: 
 
 @dataclass
 class Rollout:
+    """The trajectory PPO learns from, as a skill's trainer fills it and a RolloutWorker returns it
+    (`workers.rollout.Rollouts.collect`); learners take it as it is."""
+
     obs: np.ndarray  # (T, B, d): normalised features, as the policy saw them when it acted
     actions: np.ndarray  # (T, B, a)
     logp: np.ndarray  # (T, B)
     values: np.ndarray  # (T, B)
     rewards: np.ndarray  # (T, B)
     dones: np.ndarray  # (T, B)
+    last_value: np.ndarray | None = None  # (B,): the value after the last step
+    raw_obs: np.ndarray | None = None  # (T, B, d): the observations before normalisation (for the statistics)
+    env_steps: int = 0  # environment steps (games x control steps) it took
+    episodes: int = 0
+    wall_s: float = 0.0
+
+    @classmethod
+    def concat(cls, parts: list[Rollout]) -> Rollout:
+        """Rollouts of the same length joined along the environment axis (several workers' games)."""
+        def join(name: str):
+            arrays = [getattr(p, name) for p in parts]
+            return None if any(a is None for a in arrays) else np.concatenate(arrays, axis=1 if arrays[0].ndim > 1
+                                                                                    else 0)
+
+        return cls(*(join(n) for n in ("obs", "actions", "logp", "values", "rewards", "dones", "last_value",
+                                        "raw_obs")),
+                   env_steps=sum(p.env_steps for p in parts), episodes=sum(p.episodes for p in parts),
+                   wall_s=max(p.wall_s for p in parts))
 
     @classmethod
     def empty(cls, steps: int, envs: int, obs_dim: int, act_dim: int) -> Rollout:
@@ -59,8 +80,10 @@ class PPO:
             eps=1e-5,
         )
 
-    def update(self, rollout: Rollout, last_value: np.ndarray) -> dict[str, float]:
+    def update(self, rollout: Rollout, last_value: np.ndarray | None = None) -> dict[str, float]:
+        """One update from a rollout (bootstrapped from `last_value`, by default the rollout's own)."""
         c = self.config
+        last_value = rollout.last_value if last_value is None else last_value
         adv, returns = gae(rollout.rewards, rollout.values, rollout.dones, last_value, c.gamma, c.gae_lambda)
         return self.update_samples(rollout.obs.reshape(-1, rollout.obs.shape[-1]),
                                    rollout.actions.reshape(-1, rollout.actions.shape[-1]), rollout.logp.reshape(-1),

@@ -35,6 +35,7 @@ from workers.hierarchy import (
     pool_of,
 )
 from workers.policy import SkillPolicy
+from workers.ppo import Rollout
 from workers.replay import EpisodeRecorder
 
 # Points that a drone lost (docs/rules.md), for the rally statistics of a matchup
@@ -328,7 +329,7 @@ class Rollouts:
         return out
 
     def collect(self, learner: PolicyState, opponents: list[PolicyState], weights: list[float], steps: int,
-                seed: int, reset: bool) -> dict[str, Any]:
+                seed: int, reset: bool) -> Rollout:
         """``steps`` control steps of PPO data for the learner's three drones in every game (the
         learner sits in seat g % 2 of game g); the opponent is drawn per episode from
         ``opponents`` with ``weights``, or is the learner itself when there are none. Rewards:
@@ -378,9 +379,9 @@ class Rollouts:
         busy = time.perf_counter() - start
         self.busy_s += busy
         self.steps += steps * batch
-        return {"raw_obs": raw, "obs": feats, "actions": actions, "logp": logp, "values": values,
-                "rewards": rewards, "dones": dones, "last_value": policy.values(last),
-                "env_steps": steps * batch, "episodes": int(dones.sum() // TEAM), "wall_s": busy}
+        return Rollout(obs=feats, actions=actions, logp=logp, values=values, rewards=rewards, dones=dones,
+                       last_value=policy.values(last), raw_obs=raw, env_steps=steps * batch,
+                       episodes=int(dones.sum() // TEAM), wall_s=busy)
 
     def refine(self, games: int, job: dict[str, Any]) -> dict[str, Any]:
         """A Stage III refinement job (`workers.stage3.refine_skill`'s arguments, picklable) in this

@@ -96,10 +96,10 @@ def test_learner_updates_from_collected_trajectories():
     rollouts = Rollouts(4)
     first = rollouts.collect(learner.state(), [], [], 20, seed=0, reset=True)
     second = rollouts.collect(learner.state(), [state(9)], [1.0], 20, seed=1, reset=False)
-    assert first["obs"].shape == (20, 12, 103) and first["actions"].shape == (20, 12, 4)
+    assert first.obs.shape == (20, 12, 103) and first.actions.shape == (20, 12, 4) and first.env_steps == 80
     # rewards are +-1 on every drone of a team at the end of a point, zero elsewhere
-    assert set(np.unique(first["rewards"])) <= {-1.0, 0.0, 1.0}
-    assert np.all(first["rewards"][first["dones"] == 0] == 0)
+    assert set(np.unique(first.rewards)) <= {-1.0, 0.0, 1.0}
+    assert np.all(first.rewards[first.dones == 0] == 0)
     stats = learner.update(first, second)
     assert stats["env_steps"] == 2 * 20 * 4 and stats["updates"] == 1
     after = learner.state()["weights"]
