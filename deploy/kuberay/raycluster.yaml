@@ -53,7 +53,9 @@ spec:
               - {name: gcs, containerPort: 6379}
               - {name: dashboard, containerPort: 8265}
               - {name: client, containerPort: 10001}
-            # The driver and Coordinator: a few hundred MB each; the GCS and dashboard about 1 GB.
+            # Measured on a 2-core machine during a league run: the Coordinator actor 0.4 GB RSS,
+            # the GCS, raylet and agents 0.5 GB together; the rest is room for the driver, a
+            # Learner (no CPU of its own) that Ray may place here, and the object store.
             resources:
               requests: {cpu: "2", memory: 8Gi}
               limits: {cpu: "2", memory: 8Gi}
@@ -95,7 +97,9 @@ spec:
           containers:
             - name: ray-worker
               image: hcsp:cpu  # EDIT: as above
-              # 8 workers of about 1 GB each (MuJoCo games, torch, the policies sent to them).
+              # A RolloutWorker measured 0.33-0.47 GB RSS (its games, torch, the policies sent to
+              # it); 8 of them and Ray's processes take about 5 GB, the rest is the object store
+              # (Ray gives it 30% of the memory) and room for larger game batches.
               resources:
                 requests: {cpu: "8", memory: 16Gi}
                 limits: {cpu: "8", memory: 16Gi}

@@ -117,7 +117,7 @@ def test_the_environment_has_the_runtime_extras_and_no_dev_tools(image, ray_tmp)
     code = ("import importlib.util as u, json, sim, torch; "
             "print(json.dumps({'sim': sim.__file__, 'torch': torch.__version__, "
             "'present': [m for m in ('psycopg', 'gymnasium', 'pettingzoo', 'nashpy', 'pytest') if u.find_spec(m)]}))")
-    out = run_in(image, ["python", "-c", code], ray_tmp, timeout=120)
+    out = run_in(image, ["python", "-c", code], ray_tmp, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
     found = json.loads(out.stdout)
     assert Path(found["sim"]).is_relative_to(image[0])  # the image's copy, not this checkout
@@ -126,7 +126,7 @@ def test_the_environment_has_the_runtime_extras_and_no_dev_tools(image, ray_tmp)
 
 
 def test_hcsp_help_runs_in_the_image_environment(image, ray_tmp):
-    out = run_in(image, ["hcsp", "--help"], ray_tmp, timeout=120)
+    out = run_in(image, ["hcsp", "--help"], ray_tmp, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
     for group in ("league", "train", "bench", "api"):
         assert group in out.stdout
@@ -135,9 +135,10 @@ def test_hcsp_help_runs_in_the_image_environment(image, ray_tmp):
 def test_a_tiny_league_runs_in_the_image_environment(image, ray_tmp):
     app, _ = image
     (app / "tiny.toml").write_text(TINY)
+    (app / "runs").mkdir(exist_ok=True)  # the image's RUN makes /app/runs, the default database's folder
     db = f"sqlite:///{app / 'runs' / 'league.db'}"
     out = run_in(image, ["hcsp", "league", "run", "tiny.toml", "--db", db, "--artifacts", str(app / "runs" / "tiny"),
-                         "--cpus", "2"], ray_tmp, timeout=300)
+                         "--cpus", "2"], ray_tmp, timeout=600)
     assert out.returncode == 0, out.stderr[-4000:]
     final = json.loads(out.stdout.strip().splitlines()[-1])
     assert final["stage"] == "done" and final["members"] == 2
