@@ -6,7 +6,8 @@
 #   requirements/install.sh hcsp PIP [EXTRA]    the project (editable) with its extras, plus EXTRA
 #
 # PIP: the pip of the environment to install into. TORCH_INDEX: a package index to take torch
-# from (the image sets PyTorch's CPU or CUDA index); unset, pip's configured indexes are used.
+# from (the image's TORCH=cpu sets PyTorch's CPU index); unset or empty, pip's configured
+# indexes are used (PyPI's torch is a CUDA build).
 set -eu
 
 # On the development machines this pin is a CPU build on local disk; a bare `torch`, or another
