@@ -55,7 +55,9 @@ def member(kind: str, path: str | None, sha256: str | None = None, meta: dict | 
         if not pool.fits(policy.head_sizes):
             raise UserError(f"{path}: heads {list(policy.head_sizes)} do not fit its skill pool "
                             f"{list(pool.head_sizes)} (a Stage III high level plays from its population.json)")
-        return {"kind": "high_level", "path": str(Path(path).resolve()), **({"refined": refined} if refined else {})}
+        skills = dict((meta or {}).get("skills", {}))  # networks its own drones run instead (a Stage III candidate)
+        return {"kind": "high_level", "path": str(Path(path).resolve()), **({"refined": refined} if refined else {}),
+                **({"skills": skills} if skills else {})}
     raise UserError(f"{path}: a {kind} policy cannot play a matchup; sides are flat or high-level policies")
 
 

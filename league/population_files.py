@@ -91,11 +91,13 @@ def read_population_file(path: str | Path) -> list[dict[str, Any]]:
     out = []
     for m in members:
         m = {**m, "label": f"{document.get('population')}, {len(members)} members"}
-        for r in [m, *m.get("refined", [])] if "builtin" not in m else []:
+        own = [{**entry, "key": key} for key, entry in m.get("skills", {}).items()]
+        for r in [m, *m.get("refined", []), *own] if "builtin" not in m else []:
             checkpoint = path.parent / r["checkpoint"]
             if not checkpoint.is_file() or file_sha256(checkpoint) != r["sha256"]:
                 raise UserError(f"{path}: member {m['name']!r}: {checkpoint} is missing or its sha256 differs")
             r["path"] = str(checkpoint.resolve())
+        m["skill_paths"] = {r["key"]: r["path"] for r in own}
         out.append(m)
     return out
 
@@ -111,7 +113,7 @@ def load_population_side(path: str | Path) -> tuple[str, list[dict], list[float]
             sides.append(member(m["kind"], None, meta={"builtin": m["builtin"]}))
             continue
         refined = [{"skill": r["skill"], "key": r["key"], "path": r["path"]} for r in m.get("refined", [])]
-        sides.append(member(m["kind"], m["path"], m["sha256"], meta={"refined": refined}))
+        sides.append(member(m["kind"], m["path"], m["sha256"], meta={"refined": refined, "skills": m["skill_paths"]}))
     weights = [float(m["weight"]) for m in members]
     total = sum(weights)
     label = f"population file {path} ({members[0]['label']})"

@@ -160,3 +160,19 @@ def test_a_refinement_killed_after_its_first_update_resumes_and_evaluates_its_ch
                                                       strict=True))
     assert moved  # the skill was trained
     assert all(line["set/skill_transitions"] > 1 for line in lines)
+
+
+def test_the_shipped_stage3_candidate_plays_its_refined_set():
+    from league.population_files import load_population_side
+
+    label, [side], weights = load_population_side(checkpoint.REPO / "checkpoints" / "league" / "stage3"
+                                                  / "population.json")
+    assert weights == [1.0] and set(side["skills"]) == {"set"}
+    player = high_level_from_spec(side)
+    assert player.policy.head_sizes == DEFAULT_POOL.head_sizes and set(player.skills) == {"set"}
+    refined, manifest, _ = checkpoint.load(side["skills"]["set"], skill="set")
+    assert manifest["config"]["parent_sha256"] == checkpoint.file_sha256(checkpoint.shipped_checkpoint("set"))
+    shipped, _, _ = checkpoint.load(checkpoint.shipped_checkpoint("set"), skill="set")
+    obs = np.random.default_rng(0).normal(size=(5, shipped.obs_dim))
+    moved = player.skills["set"](obs, None, None, None)
+    assert moved.shape == (5, 4) and not np.allclose(moved, shipped.frozen()(obs))
