@@ -61,18 +61,25 @@ def test_a_huge_unknown_key_or_value_is_named_in_a_short_message(tmp_path, capsy
 
 
 @pytest.mark.parametrize("db", ["missing folder", "not a database"])
-def test_a_database_that_cannot_be_opened_is_an_error_before_ray_starts(tmp_path, capsys, db):
+def test_a_database_that_cannot_be_opened_is_an_error_before_ray_starts(tmp_path, db):
+    """In its own process (this one may hold the tests' shared Ray): one line, and no Ray started."""
+    import os
+    import subprocess
     import sys
+    from pathlib import Path
 
     path = tmp_path / "missing" / "dir" / "league.db"
     if db == "not a database":
         path = tmp_path / "notes.db"
         path.write_text("not a database\n" * 100)
     config = write(tmp_path, '[run]\nname = "x"\n')
-    assert main(["league", "run", str(config), "--db", f"sqlite:///{path}"]) == 2
-    err = capsys.readouterr().err
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
+    out = subprocess.run([str(Path(sys.executable).parent / "hcsp"), "league", "run", str(config), "--db",
+                          f"sqlite:///{path}"], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2, out.stderr[-2000:]
+    err = out.stderr
     assert err.startswith("hcsp: error: ") and err.count("\n") == 1 and str(path.parent) in err, err
-    assert "ray" not in sys.modules or not sys.modules["ray"].is_initialized()
+    assert "Ray" not in err and "ray" not in out.stdout  # no Ray was started (it logs when it starts)
     assert not (tmp_path / "missing").exists()
 
 
