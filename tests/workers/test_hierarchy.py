@@ -255,8 +255,11 @@ def test_matchup_refuses_bad_sides_by_name(side, message, tmp_path, capsys):
     if side == "garbage":
         (tmp_path / "garbage.pt").write_bytes(b"not a checkpoint")
         refs["garbage"] = str(tmp_path / "garbage.pt")
-    code = main(["eval", "matchup", "bot", refs[side], "--episodes", "4", "--seeds", "1",
-                 "--db", f"sqlite:///{tmp_path / 'league.db'}"])
+    from league.db import open_database
+
+    url = f"sqlite:///{tmp_path / 'league.db'}"
+    open_database(url).dispose()  # a league to look names up in (a read never creates one)
+    code = main(["eval", "matchup", "bot", refs[side], "--episodes", "4", "--seeds", "1", "--db", url])
     err = capsys.readouterr().err
     assert code == 2 and message in err, err
     assert "Traceback" not in err and "weights_only" not in err
