@@ -50,31 +50,31 @@ def pool_versions(engine: sa.Engine, run_id: int) -> list[list[tuple[str, int, s
 def test_a_stage3_run_killed_while_refining_resumes_to_the_same_skill_pool(tmp_path, sqlite_url):
     import ray
 
+    from sim.options import DEFAULT_POOL
+
     engine = open_database(sqlite_url)
-    results = {}
-    for name, kill in (("killed", True), ("straight", False)):
-        config = stage3_config(tmp_path, name)
-        coordinator = start(config, sqlite_url)
-        try:
-            if kill:
-                pid = ray.get(coordinator.pid.remote())
-                # once the refinement has saved an update, the Coordinator (and the workers it owns) dies
-                progress = drive(coordinator, until=lambda p: (p.get("training") or {}).get("kind") == "refine_skill"
-                                 and (p["training"]["updates"] or 0) >= 1)
-                [orphan] = running_jobs(engine, progress["run_id"], "refine_skill")
-                os.kill(pid, signal.SIGKILL)
-                assert step(coordinator)["requeued_at_start"] == [orphan]
-            progress = drive(coordinator)
-            assert progress["stage"] == "done", progress
-        finally:
-            stop(coordinator)
-        results[name] = (progress["run_id"], config)
-    killed, straight = (pool_versions(engine, results[k][0]) for k in ("killed", "straight"))
-    assert killed == straight and len(killed) == 2
-    grown = killed[1]
-    assert [o for o in grown if o[0] == "SecPass"][-1] == ("SecPass", 3, "set", "3:set")
-    assert len(grown) == 6 + 4 + 4 and killed[0] == [o for o in grown if o[:2] != ("SecPass", 3)]
-    run_id, config = results["killed"]
+    config = stage3_config(tmp_path, "killed")
+    coordinator = start(config, sqlite_url)
+    try:
+        pid = ray.get(coordinator.pid.remote())
+        # once the refinement has saved an update, the Coordinator (and the workers it owns) dies
+        progress = drive(coordinator, until=lambda p: (p.get("training") or {}).get("kind") == "refine_skill"
+                         and (p["training"]["updates"] or 0) >= 1)
+        [orphan] = running_jobs(engine, progress["run_id"], "refine_skill")
+        os.kill(pid, signal.SIGKILL)
+        assert step(coordinator)["requeued_at_start"] == [orphan]
+        progress = drive(coordinator)
+        assert progress["stage"] == "done", progress
+    finally:
+        stop(coordinator)
+    run_id = progress["run_id"]
+    # the versions a run never killed has: the shipped pool (stage 1 skills), then the same with
+    # the refined Set (stage 3) as SecPass's fourth option
+    shipped = [(role, k, o.skill, f"1:{o.skill}") for role, head in zip(("FirstPass", "SecPass", "Att"),
+                                                                       DEFAULT_POOL.heads, strict=True)
+               for k, o in enumerate(head)]
+    grown = sorted([*shipped, ("SecPass", 3, "set", "3:set")])
+    assert pool_versions(engine, run_id) == [sorted(shipped), grown]
     with read_session(engine) as s:
         [refine] = s.scalars(sa.select(Job).where(Job.run_id == run_id, Job.kind == "refine_skill")).all()
         assert refine.state == "done" and refine.attempts == 2 and refine.result["kept"]
