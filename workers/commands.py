@@ -246,22 +246,20 @@ def register(add) -> None:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_bench_hierarchy)
 
-    p = add("bench", "stage2", "Stage II's loop: the high level's collection (skills inferred) and MAPPO update, "
-                               "against bare mujoco.rollout of the same world and batch")
-    p.add_argument("--batch", type=_positive_int, default=256, help="games stepped together (default 256)")
-    p.add_argument("--threads", type=_positive_int, help="MuJoCo threads (default: the CPU count)")
-    p.add_argument("--rollout-steps", type=_positive_int, default=100, help="control steps per update")
-    p.add_argument("--updates", type=_positive_int, default=3, help="rounds (collection + update each)")
-    p.add_argument("--json", action="store_true")
-    p.set_defaults(func=_bench_stage2)
+    def loop_bench(stage: str, help_text: str, func):
+        p = add("bench", stage, help_text)
+        p.add_argument("--batch", type=_positive_int, default=256, help="games stepped together (default 256)")
+        p.add_argument("--threads", type=_positive_int, help="MuJoCo threads (default: the CPU count)")
+        p.add_argument("--rollout-steps", type=_positive_int, default=100, help="control steps per update")
+        p.add_argument("--updates", type=_positive_int, default=3, help="rounds (collection + updates each)")
+        p.add_argument("--json", action="store_true")
+        p.set_defaults(func=func)
+        return p
 
-    p = add("bench", "stage3", "Stage III's loop: a refinement's collection (a skill sampled under training, the "
-                               "others inferred) and its skill and high-level updates, against bare mujoco.rollout")
-    p.add_argument("--batch", type=_positive_int, default=256, help="games stepped together (default 256)")
-    p.add_argument("--threads", type=_positive_int, help="MuJoCo threads (default: the CPU count)")
-    p.add_argument("--rollout-steps", type=_positive_int, default=100, help="control steps per update")
-    p.add_argument("--updates", type=_positive_int, default=3, help="rounds (collection + updates each)")
+    loop_bench("stage2", "Stage II's loop: the high level's collection (skills inferred) and MAPPO update, "
+                         "against bare mujoco.rollout of the same world and batch", _bench_stage2)
+    p = loop_bench("stage3", "Stage III's loop: a refinement's collection (a skill sampled under training, the "
+                             "others inferred) and its skill and high-level updates, against bare mujoco.rollout",
+                   _bench_stage3)
     p.add_argument("--skill", default="set", choices=("pass", "pass_hover", "set", "set_hover", "attack",
                                                        "attack_hover"), help="the skill refined (default set)")
-    p.add_argument("--json", action="store_true")
-    p.set_defaults(func=_bench_stage3)

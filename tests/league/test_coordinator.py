@@ -57,6 +57,20 @@ def drive(coordinator: Any, until=lambda p: p["done"], max_steps: int = 2000) ->
     raise AssertionError(f"no end after {max_steps} steps: {progress}")
 
 
+def kill_while(coordinator: Any, engine: sa.Engine, kind: str, until) -> dict[str, Any]:
+    """Drives the Coordinator until `until(progress)` holds while a `kind` job runs, SIGKILLs its
+    process (with the workers it owns), checks the job is requeued by the next one, and drives
+    that one to the run's end; returns the last progress."""
+    import ray
+
+    pid = ray.get(coordinator.pid.remote())
+    progress = drive(coordinator, until=lambda p: until(p) and bool(running_jobs(engine, p["run_id"], kind)))
+    [orphan] = running_jobs(engine, progress["run_id"], kind)
+    os.kill(pid, signal.SIGKILL)
+    assert step(coordinator)["requeued_at_start"] == [orphan]
+    return drive(coordinator)
+
+
 def running_jobs(engine: sa.Engine, run_id: int, kind: str | None = None) -> list[int]:
     with read_session(engine) as s:
         query = sa.select(Job.id).where(Job.run_id == run_id, Job.state == "running")

@@ -5,8 +5,6 @@ Coordinator killed while a best response trains comes back and finishes the run.
 
 from __future__ import annotations
 
-import os
-import signal
 import uuid
 
 import pytest
@@ -27,7 +25,7 @@ from league.registry import (
     member_ids,
 )
 from sim.errors import UserError
-from tests.league.test_coordinator import drive, running_jobs, start, step, stop
+from tests.league.test_coordinator import kill_while, start, stop
 from workers import checkpoint, highlevel
 from workers.rollout import Rollouts
 
@@ -46,19 +44,12 @@ def stage2_config(tmp_path) -> LeagueConfig:
 
 
 def test_a_high_level_population_grows_from_the_random_one_and_survives_a_killed_coordinator(tmp_path, sqlite_url):
-    import ray
 
     config = stage2_config(tmp_path)
     engine = open_database(sqlite_url)
     coordinator = start(config, sqlite_url)
     try:
-        first_pid = ray.get(coordinator.pid.remote())
-        progress = drive(coordinator, until=lambda p: p["members"] >= 2
-                         and bool(running_jobs(engine, p["run_id"], "train_high_level")))
-        [orphan] = running_jobs(engine, progress["run_id"], "train_high_level")
-        os.kill(first_pid, signal.SIGKILL)
-        assert step(coordinator)["requeued_at_start"] == [orphan]
-        progress = drive(coordinator)
+        progress = kill_while(coordinator, engine, "train_high_level", lambda p: p["members"] >= 2)
         assert progress["stage"] == "done", progress
     finally:
         stop(coordinator)

@@ -6,8 +6,6 @@ Set, with a Stage III high level built for it."""
 from __future__ import annotations
 
 import json
-import os
-import signal
 import uuid
 
 import pytest
@@ -19,7 +17,7 @@ from league.matrix import MatchCounts
 from league.models import Job, Policy, SkillPoolVersion
 from league.planner import Snapshot, plan
 from league.registry import member_ids
-from tests.league.test_coordinator import drive, running_jobs, start, step, stop
+from tests.league.test_coordinator import kill_while, start, stop
 from workers import highlevel
 
 pytestmark = pytest.mark.usefixtures("ray_cluster")
@@ -48,7 +46,6 @@ def pool_versions(engine: sa.Engine, run_id: int) -> list[list[tuple[str, int, s
 
 
 def test_a_stage3_run_killed_while_refining_resumes_to_the_same_skill_pool(tmp_path, sqlite_url):
-    import ray
 
     from sim.options import DEFAULT_POOL
 
@@ -56,14 +53,10 @@ def test_a_stage3_run_killed_while_refining_resumes_to_the_same_skill_pool(tmp_p
     config = stage3_config(tmp_path, "killed")
     coordinator = start(config, sqlite_url)
     try:
-        pid = ray.get(coordinator.pid.remote())
         # once the refinement has saved an update, the Coordinator (and the workers it owns) dies
-        progress = drive(coordinator, until=lambda p: (p.get("training") or {}).get("kind") == "refine_skill"
-                         and (p["training"]["updates"] or 0) >= 1)
-        [orphan] = running_jobs(engine, progress["run_id"], "refine_skill")
-        os.kill(pid, signal.SIGKILL)
-        assert step(coordinator)["requeued_at_start"] == [orphan]
-        progress = drive(coordinator)
+        progress = kill_while(coordinator, engine, "refine_skill",
+                              lambda p: (p.get("training") or {}).get("kind") == "refine_skill"
+                              and (p["training"]["updates"] or 0) >= 1)
         assert progress["stage"] == "done", progress
     finally:
         stop(coordinator)
