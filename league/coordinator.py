@@ -748,7 +748,7 @@ def import_members(s: Any, population: Any, path: str, size: int) -> None:
     checkpoint and sha256 there) and added to `population` in their order."""
     from league.population_files import read_population_file
 
-    members = read_population_file(path)
+    _, members = read_population_file(path)
     if len(members) > size:
         raise UserError(f"population.start_from {path} has {len(members)} members, more than population.size {size}")
     for m in members:

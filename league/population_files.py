@@ -76,8 +76,8 @@ def export_population(engine: sa.Engine, name: str, out: str | Path, run: str | 
     return document
 
 
-def read_population_file(path: str | Path) -> list[dict[str, Any]]:
-    """The members of a shipped population.json, each checkpoint (and refined network) checked
+def read_population_file(path: str | Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """A shipped population.json and its members, each checkpoint (and refined network) checked
     against its sha256 and given its absolute "path"."""
     path = Path(path)
     try:
@@ -90,7 +90,7 @@ def read_population_file(path: str | Path) -> list[dict[str, Any]]:
         raise UserError(f"{path}: a population file of format {FORMAT} with members and non-negative weights")
     out = []
     for m in members:
-        m = {**m, "label": f"{document.get('population')}, {len(members)} members"}
+        m = dict(m)
         own = [{**entry, "key": key} for key, entry in m.get("skills", {}).items()]
         for r in [m, *m.get("refined", []), *own] if "builtin" not in m else []:
             checkpoint = path.parent / r["checkpoint"]
@@ -99,14 +99,14 @@ def read_population_file(path: str | Path) -> list[dict[str, Any]]:
             r["path"] = str(checkpoint.resolve())
         m["skill_paths"] = {r["key"]: r["path"] for r in own}
         out.append(m)
-    return out
+    return document, out
 
 
 def load_population_side(path: str | Path) -> tuple[str, list[dict], list[float]]:
     """(label, members as playable sides, weights) of a shipped population.json."""
     from league.matchup import member
 
-    members = read_population_file(path)
+    document, members = read_population_file(path)
     sides = []
     for m in members:
         if "builtin" in m:
@@ -116,5 +116,5 @@ def load_population_side(path: str | Path) -> tuple[str, list[dict], list[float]
         sides.append(member(m["kind"], m["path"], m["sha256"], meta={"refined": refined, "skills": m["skill_paths"]}))
     weights = [float(m["weight"]) for m in members]
     total = sum(weights)
-    label = f"population file {path} ({members[0]['label']})"
+    label = f"population file {path} ({document.get('population')}, {len(members)} members)"
     return label, sides, [w / total for w in weights]

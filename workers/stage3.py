@@ -20,6 +20,7 @@ population (the head-to-head protocol) and keeps the best when its win rate pass
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 from collections import deque
@@ -62,6 +63,13 @@ def policy_from_state(state: Mapping[str, Any]) -> SkillPolicy:
     return policy.eval()
 
 
+@functools.lru_cache(maxsize=8)
+def reference_policy(path: str, skill: str) -> SkillPolicy:
+    """A refinement's KL reference, loaded (and its sha256 checked) once per process, not per collection."""
+    policy, _, _ = checkpoint.load(path, skill=skill)
+    return policy.eval()
+
+
 class SkillTrainee:
     """A skill under refinement in the live game: an override of the candidate high level's
     network `key` (`workers.hierarchy.HighLevel.skills`) that samples its actions and records one
@@ -69,10 +77,9 @@ class SkillTrainee:
 
     def __init__(self, state: Mapping[str, Any], batch: int, gamma: float, kl_coef: float, seed: int) -> None:
         self.policy = policy_from_state(state)
-        reference, _, _ = checkpoint.load(state["reference"], skill=state["skill"])
-        self.reference = reference.eval()
+        self.reference = reference_policy(state["reference"], state["skill"])
         self.same_norm = all(torch.equal(a, b) for a, b in zip(self.policy.obs_norm.buffers(),
-                                                                reference.obs_norm.buffers(), strict=True))
+                                                                self.reference.obs_norm.buffers(), strict=True))
         self.kl_coef = kl_coef
         self.pending = PendingTransitions(batch * TEAM, gamma)
         self.penalty = np.zeros(batch * TEAM)
@@ -230,13 +237,14 @@ def refine_skill(skills: list[str], high_level: str | Path, opponents: list[dict
         saved.append({"update": done, "steps": steps, "high_level": str(hl_path), "skills": paths})
 
     progress = ProgressLog(out, "refine", updates, done=done, unit="update", postfix=("win_rate", "mean_kl"), log=log)
+    first = done
     try:
         while done < updates:
             refine = {"kl_coef": kl_coef, "trainees": {
                 s: trainee_state(p, s, s, config, ref) for s, (p, ref, config) in trainees.items()}}
             state = {"head_sizes": list(hl_policy.head_sizes), "weights": hl_policy.state_dict()}
             got = rollouts.collect_high_level(state, opponents, weights, rollout_steps, seed=seed + 7919 * done,
-                                              reset=done == 0 or not getattr(rollouts, "_train", None),
+                                              reset=done == first,  # this call's games start afresh
                                               gamma=hl_config.gamma, win_reward=win_reward, hit_reward=hit_reward,
                                               refine=refine)
             hl_policy.train()

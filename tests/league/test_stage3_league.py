@@ -122,7 +122,7 @@ def test_a_run_starts_from_a_shipped_population(sqlite_url, tmp_path):
         rows = [s.get(Policy, pid) for pid in member_ids(s, population.id)]
         with pytest.raises(UserError, match="more than population.size 3"):
             import_members(s, create_population(s, run.id, "small", "psro_nash"), str(shipped), size=3)
-    document = read_population_file(shipped)
+    _, document = read_population_file(shipped)
     assert [r.name for r in rows] == [m["name"] for m in document]
     assert rows[0].meta["builtin"] == "random" and rows[0].checkpoint_path is None
     for row in rows[1:]:
