@@ -19,7 +19,7 @@ from api.browser_safety import AllowedHostsMiddleware, SecurityHeadersMiddleware
 from api.health import database_unavailable
 from api.matrices import MatrixCache
 from api.metrics import Metrics, MetricsMiddleware
-from api.routes import docs, league_state, matrices, replays, service, work
+from api.routes import docs, league_state, matrices, replays, reports, service, work
 from league.errors import UnknownId, UserError
 from league.replay_files import RUNS_FOLDER
 
@@ -54,7 +54,7 @@ def create_app(
     app.state.metrics = Metrics()
     app.state.metrics.add_gauges(lambda: service.league_gauges(engine))
     app.state.matrices = MatrixCache(engine, app.state.metrics)
-    for module in (service, league_state, matrices, work, replays):
+    for module in (service, league_state, matrices, work, replays, reports):
         app.include_router(module.router)
     app.include_router(work.writes)
     app.include_router(docs.router)

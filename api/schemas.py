@@ -212,6 +212,29 @@ class ReplayOut(BaseModel):
     download_url: str
 
 
+class ReplayFrames(BaseModel):
+    """A replay decoded for drawing: each frame's position per control step, and its events."""
+
+    id: int
+    frames: list[str] = Field(description="frame names (drone0 ... drone5 and ball), in the order of `positions`")
+    teams: list[int] = Field(description="each drone's team (0 plays at x > 0)")
+    times_s: list[float]
+    positions: list[list[list[float]]] = Field(description="(steps, frames, 3) in metres, every `every`-th step")
+    events: list[dict[str, Any]] = Field(description="hits, net crossings and the point's end, by time")
+    court: dict[str, float] = Field(description="half_length, half_width and net_height in metres")
+    every: int
+
+
+class ReportOut(BaseModel):
+    """The newest results report (`hcsp report`): the runs it read and its headline table."""
+
+    id: int
+    runs: list[str]
+    path: str
+    headline: list[dict[str, str]] = Field(description="rows of what, ours and the paper's figure")
+    created_at: Timestamp
+
+
 class Health(BaseModel):
     status: Literal["ok"]
     schema_version: str | None

@@ -45,9 +45,10 @@ def register(add: AddCommand) -> None:
     bench.add_argument("--seed", type=int, default=0)
     bench.set_defaults(func=bench_command)
 
-    from league import run_commands
+    from league import experiment_commands, run_commands
 
     run_commands.register(add)
+    experiment_commands.register(add)
 
 
 def solve_command(args: argparse.Namespace) -> int:

@@ -78,6 +78,10 @@ class TrainSection(_Strict):
 
     iterations: int = Field(10, ge=1)  # PPO updates per trained policy
     rollout_steps: int = Field(64, ge=1)  # control steps per worker per update
+    # Each new policy starts from the newest member's weights (one learner that keeps learning,
+    # its snapshots joining the population: self-play and fictitious self-play) instead of from
+    # random weights (a fresh best response each time: PSRO).
+    warm_start: bool = False
     ppo: PPOConfig = PPOConfig()
 
     @model_validator(mode="after")

@@ -89,6 +89,7 @@ class Training:
     iteration: int = 0
     collecting: set[Any] = field(default_factory=set)
     collected: list[Any] = field(default_factory=list)
+    curve: list[list[Any]] = field(default_factory=list)  # [environment steps, win rate] per update
 
 
 class Coordinator:
@@ -406,10 +407,13 @@ class Coordinator:
             members = registry.member_ids(s, self.population_id)
             strategy = registry.latest_meta_strategy(s, self.population_id)
         weights = list(strategy.weights) if strategy and strategy.policy_ids == members else []
-        opponents = ray.put([ray.get(self._side(pid))[0] for pid in members] if weights else [])
+        sides = [ray.get(self._side(pid))[0] for pid in members]
+        opponents = ray.put(sides if weights else [])
         if self.learner is None:  # one learner process for every training job: starting one costs seconds
             self.learner = remote_learner().remote()
-        self.learner.reset.remote(self.config.train.ppo.model_dump(), seed=self.config.run.seed + generation)
+        start = sides[-1] if self.config.train.warm_start and sides else None
+        self.learner.reset.remote(self.config.train.ppo.model_dump(), seed=self.config.run.seed + generation,
+                                  start=start)
         self.training = Training(job.id, generation, self.learner, opponents, weights)
         self._collect(reset=True)
 
@@ -442,10 +446,10 @@ class Coordinator:
             return
         t.iteration += 1
         t.last = value
+        self._curve(t, value)
         if t.kind == "train_high_level":
             h = self.config.high_level
             steps, rate = value["env_steps"], value["win_rate"]
-            self._curve(t, value)
             joins = steps >= h.max_steps or (steps >= h.min_steps and rate is not None and rate >= h.threshold)
             if not joins:
                 self._collect(reset=False)
@@ -464,14 +468,15 @@ class Coordinator:
         name = f"{self.config.population.name}-{t.generation}-job{t.job_id}"
         policy_id = self._register_member(name, kind="flat", stage=0, checkpoint_path=str(path), checkpoint_sha256=sha,
                                           meta={"generation": t.generation, "env_steps": stats["env_steps"],
-                                                "job_id": t.job_id, "updates": stats["updates"]})
+                                                "job_id": t.job_id, "updates": stats["updates"],
+                                                "wall_time_s": round(time.monotonic() - t.started, 1)})
         self._training_done(t, {"policy_id": policy_id, "checkpoint": str(path), "env_steps": stats["env_steps"]})
 
     def _training_done(self, t: Training, result: dict[str, Any]) -> None:
         """The training job is finished: its writer closed, the workers free again."""
         if t.writer is not None:
             t.writer.close()
-        jobs.finish(self.engine, t.job_id, self.name, result)
+        jobs.finish(self.engine, t.job_id, self.name, {**result, "curve": t.curve})
         self.training = None
         self.idle = set(range(len(self.workers)))
         self.completed += 1
@@ -506,16 +511,24 @@ class Coordinator:
         self._collect(reset=True)
 
     def _curve(self, t: Training, stats: dict[str, Any]) -> None:
-        """The best response's learning curve: TensorBoard scalars in ARTIFACTS/tb/generationN
+        """The trained policy's learning curve: TensorBoard scalars in ARTIFACTS/tb/generationN
         (win rate against the mixture it trains against, per update, and the losses), through the
-        one progress logger (`workers.progress.ProgressLog`; the progress line is the Coordinator's)."""
+        one progress logger (`workers.progress.ProgressLog`; the progress line is the Coordinator's),
+        and (environment steps, win rate) per update in the job's result, kept in the database."""
         from workers.progress import ProgressLog
 
         if t.writer is None:
-            t.writer = ProgressLog(None, "best_response", self.config.high_level.max_steps, log=None, bar=False,
+            total = (self.config.high_level.max_steps if t.kind == "train_high_level"
+                     else self.config.train.iterations * self.config.train.rollout_steps * self._games())
+            t.writer = ProgressLog(None, "best_response", total, log=None, bar=False,
                                    tb=self.artifacts / "tb" / f"generation{t.generation}-job{t.job_id}", every=1)
         keys = ("win_rate", "mean_return", "policy_loss", "value_loss", "entropy", "approx_kl", "transitions")
         t.writer.record({k: stats[k] for k in keys if stats.get(k) is not None}, stats["env_steps"])
+        t.curve.append([int(stats["env_steps"]), None if stats.get("win_rate") is None else
+                        round(float(stats["win_rate"]), 4)])
+
+    def _games(self) -> int:
+        return self.config.workers.rollout_workers * self.config.workers.games_per_worker
 
     def _finish_high_level_training(self, t: Training, stats: dict[str, Any]) -> None:
         state = ray.get(t.learner.state.remote())

@@ -1,4 +1,5 @@
-"""The win-rate matrix as a PNG heatmap, as the paper draws it (row policy's win rate)."""
+"""The win-rate matrix as a PNG heatmap, as the paper draws it (row policy's win rate), and
+learning curves as a PNG line plot."""
 
 from __future__ import annotations
 
@@ -46,6 +47,19 @@ def render_heatmap(win_rates: np.ndarray, names: Sequence[str], title: str) -> b
                     fontsize=8,
                     color="white" if abs(rate - 0.5) > 0.3 else "black",
                 )
+    return _png(figure)
+
+
+def render_curves(series: dict[str, Sequence[tuple[float, float]]], title: str, xlabel: str, ylabel: str) -> bytes:
+    """One line per named series of (x, y) points; y is a rate in [0, 1]."""
+    figure = Figure(figsize=(8, 4.5), dpi=100, layout="constrained")
+    axes = figure.add_subplot()
+    for label, points in series.items():
+        axes.plot([x for x, _ in points], [y for _, y in points], label=label, linewidth=1.2)
+    axes.set(xlabel=xlabel, ylabel=ylabel, title=title, ylim=(-0.02, 1.02))
+    axes.grid(alpha=0.3)
+    if series:
+        axes.legend(fontsize=7, loc="best")
     return _png(figure)
 
 

@@ -279,3 +279,17 @@ class Replay(Base):
     # run, job, policies, seed, outcome, reason: what the file's own metadata record says
     meta: Mapped[dict[str, Any]] = mapped_column(default=dict)
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
+class Report(Base):
+    """A results report written by `hcsp report` (league/report.py): the runs it read, where its
+    Markdown went, its headline table (rows of what, ours, the paper's) and its full text."""
+
+    __tablename__ = "reports"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    runs: Mapped[list[Any]] = mapped_column(JSON)
+    path: Mapped[str] = mapped_column(String(500))
+    headline: Mapped[list[Any]] = mapped_column(JSON)
+    markdown: Mapped[str] = mapped_column(Text)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)

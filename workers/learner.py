@@ -13,7 +13,7 @@ from typing import Any
 import torch
 
 from workers.config import PPOConfig
-from workers.flat import PolicyState, from_state, new_policy, state_of
+from workers.flat import TEAM, PolicyState, from_state, new_policy, state_of
 from workers.ppo import PPO, Rollout
 
 
@@ -42,7 +42,17 @@ class Learner:
         self.policy.obs_norm.update(torch.as_tensor(rollout.raw_obs))
         self.updates += 1
         self.env_steps += rollout.env_steps
-        return {**stats, "updates": self.updates, "env_steps": self.env_steps}
+        return {**stats, **point_outcomes(rollout), "updates": self.updates, "env_steps": self.env_steps}
+
+
+def point_outcomes(rollout: Rollout) -> dict[str, Any]:
+    """The learner's points in a flat rollout (each drone of a team gets the team's +-1 at the
+    point's end, 0 for a draw): points played and the win rate, a draw counting half."""
+    ended = rollout.dones > 0
+    w, l = int((rollout.rewards[ended] > 0).sum()) // TEAM, int((rollout.rewards[ended] < 0).sum()) // TEAM
+    points = int(ended.sum()) // TEAM
+    d = points - w - l
+    return {"points": points, "win_rate": (w + 0.5 * d) / points if points else None}
 
 
 class HighLevelLearner:

@@ -12,7 +12,7 @@ from fastapi.responses import FileResponse
 from api.deps import EngineDep
 from api.pagination import Cursor, Limit, fetch_page
 from api.params import IdPath, RunFilter
-from api.schemas import ID_MAX, Page, ReplayOut
+from api.schemas import ID_MAX, Page, ReplayFrames, ReplayOut
 from league.db import read_session
 from league.models import Replay
 from league.registry import get_row
@@ -76,3 +76,32 @@ def download_replay(engine: EngineDep, request: Request, replay_id: IdPath) -> F
             filename=PurePath(replay.path).name,
             headers={"ETag": f'"{replay.sha256}"'},
         )
+
+
+@router.get("/replays/{replay_id}/frames", response_model=ReplayFrames)
+def replay_frames(
+    engine: EngineDep,
+    request: Request,
+    replay_id: IdPath,
+    every: Annotated[int, Query(ge=1, le=100, description="keep every n-th control step")] = 1,
+) -> ReplayFrames:
+    """The replay's ball and drone positions per control step and its events, decoded from the
+    MCAP file for the dashboard's viewer (a file that does not decode is a 400 naming it)."""
+    from sim.spec import WorldSpec
+    from workers.replay_read import read_replay
+
+    with read_session(engine) as session:
+        _, path = replay_file(session, replay_id, request.app.state.workdir, request.app.state.artifact_roots)
+    replay = read_replay(path)
+    spec = WorldSpec()
+    court = spec.court
+    return ReplayFrames(
+        id=replay_id,
+        frames=replay.frames,
+        teams=[int(t) for t in spec.teams],
+        times_s=[round(float(t), 4) for t in replay.times_s[::every]],
+        positions=replay.positions[::every].round(3).tolist(),
+        events=replay.events,
+        court={"half_length": court.half_length, "half_width": court.half_width, "net_height": court.net_height},
+        every=every,
+    )

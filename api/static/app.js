@@ -119,13 +119,16 @@ function drawNash(evaluation, populations) {
 async function refresh() {
   const status = document.getElementById("status");
   try {
-    const [runs, populations, jobs, results, nash] = await Promise.all([
+    const [runs, populations, jobs, results, nash, replays] = await Promise.all([
       getJson("/runs?limit=10"),
       getJson("/populations?limit=20"),
       getJson("/jobs?state=running&state=queued&limit=20"),
       getJson("/results?limit=10"),
       getJson("/nash-evaluations?limit=1"),
+      getJson("/replays?limit=20"),
     ]);
+    await drawReport();
+    drawReplayList(replays.items);
     fillTable("runs", runs.items.map((r) => [r.id, r.name, r.status, when(r.created_at)]));
     drawPopulations(populations.items);
     drawHeatmap();
@@ -140,6 +143,154 @@ async function refresh() {
   }
 }
 
+// ------------------------------------------------------------------------ the results report
+async function drawReport() {
+  const response = await fetch("/reports/latest", { headers: { Accept: "application/json" } });
+  const title = document.getElementById("report-title");
+  if (response.status === 404) {
+    title.textContent = "no report yet: hcsp report RUN... --out docs/results.md writes one";
+    fillTable("report", []);
+    return;
+  }
+  if (!response.ok) throw new Error(`/reports/latest: HTTP ${response.status}`);
+  const report = await response.json();
+  title.textContent = `report ${report.id} (${report.path}), ${when(report.created_at)}: runs ${report.runs.join(", ")}`;
+  fillTable("report", report.headline.map((row) => [row.what, row.ours, row.paper]));
+}
+
+// ----------------------------------------------------------------------- the replay viewer
+// Draws a replay's frames (decoded from its MCAP file by /replays/{id}/frames) on two canvases,
+// the court from above (x, y) and from the side (x, z), at real time, looping.
+const TEAM_COLORS = ["#d9402f", "#3366d9"];
+const BALL_COLOR = "#ff8c00";
+const TRAIL_STEPS = 40;
+const viewer = { replay: null, loadedId: null, start: 0, playing: true, pausedAt: 0, step: 0 };
+
+function replayLabel(r) {
+  const meta = r.meta || {};
+  const outcome = meta.outcome ? `, ${meta.outcome}${meta.reason ? ` (${meta.reason})` : ""}` : "";
+  return `${r.id}: ${r.name}, ${r.duration_s.toFixed(1)} s${outcome}`;
+}
+
+function drawReplayList(replays) {
+  const select = document.getElementById("replay-select");
+  const chosen = select.value;
+  select.replaceChildren(...replays.map((r) => new Option(replayLabel(r), r.id)));
+  if (replays.some((r) => String(r.id) === chosen)) select.value = chosen;
+  if (select.value && select.value !== viewer.loadedId) loadReplay(select.value);
+}
+
+async function loadReplay(id) {
+  viewer.loadedId = id;
+  const replay = await getJson(`/replays/${id}/frames`);
+  if (viewer.loadedId !== id) return; // another was chosen meanwhile
+  viewer.replay = replay;
+  viewer.start = performance.now();
+  viewer.pausedAt = 0;
+  const events = replay.events.filter((e) => e.type !== "net_crossing").map((e) => {
+    if (e.type === "point") return `${e.time_s.toFixed(2)} s: point, ${e.reason} (winner ${e.winner ?? "none"})`;
+    return `${e.time_s.toFixed(2)} s: ${e.legal === false ? "illegal " : ""}hit by drone ${e.drone}`;
+  });
+  document.getElementById("replay-events").textContent = events.join(" · ");
+}
+
+function viewBox(replay, vertical) {
+  const c = replay.court;
+  const margin = 0.5;
+  let low = Infinity;
+  let high = -Infinity;
+  let xLow = -c.half_length - margin;
+  let xHigh = c.half_length + margin;
+  for (const step of replay.positions) {
+    for (const p of step) {
+      low = Math.min(low, vertical ? p[2] : p[1]);
+      high = Math.max(high, vertical ? p[2] : p[1]);
+      xLow = Math.min(xLow, p[0] - margin);
+      xHigh = Math.max(xHigh, p[0] + margin);
+    }
+  }
+  if (vertical) return [xLow, xHigh, 0, Math.max(high, c.net_height) + margin];
+  return [xLow, xHigh, Math.min(low, -c.half_width) - margin, Math.max(high, c.half_width) + margin];
+}
+
+function drawView(canvas, replay, step, vertical) {
+  const ctx = canvas.getContext("2d");
+  const [x0, x1, y0, y1] = viewBox(replay, vertical);
+  const scale = Math.min(canvas.width / (x1 - x0), canvas.height / (y1 - y0));
+  const px = (x) => (x - x0) * scale;
+  const py = (y) => canvas.height - (y - y0) * scale;
+  const c = replay.court;
+  ctx.clearRect(0, 0, canvas.width, canvas.height);
+  if (vertical) {
+    ctx.strokeStyle = "#8a6d3b";
+    ctx.lineWidth = 3;
+    ctx.beginPath(); ctx.moveTo(px(-c.half_length), py(0)); ctx.lineTo(px(c.half_length), py(0)); ctx.stroke();
+    ctx.strokeStyle = "#000";
+    ctx.beginPath(); ctx.moveTo(px(0), py(0)); ctx.lineTo(px(0), py(c.net_height)); ctx.stroke();
+  } else {
+    ctx.fillStyle = "#d9b98a";
+    ctx.fillRect(px(-c.half_length), py(c.half_width), 2 * c.half_length * scale, 2 * c.half_width * scale);
+    ctx.strokeStyle = "#000";
+    ctx.lineWidth = 2;
+    ctx.beginPath(); ctx.moveTo(px(0), py(-c.half_width)); ctx.lineTo(px(0), py(c.half_width)); ctx.stroke();
+  }
+  const v = vertical ? 2 : 1;
+  const ball = replay.frames.indexOf("ball");
+  ctx.strokeStyle = BALL_COLOR;
+  ctx.lineWidth = 1.5;
+  ctx.beginPath();
+  for (let k = Math.max(0, step - TRAIL_STEPS); k <= step; k += 1) {
+    const p = replay.positions[k][ball];
+    if (k === Math.max(0, step - TRAIL_STEPS)) ctx.moveTo(px(p[0]), py(p[v])); else ctx.lineTo(px(p[0]), py(p[v]));
+  }
+  ctx.stroke();
+  replay.frames.forEach((name, f) => {
+    const p = replay.positions[step][f];
+    ctx.beginPath();
+    if (name === "ball") {
+      ctx.fillStyle = BALL_COLOR;
+      ctx.arc(px(p[0]), py(p[v]), 5, 0, 2 * Math.PI);
+    } else {
+      const drone = Number(name.replace("drone", ""));
+      ctx.fillStyle = TEAM_COLORS[replay.teams[drone]] || "#555";
+      ctx.arc(px(p[0]), py(p[v]), 7, 0, 2 * Math.PI);
+    }
+    ctx.fill();
+  });
+}
+
+function animate(now) {
+  const replay = viewer.replay;
+  if (replay && replay.times_s.length) {
+    const times = replay.times_s;
+    const duration = times[times.length - 1] - times[0];
+    const elapsed = viewer.playing ? (now - viewer.start) / 1000 : viewer.pausedAt;
+    const t = times[0] + (duration > 0 ? elapsed % (duration + 0.5) : 0);
+    let step = 0;
+    while (step + 1 < times.length && times[step + 1] <= t) step += 1;
+    viewer.step = step;
+    for (const [id, vertical] of [["replay-top", false], ["replay-side", true]]) {
+      const canvas = document.getElementById(id);
+      drawView(canvas, replay, step, vertical);
+      canvas.dataset.step = String(step);
+    }
+    document.getElementById("replay-time").textContent =
+      `${(times[step] - times[0]).toFixed(2)} s of ${duration.toFixed(2)} s, step ${step + 1} of ${times.length}`;
+  }
+  requestAnimationFrame(animate);
+}
+
+document.getElementById("replay-play").addEventListener("click", (event) => {
+  if (viewer.playing) {
+    viewer.pausedAt = (performance.now() - viewer.start) / 1000;
+  } else {
+    viewer.start = performance.now() - viewer.pausedAt * 1000;
+  }
+  viewer.playing = !viewer.playing;
+  event.target.textContent = viewer.playing ? "pause" : "play";
+});
+document.getElementById("replay-select").addEventListener("change", (event) => loadReplay(event.target.value));
 document.getElementById("matrix-population").addEventListener("change", drawHeatmap);
+requestAnimationFrame(animate);
 refresh();
 setInterval(refresh, REFRESH_MS);

@@ -11,14 +11,20 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import pytest
 import sqlalchemy as sa
 
 from api.app import create_app
 from league.db import open_database, write_session
 from league.jobs import enqueue
+from league.models import Report
+from league.replays import register_replay
 from league.results import Side, record_result
+from sim.game import VolleyballGame
+from sim.spec import HOVER_ACTION
 from tests.api.conftest import serving
+from workers.replay import EpisodeRecorder
 
 CHROMIUM_ENV = "HCSP_CHROMIUM"
 REQUIRE_ENV = "HCSP_REQUIRE_BROWSER"
@@ -54,8 +60,41 @@ def engine(sqlite_url) -> Iterator[sa.Engine]:
 
 
 @pytest.fixture
-def server_url(engine, league) -> Iterator[str]:
-    with serving(create_app(engine, token="")) as url:
+def replay_id(engine, league, tmp_path) -> int:
+    """One real point, recorded as MCAP in the seeded run's artifact folder under the server's
+    working directory (hovering drones until the ball lands)."""
+    artifacts = tmp_path / "workdir" / "runs" / "hcsp-demo" / "artifacts"
+    game = VolleyballGame(1, seed=0, nthread=1)
+    game.reset()
+    recorder = EpisodeRecorder(game, artifacts / "replays", rate=1.0, metadata={"run": "hcsp-demo"})
+    files = []
+    while not files:
+        files = recorder.step(game.step(np.full((1, 6, 4), HOVER_ACTION)))
+    game.close()
+    path, meta = files[0]
+    return register_replay(engine, path, artifacts, metadata=meta, duration_s=float(meta["time_s"]),
+                           run_id=league.run_id)
+
+
+@pytest.fixture
+def reports(engine) -> list[int]:
+    """Two reports: the dashboard shows the newer one's headline table."""
+    ids = []
+    with write_session(engine) as session:
+        for k, rate in enumerate(("12.0%", "93.4%")):
+            report = Report(runs=["hcsp-vs-baselines"], path=f"docs/results-{k}.md", markdown="# Results\n",
+                            headline=[{"what": "hcsp against bot", "ours": rate, "paper": "71%"},
+                                      {"what": "hcsp's average against 5 opponents", "ours": "88.1%",
+                                       "paper": "82.9%"}])
+            session.add(report)
+            session.flush()
+            ids.append(report.id)
+    return ids
+
+
+@pytest.fixture
+def server_url(engine, league, replay_id, reports, tmp_path) -> Iterator[str]:
+    with serving(create_app(engine, token="", workdir=tmp_path / "workdir")) as url:
         yield url
 
 
@@ -138,6 +177,46 @@ def test_dashboard_shows_the_league(page, league, tmp_path):
     width, src = heatmap
     assert width > 200 and src.startswith(f"/populations/{league.fsp}/matrix.png")
     page.screenshot(path=str(tmp_path / "dashboard.png"), full_page=True)
+
+
+def test_the_dashboard_shows_the_latest_reports_headline_table(page, reports):
+    page.wait_for_selector(f"#report-title >> text=report {reports[-1]}")
+    rows = [r.split("\t") for r in page.locator("#report tbody").inner_text().splitlines()]
+    assert rows == [["hcsp against bot", "93.4%", "71%"], ["hcsp's average against 5 opponents", "88.1%", "82.9%"]]
+
+
+def test_the_replay_viewer_animates_a_point_from_its_mcap_file(page, replay_id):
+    page.wait_for_selector(f"#replay-select option[value='{replay_id}']", state="attached")
+    frames = page.evaluate(f"fetch('/replays/{replay_id}/frames').then((r) => r.json())")
+    steps = len(frames["times_s"])
+    assert steps > 10 and sorted(frames["frames"]) == ["ball", *(f"drone{k}" for k in range(6))]
+    # the drawing moves on by itself: the step shown advances, on both views
+    page.wait_for_function("() => Number(document.getElementById('replay-top').dataset.step) > 2")
+    first = page.locator("#replay-top").get_attribute("data-step")
+    page.wait_for_function(f"() => document.getElementById('replay-top').dataset.step !== '{first}'")
+    assert page.locator("#replay-side").get_attribute("data-step") is not None
+    assert f"of {steps}" in page.locator("#replay-time").inner_text()
+    assert "point" in page.locator("#replay-events").inner_text()
+    # the canvases hold the court, the team colours and the ball's orange
+    colours = page.evaluate("""() => ["replay-top", "replay-side"].map((id) => {
+        const c = document.getElementById(id);
+        const data = c.getContext("2d").getImageData(0, 0, c.width, c.height).data;
+        const seen = new Set();
+        for (let k = 0; k < data.length; k += 4) {
+            if (data[k + 3] > 0) seen.add(`${data[k]},${data[k + 1]},${data[k + 2]}`);
+        }
+        return [seen.has("255,140,0"), seen.has("217,64,47") || seen.has("51,102,217"), seen.size];
+    })""")
+    for ball, team, many in colours:
+        assert ball and team and many > 3
+    # pausing holds the frame; playing moves it again
+    page.click("#replay-play")
+    held = page.locator("#replay-top").get_attribute("data-step")
+    page.wait_for_timeout(400)
+    assert page.locator("#replay-top").get_attribute("data-step") == held
+    assert page.locator("#replay-play").inner_text() == "play"
+    page.click("#replay-play")
+    page.wait_for_function(f"() => document.getElementById('replay-top').dataset.step !== '{held}'")
 
 
 def test_the_dashboard_needs_nothing_its_policy_refuses(dashboard):

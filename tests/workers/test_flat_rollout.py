@@ -10,7 +10,8 @@ from sim.errors import UserError
 from sim.game import VolleyballGame
 from workers import flat
 from workers.config import PPOConfig
-from workers.learner import Learner
+from workers.learner import Learner, point_outcomes
+from workers.ppo import Rollout
 from workers.rollout import Rollouts, schedule
 
 SMALL = PPOConfig(hidden=[32, 32], minibatches=2, epochs=1)
@@ -105,3 +106,17 @@ def test_learner_updates_from_collected_trajectories():
     after = learner.state()["weights"]
     assert not torch.equal(after["actor.0.weight"], before["actor.0.weight"])
     assert float(after["obs_norm.count"]) > float(before["obs_norm.count"]) + 400
+
+
+def test_a_flat_updates_win_rate_counts_each_point_once_per_team_with_draws_as_half():
+    # two games x three drones; game 0 wins at t=1 and draws at t=3, game 1 loses at t=2
+    dones, rewards = np.zeros((4, 6)), np.zeros((4, 6))
+    dones[1, :3], rewards[1, :3] = 1, 1.0
+    dones[3, :3] = 1
+    dones[2, 3:], rewards[2, 3:] = 1, -1.0
+    shape = np.zeros((4, 6))
+    rollout = Rollout(obs=np.zeros((4, 6, 1)), actions=np.zeros((4, 6, 4)), logp=shape, values=shape,
+                      rewards=rewards, dones=dones)
+    assert point_outcomes(rollout) == {"points": 3, "win_rate": (1 + 0.5) / 3}
+    assert point_outcomes(Rollout(obs=np.zeros((4, 6, 1)), actions=np.zeros((4, 6, 4)), logp=shape, values=shape,
+                                  rewards=shape, dones=shape)) == {"points": 0, "win_rate": None}

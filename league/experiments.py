@@ -1,0 +1,377 @@
+"""Evaluation experiments kept in the league database: `hcsp eval experiment PRESET` and
+`hcsp eval nash-averaging --policies ...`.
+
+An experiment is one TOML preset (presets/experiments/) of one of two kinds:
+
+- ``head_to_head``: the ``subject`` side against each of the ``opponents``, ``episodes`` x
+  ``seeds`` per matchup, with the head-to-head protocol of `league.matchup`. A side is a
+  population.json (its members drawn per episode by their weights; ``FILE#NAME``: that member
+  alone), a flat or high-level checkpoint, ``bot`` or ``random``.
+- ``nash_averaging``: every pair of the ``policies`` played, then the maximum-entropy Nash mixture
+  of the payoff and each group's win rate against it (`league.nash_averaging`). A policy is one
+  network: a checkpoint, ``bot`` or ``random``, or a member of a population.json:
+  ``FILE#NAME`` names it, a bare ``FILE`` is its member of the largest weight.
+
+The experiment is a run in the database named by the preset's ``name``: each side is registered
+(a population of its members, with the file's weights as its meta-strategy), every matchup seed
+is a job whose result holds its rally figures, and every result is recorded once under the job's
+id and seed. Run again, it skips what was recorded, so a killed experiment resumes where it
+stopped; run with another configuration under the same name, it refuses.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import sqlalchemy as sa
+from pydantic import Field, ValidationError, model_validator
+
+from league import jobs, registry
+from league.db import read_session, with_retry, write_session
+from league.matchup import BUILT_IN, Contender, checkpoint_side, play_matchup, side_summary
+from league.models import Job, Policy, Population, Run, utcnow
+from league.results import Side, record_result
+from league.solvers import SOLVERS
+from sim.errors import UserError
+from sim.tomlfiles import Seed, StrictModel, problems, read_toml
+
+KINDS = ("head_to_head", "nash_averaging")
+JOB_KIND = "eval_matchup"
+WORKER = "experiment"
+Label = str
+
+
+class ExperimentConfig(StrictModel):
+    """One experiment preset (the module's docstring). Labels name the sides in every table."""
+
+    name: str = Field(min_length=1, max_length=200)
+    kind: Literal["head_to_head", "nash_averaging"]
+    episodes: int = Field(500, ge=4)  # per matchup and seed
+    seeds: int = Field(3, ge=1)
+    seed: Seed = 0  # the first seed
+    games: int = Field(64, ge=1)  # games stepped together
+    threads: int = Field(1, ge=1)  # MuJoCo threads
+    subject: str | None = None  # head_to_head: the side played against each opponent
+    subject_label: Label = "hcsp"
+    opponents: dict[Label, str] = {}  # head_to_head: label -> side
+    policies: dict[Label, str] = {}  # nash_averaging: label -> one policy
+    # nash_averaging: a group's win rate against the mixture is its policies' mean (uniform);
+    # without groups, each policy's population file is its group
+    groups: dict[Label, list[Label]] = {}
+    # the paper's figure beside ours in the report, by opponent or group label (and "average")
+    paper: dict[Label, str] = {}
+
+    @model_validator(mode="after")
+    def _sides_for_the_kind(self) -> ExperimentConfig:
+        if self.kind == "head_to_head":
+            if self.subject is None or not self.opponents:
+                raise ValueError("a head_to_head experiment needs a subject and at least one opponent")
+            if self.policies or self.groups:
+                raise ValueError("policies and groups belong to a nash_averaging experiment")
+            if self.subject_label in self.opponents:
+                raise ValueError(f"subject_label {self.subject_label!r} is also an opponent's label")
+        else:
+            if len(self.policies) < 2:
+                raise ValueError(f"a nash_averaging experiment needs at least 2 policies, got {len(self.policies)}")
+            if self.subject is not None or self.opponents:
+                raise ValueError("subject and opponents belong to a head_to_head experiment")
+            for group, labels in self.groups.items():
+                unknown = [x for x in labels if x not in self.policies]
+                if unknown or not labels:
+                    raise ValueError(f"group {group!r} names {unknown or 'no'} policies; policies are "
+                                     f"{', '.join(self.policies)}")
+        return self
+
+    def matchups(self) -> list[tuple[Label, Label]]:
+        if self.kind == "head_to_head":
+            return [(self.subject_label, b) for b in self.opponents]
+        return list(itertools.combinations(self.policies, 2))
+
+    def sides(self) -> dict[Label, str]:
+        if self.kind == "head_to_head":
+            return {self.subject_label: str(self.subject), **self.opponents}
+        return dict(self.policies)
+
+
+def load_experiment(path: str | Path) -> ExperimentConfig:
+    return parse_experiment(read_toml(path), str(path))
+
+
+def parse_experiment(data: dict[str, Any], source: str) -> ExperimentConfig:
+    try:
+        return ExperimentConfig.model_validate(data)
+    except ValidationError as exc:
+        raise UserError(f"{source}: {problems(exc, top='experiment')}") from None
+
+
+# ------------------------------------------------------------------------------------ sides
+@dataclass
+class Entrant:
+    """A side as played (``contender``) and as registered: its members' rows and the group its
+    Nash-averaging score belongs to."""
+
+    label: Label
+    ref: str
+    contender: Contender
+    members: list[dict[str, Any]]  # register_policy keywords per member
+    solver: str
+    group: str
+
+
+def single_policy(ref: str) -> tuple[str, str | None]:
+    """``FILE#NAME`` -> (FILE, NAME); anything else -> (ref, None)."""
+    if "#" in ref and ref.split("#", 1)[0].endswith(".json"):
+        path, name = ref.split("#", 1)
+        return path, name
+    return ref, None
+
+
+def entrant(label: Label, ref: str, kind: str) -> Entrant:
+    """A side of a head-to-head experiment (all of a population file), or one policy of a
+    Nash-averaging experiment (one member of it)."""
+    from workers.checkpoint import checkpoint_kind, file_sha256, read_manifest
+
+    path, name = single_policy(ref)
+    if path.endswith(".json") and Path(path).is_file():
+        return _from_population_file(label, path, name, whole=kind == "head_to_head" and name is None)
+    if name is not None:
+        raise UserError(f"{label}: {path!r} is not a population file; FILE#NAME names a member of one")
+    if ref in BUILT_IN:
+        row = {"name": label, "kind": "high_level", "meta": {"side": ref, "builtin": ref}}
+        return Entrant(label, ref, Contender(BUILT_IN[ref], [{"kind": ref}], [1.0]), [row], "fsp", label)
+    if not Path(ref).is_file():
+        raise UserError(f"{label}: {ref!r} is not a side of an experiment: " + SIDE_HELP)
+    manifest, _ = read_manifest(ref)
+    policy_kind = checkpoint_kind(manifest)
+    contender = checkpoint_side(ref)
+    row = {"name": label, "kind": policy_kind, "checkpoint_path": str(Path(ref).resolve()),
+           "checkpoint_sha256": file_sha256(ref), "meta": {"side": ref}}
+    return Entrant(label, ref, contender, [row], "fsp", label)
+
+
+SIDE_HELP = ("a population.json (FILE#NAME: one member of it), a flat or high-level checkpoint path, 'bot' or "
+             "'random'")
+
+
+def _from_population_file(label: Label, path: str, name: str | None, whole: bool) -> Entrant:
+    from league.population_files import load_population_side, read_population_file
+
+    document, members = read_population_file(path)
+    _, states, weights = load_population_side(path)
+    rows = []
+    for m in members:
+        rows.append({"name": f"{label}:{m['name']}", "kind": m["kind"], "stage": m.get("stage"),
+                     "checkpoint_path": m.get("path"), "checkpoint_sha256": m.get("sha256"),
+                     "meta": {"side": f"{path}#{m['name']}", "env_steps": m.get("steps", 0),
+                              "wall_time_s": m.get("wall_time_s", 0.0), "source_run": document.get("run"),
+                              **({"builtin": m["builtin"]} if "builtin" in m else {})}})
+    solver = document.get("solver") if document.get("solver") in SOLVERS else "fsp"
+    group = str(document.get("population") or Path(path).parent.name)
+    if whole:
+        contender = Contender(f"population file {path}", states, weights)
+        return Entrant(label, path, contender, rows, solver, group)
+    names = [m["name"] for m in members]
+    if name is None:
+        k = max(range(len(members)), key=lambda i: (weights[i], i))  # the largest weight, the newest on a tie
+    elif name in names:
+        k = names.index(name)
+    else:
+        raise UserError(f"{label}: {path} has no member {name!r}; its members: {', '.join(names)}")
+    contender = Contender(f"{names[k]} of {path}", [states[k]], [1.0])
+    return Entrant(label, f"{path}#{names[k]}", contender, [{**rows[k], "name": label}], solver, group)
+
+
+# ------------------------------------------------------------------------------ the database
+@dataclass
+class Registered:
+    run_id: int
+    populations: dict[Label, int]  # each entrant's population
+    policies: dict[Label, list[int]]  # its members' policy ids
+    weights: dict[Label, list[float]]
+
+
+def register(engine: sa.Engine, config: ExperimentConfig, entrants: list[Entrant]) -> Registered:
+    """The experiment's run, its entrants' policies and populations: created once, found again
+    when the experiment resumes (with the same configuration only)."""
+    stored = config.model_dump(mode="json")
+
+    def attempt() -> Registered:
+        with write_session(engine) as s:
+            run = s.scalars(sa.select(Run).where(Run.name == config.name)).first()
+            if run is not None and run.config.get("experiment") != stored:
+                raise UserError(f"the database already has a run named {config.name!r} with another configuration; "
+                                "name the experiment differently or use another --db")
+            if run is None:
+                run = registry.create_run(s, config.name, {"experiment": stored})
+            registry.set_run_status(s, run.id, "running")
+            found = {p.name: p for p in s.scalars(sa.select(Population).where(Population.run_id == run.id))}
+            out = Registered(run.id, {}, {}, {})
+            for e in entrants:
+                population = found.get(e.label)
+                if population is None:
+                    population = registry.create_population(s, run.id, e.label, e.solver)
+                    for row in e.members:
+                        policy = registry.register_policy(s, run.id, **row)
+                        registry.add_member(s, population.id, policy.id)
+                    registry.record_meta_strategy(s, population.id, 0, e.solver, e.contender.weights)
+                out.populations[e.label] = population.id
+                out.policies[e.label] = registry.member_ids(s, population.id)
+                out.weights[e.label] = list(e.contender.weights)
+            return out
+
+    return with_retry(attempt)
+
+
+def _job_for(engine: sa.Engine, run_id: int, payload: dict[str, Any]) -> Job | None:
+    """The matchup seed's job, owned by this process; None when it is done. A job that an
+    earlier, killed process left running is taken over and played again (its result, if it was
+    recorded, is not counted twice: the key is the job's id and seed)."""
+
+    def attempt() -> Job | None:
+        with write_session(engine) as s:
+            same = [j for j in s.scalars(sa.select(Job).where(Job.run_id == run_id, Job.kind == JOB_KIND))
+                    if j.payload == payload]
+            if same and same[0].state == "done":
+                return None
+            job = same[0] if same else jobs.enqueue(s, JOB_KIND, payload, run_id=run_id)
+            job.state, job.worker, job.attempts = "running", WORKER, job.attempts + 1
+            job.claimed_at = job.heartbeat_at = utcnow()
+            s.flush()
+            s.expunge(job)
+            return job
+
+    return with_retry(attempt)
+
+
+# ---------------------------------------------------------------------------------- running
+def run_experiment(config: ExperimentConfig, engine: sa.Engine,
+                   on_result: Callable[[dict[str, Any]], None] = lambda _: None) -> dict[str, Any]:
+    """Plays what the database lacks, then (Nash averaging) solves; returns `summary`."""
+    entrants = {label: entrant(label, ref, config.kind) for label, ref in config.sides().items()}
+    reg = register(engine, config, list(entrants.values()))
+    per_policy = config.kind == "nash_averaging"
+
+    def side(label: Label) -> Side:
+        if per_policy:
+            return Side(policy_id=reg.policies[label][0])
+        return Side(population_id=reg.populations[label], weights=reg.weights[label])
+
+    todo = [(a, b, config.seed + k) for a, b in config.matchups() for k in range(config.seeds)]
+    for n, (a, b, seed) in enumerate(todo, 1):
+        payload = {"a": a, "b": b, "seed": seed, "episodes": config.episodes}
+        job = _job_for(engine, reg.run_id, payload)
+        if job is None:
+            continue
+        report = play_matchup(entrants[a].contender, entrants[b].contender, config.episodes, 1, seed, config.games,
+                              nthread=config.threads)
+        row = report["seeds"][0]
+        w, d, l = (row["a"][k] for k in ("wins", "draws", "losses"))
+        record_result(engine, side(a), side(b), seed=seed, wins=w, draws=d, losses=l,
+                      fault_counts=report["fault_counts"], job_id=job.id, run_id=reg.run_id)
+        result = {**payload, "wins": w, "draws": d, "losses": l, "win_rate": row["a"]["win_rate"],
+                  "ci95": row["a"]["ci95"], "rally": row["rally"], "env_steps": row["env_steps"],
+                  "wall_s": row["wall_s"], "fault_counts": report["fault_counts"]}
+        jobs.finish(engine, job.id, WORKER, result)
+        on_result({**result, "done": n, "of": len(todo)})
+    if per_policy:
+        _nash_evaluation(engine, config, reg, entrants)
+    with write_session(engine) as s:
+        registry.set_run_status(s, reg.run_id, "done")
+    return summary(engine, config.name)
+
+
+def _nash_evaluation(engine: sa.Engine, config: ExperimentConfig, reg: Registered,
+                     entrants: dict[Label, Entrant]) -> None:
+    from league.models import NashEvaluation
+    from league.nash_averaging import evaluate
+
+    with read_session(engine) as s:
+        if s.scalar(sa.select(NashEvaluation.id).where(NashEvaluation.run_id == reg.run_id)) is not None:
+            return
+    groups = dict(config.groups)
+    if not groups:
+        for label, e in entrants.items():
+            groups.setdefault(e.group, []).append(label)
+
+    def attempt() -> list[int]:
+        with write_session(engine) as s:
+            found = {p.name: p.id for p in s.scalars(sa.select(Population).where(Population.run_id == reg.run_id))}
+            ids = []
+            for group, labels in groups.items():
+                name = f"group:{group}"
+                if name not in found:
+                    population = registry.create_population(s, reg.run_id, name, "fsp")
+                    for label in labels:
+                        registry.add_member(s, population.id, reg.policies[label][0])
+                    found[name] = population.id
+                ids.append(found[name])
+            return ids
+
+    group_ids = with_retry(attempt)
+    evaluate(engine, [reg.policies[label][0] for label in config.policies], group_ids, run_id=reg.run_id)
+
+
+# ---------------------------------------------------------------------------------- reading
+def summary(engine: sa.Engine, name: str) -> dict[str, Any]:
+    """An experiment's figures from the database: per matchup W/D/L with a 95% interval, the
+    win rate's mean and spread over seeds, and (Nash averaging) the mixture and each policy's
+    and group's win rate against it."""
+    import numpy as np
+
+    from league.models import NashEvaluation
+
+    with read_session(engine) as s:
+        run = s.scalars(sa.select(Run).where(Run.name == name)).first()
+        if run is None or "experiment" not in run.config:
+            raise UserError(f"no experiment named {name!r} in this database")
+        config = ExperimentConfig.model_validate(run.config["experiment"])
+        done = [j for j in s.scalars(sa.select(Job).where(Job.run_id == run.id, Job.kind == JOB_KIND)
+                                     .order_by(Job.id)) if j.state == "done"]
+        matchups = []
+        for a, b in config.matchups():
+            rows = [j.result for j in done if (j.payload["a"], j.payload["b"]) == (a, b)]
+            w, d, l = (sum(r[k] for r in rows) for k in ("wins", "draws", "losses"))
+            rates = [r["win_rate"] for r in rows]
+            matchups.append({"a": a, "b": b, "seeds": len(rows), "episodes": w + d + l, **side_summary(w, d, l),
+                             "win_rate_mean": float(np.mean(rates)) if rates else None,
+                             "win_rate_std": float(np.std(rates, ddof=1)) if len(rates) > 1 else 0.0,
+                             "env_steps": sum(r["env_steps"] for r in rows),
+                             "wall_s": round(sum(r["wall_s"] for r in rows), 1),
+                             "rally": _mean_rally([r["rally"] for r in rows])})
+        out: dict[str, Any] = {"name": name, "run_id": run.id, "kind": config.kind, "status": run.status,
+                               "config": run.config["experiment"], "matchups": matchups,
+                               "complete": len(done) == len(config.matchups()) * config.seeds}
+        evaluation = s.scalars(sa.select(NashEvaluation).where(NashEvaluation.run_id == run.id)
+                               .order_by(NashEvaluation.id.desc())).first()
+        if evaluation is not None:
+            names = {p.id: p.name for p in s.scalars(sa.select(Policy).where(Policy.run_id == run.id))}
+            groups = {p.id: p.name.removeprefix("group:") for p in
+                      s.scalars(sa.select(Population).where(Population.run_id == run.id))}
+            payoff, weights = np.asarray(evaluation.payoff), np.asarray(evaluation.weights)
+            against = (payoff @ weights + 1.0) / 2.0  # each policy's win rate against the mixture
+            labels = [names[i] for i in evaluation.policy_ids]
+            out["nash"] = {
+                "evaluation_id": evaluation.id, "labels": labels, "weights": weights.tolist(),
+                "win_rates": ((payoff + 1.0) / 2.0).tolist(), "against_mixture": against.tolist(),
+                "groups": {groups[int(pid)]: {**r, "member_labels": [names[m] for m in r["member_ids"]],
+                                              "spread": _spread(against, evaluation.policy_ids, r["member_ids"])}
+                           for pid, r in evaluation.results.items()},
+            }
+    return out
+
+
+def _spread(against: Any, policy_ids: list[int], members: list[int]) -> float:
+    """The standard deviation of a group's members' win rates against the mixture (0 for one)."""
+    import numpy as np
+
+    rates = [against[policy_ids.index(m)] for m in members]
+    return float(np.std(rates, ddof=1)) if len(rates) > 1 else 0.0
+
+
+def _mean_rally(rows: list[dict[str, Any]]) -> dict[str, float]:
+    keys = sorted({k for r in rows for k, v in r.items() if isinstance(v, int | float)})
+    return {k: round(sum(r[k] for r in rows) / len(rows), 4) for k in keys} if rows else {}

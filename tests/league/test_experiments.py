@@ -1,0 +1,185 @@
+"""Experiments (league.experiments) and the results report (league.report) on real games, a real
+database and real population files: every matchup seed recorded once, a killed experiment
+resumed to the same counts, Nash averaging stored, and the report written from the database."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import sqlalchemy as sa
+
+from api.app import create_app
+from league.cli import main
+from league.db import open_database, read_session
+from league.experiments import JOB_KIND, parse_experiment, run_experiment, summary
+from league.models import Job, MatchResult, NashEvaluation, Report
+from league.report import write_report
+from sim.errors import UserError
+from tests.api.conftest import TestClient
+from workers import flat
+from workers.checkpoint import file_sha256
+from workers.config import PPOConfig
+
+EPISODES = 4
+
+
+def flat_population(folder: Path, name: str, seeds: list[int], weights: list[float]) -> Path:
+    """A population.json of untrained flat policies (they fault fast: short points)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    ppo = PPOConfig(hidden=[16, 16])
+    members = []
+    for k, (seed, weight) in enumerate(zip(seeds, weights, strict=True)):
+        path, sha = flat.save(flat.state_of(flat.new_policy(seed, ppo), ppo), folder, {"seed": seed})
+        target = folder / f"{sha}.pt"
+        path.rename(target)
+        members.append({"name": f"{name}-{k}", "kind": "flat", "stage": 0, "weight": weight, "steps": 1000 * (k + 1),
+                        "wall_time_s": 1.5, "checkpoint": target.name, "sha256": file_sha256(target)})
+    document = {"format": 1, "run": f"{name}-run", "population": name, "solver": "psro_nash", "members": members,
+                "skill_pool": []}
+    (folder / "population.json").write_text(json.dumps(document))
+    return folder / "population.json"
+
+
+@pytest.fixture
+def files(tmp_path) -> dict[str, Path]:
+    return {"a": flat_population(tmp_path / "a", "alpha", [1, 2], [0.25, 0.75]),
+            "b": flat_population(tmp_path / "b", "beta", [3], [1.0])}
+
+
+@pytest.fixture
+def engine(tmp_path):
+    engine = open_database(f"sqlite:///{tmp_path / 'results.db'}")
+    yield engine
+    engine.dispose()
+
+
+def head_to_head(files, **overrides):
+    return parse_experiment({"name": "h2h", "kind": "head_to_head", "episodes": EPISODES, "seeds": 2, "games": 4,
+                             "subject": str(files["a"]), "subject_label": "alpha",
+                             "opponents": {"beta": str(files["b"]), "bot": "bot"},
+                             "paper": {"bot": "71%", "average": "82.9%"}, **overrides}, "test")
+
+
+def test_a_head_to_head_records_every_matchup_seed_once_and_resumes_after_a_kill(engine, files):
+    config = head_to_head(files)
+
+    class Killed(Exception):
+        pass
+
+    def die_after_two(result):
+        if result["done"] == 2:
+            raise Killed
+
+    with pytest.raises(Killed):
+        run_experiment(config, engine, die_after_two)
+    with read_session(engine) as s:
+        assert s.scalar(sa.select(sa.func.count()).select_from(MatchResult)) == 2
+    report = run_experiment(config, engine)
+    assert report["complete"] and report["status"] == "done"
+    with read_session(engine) as s:
+        results = list(s.scalars(sa.select(MatchResult)))
+        jobs = list(s.scalars(sa.select(Job).where(Job.kind == JOB_KIND)))
+    assert len(results) == len(jobs) == 4 and all(j.state == "done" for j in jobs)
+    assert all(r.wins + r.draws + r.losses == EPISODES for r in results)
+    assert len({r.idempotency_key for r in results}) == 4
+    beta, bot = report["matchups"]
+    assert (beta["b"], bot["b"]) == ("beta", "bot") and beta["episodes"] == bot["episodes"] == 2 * EPISODES
+    assert beta["wins"] + beta["draws"] + beta["losses"] == 2 * EPISODES
+    assert 0.0 <= beta["win_rate"] <= 1.0 and beta["ci95"][0] <= beta["win_rate"] <= beta["ci95"][1]
+    # a mixture side is recorded as its population with the file's weights
+    assert {tuple(r.side_a_weights) for r in results} == {(0.25, 0.75)}
+    # a third run plays nothing more
+    again = run_experiment(config, engine, lambda r: pytest.fail(f"played {r} again"))
+    assert again["matchups"] == report["matchups"]
+
+
+def test_the_same_name_with_another_configuration_is_refused(engine, files):
+    run_experiment(head_to_head(files, seeds=1, opponents={"beta": str(files["b"])}), engine)
+    with pytest.raises(UserError, match="already has a run named 'h2h' with another configuration"):
+        run_experiment(head_to_head(files, seeds=1, opponents={"beta": str(files["b"])}, episodes=8), engine)
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"opponents": {}}, "needs a subject and at least one opponent"),
+    ({"subject_label": "beta"}, "is also an opponent's label"),
+    ({"policies": {"x": "bot"}}, "belong to a nash_averaging experiment"),
+    ({"episodes": 2}, "episodes"),
+    ({"kind": "league"}, "kind"),
+])
+def test_a_bad_experiment_is_refused_naming_the_key(files, change, message):
+    with pytest.raises(UserError, match=message):
+        head_to_head(files, **change)
+
+
+def test_a_side_that_is_neither_file_checkpoint_nor_builtin_is_refused(engine, files, tmp_path):
+    config = head_to_head(files, opponents={"ghost": str(tmp_path / "nothing.pt")})
+    with pytest.raises(UserError, match="ghost: .* is not a side of an experiment"):
+        run_experiment(config, engine)
+    config = head_to_head(files, opponents={"ghost": f"{files['b']}#nobody"})
+    with pytest.raises(UserError, match="has no member 'nobody'; its members: beta-0"):
+        run_experiment(config, engine)
+
+
+def test_nash_averaging_stores_its_evaluation_with_each_group_against_the_mixture(engine, files, capsys):
+    args = ["eval", "nash-averaging", "--policies", f"a0={files['a']}#alpha-0", f"a1={files['a']}", str(files["b"]),
+            "random", "--episodes", str(EPISODES), "--seeds", "1", "--games", "4", "--name", "nash",
+            "--db", str(engine.url), "--json"]
+    assert main(args) == 0
+    report = json.loads(capsys.readouterr().out)
+    nash = report["nash"]
+    assert nash["labels"] == ["a0", "a1", "b", "random"]
+    assert abs(sum(nash["weights"]) - 1.0) < 1e-6 and min(nash["weights"]) >= 0.0
+    # the member of the largest weight stands for a bare file (alpha-1: 0.75)
+    with read_session(engine) as s:
+        evaluation = s.scalars(sa.select(NashEvaluation)).one()
+        assert evaluation.run_id == report["run_id"]
+    payoff = np.asarray(evaluation.payoff)
+    assert np.allclose(payoff, -payoff.T)
+    # groups are the population files (and each built-in alone); a group's rate is its members' mean
+    groups = nash["groups"]
+    assert set(groups) == {"alpha", "beta", "random"} and groups["alpha"]["member_labels"] == ["a0", "a1"]
+    alpha = np.mean(nash["against_mixture"][:2])
+    assert groups["alpha"]["win_rate"] == pytest.approx(alpha)
+    assert main(["eval", "nash-averaging", "--policies", "x=bot", "x=random", "--db", str(engine.url)]) == 2
+    assert "the label 'x' is given twice" in capsys.readouterr().err
+
+
+def test_the_report_is_written_from_the_database_and_served_to_the_dashboard(engine, files, tmp_path):
+    run_experiment(head_to_head(files, seeds=1), engine)
+    nash = parse_experiment({"name": "nash", "kind": "nash_averaging", "episodes": EPISODES, "seeds": 1, "games": 4,
+                             "policies": {"a": str(files["a"]), "b": str(files["b"]), "bot": "bot"},
+                             "paper": {"alpha": "31.4 +- 9.3%"}}, "test")
+    run_experiment(nash, engine)
+    out = tmp_path / "docs" / "results.md"
+    written = write_report(engine, ["h2h", "nash"], out)
+    text = out.read_text()
+    assert "| alpha against bot |" in text and "| 71% |" in text and "82.9%" in text
+    assert "## Nash averaging: nash" in text and "31.4 +- 9.3%" in text
+    assert "4 episodes x 1 seeds per matchup, where the paper plays 500 x 3" in text
+    assert [p.name for p in written.files] == ["results-nash-heatmap.png"]
+    assert written.files[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    h2h = summary(engine, "h2h")["matchups"]
+    bot = next(m for m in h2h if m["b"] == "bot")
+    assert f"{100 * bot['win_rate']:.1f}%" in text
+    with read_session(engine) as s:
+        stored = s.scalars(sa.select(Report)).one()
+        assert stored.markdown == text and stored.runs == ["h2h", "nash"]
+    with TestClient(create_app(engine, token="")) as client:
+        latest = client.get("/reports/latest").json()
+    assert latest["id"] == written.report_id and latest["headline"] == written.headline
+    assert {"what": "alpha against bot", "ours": f"{100 * bot['win_rate']:.1f}%", "paper": "71%"} in latest["headline"]
+
+
+def test_a_report_of_an_unknown_run_names_the_runs_there(engine, files, tmp_path):
+    run_experiment(head_to_head(files, seeds=1, opponents={"beta": str(files["b"])}), engine)
+    with pytest.raises(UserError, match=r"no run named 'nope' in this database \(runs: h2h\)"):
+        write_report(engine, ["nope"], tmp_path / "r.md")
+
+
+def test_no_report_yet_is_a_404_that_says_how_to_write_one(engine):
+    with TestClient(create_app(engine, token="")) as client:
+        response = client.get("/reports/latest")
+    assert response.status_code == 404 and "hcsp report" in response.json()["detail"]
