@@ -55,3 +55,24 @@ def replay_file(session: Session, replay_id: int, workdir: Path, roots: Sequence
             raise
         raise FileNotFoundError(f"replay {replay_id}'s recorded location is not a file name ({exc})") from None
     raise FileNotFoundError(f"replay {replay_id}'s file is missing from its artifact directory")
+
+
+def replay_frames(path: Path, every: int = 1) -> dict:
+    """A replay decoded for drawing (the dashboard's viewer): frame names, each drone's team, the
+    control-step times and positions (every ``every``-th step, to the millimetre), the events,
+    and the court's size. A file that does not decode is a `UserError` naming it."""
+    from sim.spec import WorldSpec
+    from workers.replay_read import read_replay
+
+    replay = read_replay(path)
+    spec = WorldSpec()
+    court = spec.court
+    return {
+        "frames": replay.frames,
+        "teams": [int(t) for t in spec.teams],
+        "times_s": [round(float(t), 4) for t in replay.times_s[::every]],
+        "positions": replay.positions[::every].round(3).tolist(),
+        "events": replay.events,
+        "court": {"half_length": court.half_length, "half_width": court.half_width, "net_height": court.net_height},
+        "every": every,
+    }

@@ -207,6 +207,11 @@ def refine_skill(skills: list[str], high_level: str | Path, opponents: list[dict
         meta = json.loads(payload["meta_json"])
         done, steps, wall_before, saved = meta["updates"], meta["steps"], meta["wall_time_s"], meta["checkpoints"]
         log(f"resuming the refinement of {skills} from {last} at update {done}")
+        # an update logged but killed before its save is played again: its first line goes
+        history = out / "progress.jsonl"
+        if history.is_file():
+            lines = history.read_text().splitlines()
+            history.write_text("".join(f"{x}\n" for x in lines if json.loads(x).get("update", 0) <= done))
     rollouts = rollouts or Rollouts(games, nthread=nthread)
     start = time.perf_counter()
     recent: deque[tuple[int, int, int]] = deque(maxlen=WINDOW)

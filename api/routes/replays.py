@@ -16,7 +16,7 @@ from api.schemas import ID_MAX, Page, ReplayFrames, ReplayOut
 from league.db import read_session
 from league.models import Replay
 from league.registry import get_row
-from league.replay_files import replay_file
+from league.replay_files import replay_file, replay_frames
 
 router = APIRouter(tags=["replays"])
 
@@ -79,29 +79,14 @@ def download_replay(engine: EngineDep, request: Request, replay_id: IdPath) -> F
 
 
 @router.get("/replays/{replay_id}/frames", response_model=ReplayFrames)
-def replay_frames(
+def show_replay_frames(
     engine: EngineDep,
     request: Request,
     replay_id: IdPath,
     every: Annotated[int, Query(ge=1, le=100, description="keep every n-th control step")] = 1,
 ) -> ReplayFrames:
     """The replay's ball and drone positions per control step and its events, decoded from the
-    MCAP file for the dashboard's viewer (a file that does not decode is a 400 naming it)."""
-    from sim.spec import WorldSpec
-    from workers.replay_read import read_replay
-
+    MCAP file for the dashboard's viewer (a file that does not decode is a 422 naming it)."""
     with read_session(engine) as session:
         _, path = replay_file(session, replay_id, request.app.state.workdir, request.app.state.artifact_roots)
-    replay = read_replay(path)
-    spec = WorldSpec()
-    court = spec.court
-    return ReplayFrames(
-        id=replay_id,
-        frames=replay.frames,
-        teams=[int(t) for t in spec.teams],
-        times_s=[round(float(t), 4) for t in replay.times_s[::every]],
-        positions=replay.positions[::every].round(3).tolist(),
-        events=replay.events,
-        court={"half_length": court.half_length, "half_width": court.half_width, "net_height": court.net_height},
-        every=every,
-    )
+    return ReplayFrames(id=replay_id, **replay_frames(path, every))

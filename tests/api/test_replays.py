@@ -172,3 +172,11 @@ def test_a_link_inside_a_root_to_a_file_outside_is_refused(replay_client, engine
     replay_id = _replay_of_a_run(engine, {"run": {"artifacts": str(replays.parent)}}, "replays/linked.mcap")
     response = replay_client.get(f"/replays/{replay_id}/file")
     assert response.status_code == 404 and "not a replay" not in response.text
+
+
+def test_frames_of_a_file_that_is_not_an_mcap_replay_are_refused_naming_it(replay_client, replay_ids):
+    response = replay_client.get(f"/replays/{replay_ids['default']}/frames")
+    assert response.status_code == 422
+    assert "ep-0.mcap is not a readable hcsp MCAP replay" in response.json()["message"]
+    assert replay_client.get(f"/replays/{replay_ids['missing']}/frames").status_code == 404
+    assert replay_client.get(f"/replays/{replay_ids['default']}/frames?every=0").status_code == 422
