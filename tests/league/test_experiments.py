@@ -183,3 +183,27 @@ def test_no_report_yet_is_a_404_that_says_how_to_write_one(engine):
     with TestClient(create_app(engine, token="")) as client:
         response = client.get("/reports/latest")
     assert response.status_code == 404 and "hcsp report" in response.json()["detail"]
+
+
+REPO = Path(__file__).resolve().parents[2]
+LEAGUE_PRESETS = sorted([*REPO.glob("presets/*.toml"), *REPO.glob("presets/baselines/*.toml"),
+                         *REPO.glob("presets/ablations/*.toml")])
+
+
+@pytest.mark.parametrize("path", LEAGUE_PRESETS, ids=lambda p: str(p.relative_to(REPO)))
+def test_every_league_preset_loads(path):
+    from league.config import load_config
+
+    config = load_config(path)
+    if path.parent.name == "baselines":
+        t, w = config.train, config.workers
+        # each baseline gets the same environment steps
+        assert config.population.size * t.iterations * t.rollout_steps * w.rollout_workers * w.games_per_worker \
+            == 2_304_000
+
+
+@pytest.mark.parametrize("path", sorted(REPO.glob("presets/experiments/*.toml")), ids=lambda p: p.name)
+def test_every_experiment_preset_loads(path):
+    from league.experiments import load_experiment
+
+    assert load_experiment(path).matchups()
