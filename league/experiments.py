@@ -342,8 +342,16 @@ def summary(engine: sa.Engine, name: str) -> dict[str, Any]:
                              "env_steps": sum(r["env_steps"] for r in rows),
                              "wall_s": round(sum(r["wall_s"] for r in rows), 1),
                              "rally": _mean_rally([r["rally"] for r in rows])})
+        populations = {p.name: p for p in s.scalars(sa.select(Population).where(Population.run_id == run.id))}
+        sides = []
+        for label, ref in config.sides().items():
+            members = [m.policy for m in populations[label].members] if label in populations else []
+            sides.append({"label": label, "side": ref, "members": len(members),
+                          "env_steps": sum(int(m.meta.get("env_steps", 0)) for m in members),
+                          "wall_time_s": round(sum(float(m.meta.get("wall_time_s", 0.0)) for m in members), 1),
+                          "source_runs": sorted({m.meta["source_run"] for m in members if m.meta.get("source_run")})})
         out: dict[str, Any] = {"name": name, "run_id": run.id, "kind": config.kind, "status": run.status,
-                               "config": run.config["experiment"], "matchups": matchups,
+                               "config": run.config["experiment"], "matchups": matchups, "sides": sides,
                                "complete": len(done) == len(config.matchups()) * config.seeds}
         evaluation = s.scalars(sa.select(NashEvaluation).where(NashEvaluation.run_id == run.id)
                                .order_by(NashEvaluation.id.desc())).first()

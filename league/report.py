@@ -125,10 +125,17 @@ def _experiment_section(engine: sa.Engine, run: Run, out: Path, stem: str, files
         _head_to_head(report, paper, section, headline)
     else:
         _nash(report, paper, out, stem, files, section, headline)
+    section.lines += ["", "| side | what | members | environment steps of their training | their wall time |",
+                      "|---|---|---|---|---|"]
+    section.lines += [f"| {x['label']} | `{x['side']}` | {x['members']} | {x['env_steps']:,} | "
+                      f"{x['wall_time_s']:.0f} s |" for x in report["sides"]]
+    section.lines.append("\n(A member's own training: a Stage III policy's leaves out the Stage II high level it "
+                         "starts from; a built-in has none.)")
     steps = sum(m["env_steps"] for m in report["matchups"])
     wall = sum(m["wall_s"] for m in report["matchups"])
-    section.lines += ["", f"Evaluation compute: {steps:,} environment steps, {wall / 3600:.2f} CPU hours "
-                          f"({config['threads']} MuJoCo thread{'s' if config['threads'] > 1 else ''})."]
+    threads = int(config["threads"])
+    section.lines += ["", f"Evaluation compute: {steps:,} environment steps in {wall / 60:.1f} minutes on {threads} "
+                          f"MuJoCo thread{'s' if threads > 1 else ''} ({wall * threads / 3600:.2f} CPU hours)."]
     return section
 
 
