@@ -33,6 +33,7 @@ def summary_path(config: LeagueConfig) -> Path:
 def finish_run(config: LeagueConfig, url: str, db_arg: str | None, config_path: str) -> dict[str, Any]:
     """Exports, heatmaps, the Stage III vs Stage II head-to-head and its replays; returns the summary."""
     from league.db import open_database, read_session
+    from league.experiments import parse_experiment, run_experiment
     from league.heatmap import render_heatmap
     from league.matchup import Contender, play_matchup
     from league.matrix import load_counts
@@ -75,17 +76,25 @@ def finish_run(config: LeagueConfig, url: str, db_arg: str | None, config_path: 
     head_to_head = None
     stage2, stage3 = config.population.name, config.stage3.population
     if config.stage3.skills and populations.get(stage3, {}).get("members"):
-        a = Contender(*load_population_side(populations[stage3]["population_file"]))
-        b = Contender(*load_population_side(populations[stage2]["population_file"]))
-        report = play_matchup(a, b, f.episodes, f.seeds, config.run.seed, f.games)
+        # an experiment run of its own in the database (`league.experiments`), so that the report
+        # and the API see it and a killed finish resumes it
+        experiment = parse_experiment({
+            "name": f"{config.run.name}-{stage3}-vs-{stage2}", "kind": "head_to_head", "episodes": f.episodes,
+            "seeds": f.seeds, "seed": config.run.seed, "games": f.games,
+            "subject": populations[stage3]["population_file"], "subject_label": stage3,
+            "opponents": {stage2: populations[stage2]["population_file"]}, "paper": {stage2: "71.5 +- 8.0%"}},
+            f"{config_path} [finish]")
+        report = run_experiment(experiment, engine)
+        [matchup] = report["matchups"]
         replays = artifacts / "replays" / "head_to_head"
         if f.replay_points:
+            a = Contender(*load_population_side(populations[stage3]["population_file"]))
+            b = Contender(*load_population_side(populations[stage2]["population_file"]))
             play_matchup(a, b, f.replay_points, 1, config.run.seed + 1000, f.games, replays=replays)
-        avg = report["average"]
         head_to_head = {"a": stage3, "b": stage2, "episodes": f.episodes, "seeds": f.seeds,
-                        "win_rate": avg["a"]["win_rate"], "ci95": avg["a"]["ci95"],
-                        "wins": avg["a"]["wins"], "draws": avg["a"]["draws"], "losses": avg["a"]["losses"],
-                        "rally": report["rally"], "replays": str(replays) if f.replay_points else None}
+                        "experiment": experiment.name, "win_rate": matchup["win_rate"], "ci95": matchup["ci95"],
+                        **{k: matchup[k] for k in ("wins", "draws", "losses", "rally")},
+                        "replays": str(replays) if f.replay_points else None}
         (artifacts / "head_to_head.json").write_text(json.dumps(report, indent=1) + "\n")
     db = f" --db {db_arg}" if db_arg else ""
     summary = {"run": run_info, "config": config_path, "database": url, "artifacts": str(artifacts),
@@ -93,6 +102,8 @@ def finish_run(config: LeagueConfig, url: str, db_arg: str | None, config_path: 
                "head_to_head": head_to_head, "training_env_steps": env_steps,
                "finish_wall_s": round(time.perf_counter() - began, 1),
                "next": [f"hcsp league show{db}", f"hcsp api{db}   # then open http://127.0.0.1:8000/dashboard",
+                 *([f"hcsp report {config.run.name} {head_to_head['experiment']}{db} --out "
+                    f"{artifacts / 'results.md'}"] if head_to_head else []),
                         *([f"hcsp replay plot {next(iter(sorted(Path(head_to_head['replays']).glob('*.mcap'))), '')}"
                            f" --out point.png"] if head_to_head and head_to_head["replays"] else []),
                         *(f"hcsp eval matchup {p['population_file']} bot --episodes 500 --seeds 3"
@@ -124,7 +135,8 @@ def print_summary(summary: dict[str, Any], wall_s: float | None = None) -> None:
     h = summary["head_to_head"]
     if h:
         print(f"\n{h['a']} vs {h['b']}: win rate {h['win_rate']:.3f} [{h['ci95'][0]:.3f}, {h['ci95'][1]:.3f}] "
-              f"({h['wins']}/{h['draws']}/{h['losses']} w/d/l over {h['episodes']} episodes x {h['seeds']} seeds)")
+              f"({h['wins']}/{h['draws']}/{h['losses']} w/d/l over {h['episodes']} episodes x {h['seeds']} seeds; "
+              f"experiment {h['experiment']!r} in the database)")
         if h["replays"]:
             print(f"  replays    {h['replays']}")
     print("\nnext:")

@@ -233,6 +233,13 @@ def _league_section(s: Any, run: Run, out: Path, stem: str, files: list[Path], b
             files.append(png)
             section.lines += ["", f"![{p.name} heatmap]({png.name})"]
         section.lines.append("")
+    for j in (j for j in train_jobs if j.kind == "refine_skill"):
+        r = j.result or {}
+        points = ", ".join(f"update {c['update']}: {_pct(c['win_rate'])}" for c in r.get("checkpoints", []))
+        section.lines += [f"Stage III refinement of {', '.join(r.get('skills', []))} (job {j.id}, "
+                          f"{int(r.get('env_steps', 0)):,} environment steps): its checkpoints against Stage II "
+                          f"{points}; the best {_pct(r.get('best_win_rate'))}, "
+                          f"{'kept' if r.get('kept') else 'not kept'} (threshold {_pct(r.get('threshold'))}).", ""]
     curves = [(j, (j.result or {}).get("curve") or []) for j in train_jobs]
     curves = [(j, c) for j, c in curves if any(w is not None for _, w in c)]
     if curves:

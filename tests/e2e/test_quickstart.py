@@ -64,6 +64,8 @@ def test_the_quickstart_runs_end_to_end_and_a_second_run_says_it_is_complete(tmp
     summary = json.loads((artifacts / "summary.json").read_text())
     h = summary["head_to_head"]
     assert h["wins"] + h["draws"] + h["losses"] == 4 and 0.0 <= h["win_rate"] <= 1.0
+    assert h["experiment"] == "quickstart-stage3-vs-stage2"
+    assert any("hcsp report quickstart" in c for c in summary["next"])
     for name in ("stage2", "stage3"):
         assert Path(summary["populations"][name]["heatmap"]).read_bytes()[:4] == b"\x89PNG"
     replays = sorted((artifacts / "replays" / "head_to_head").glob("*.mcap"))
@@ -83,9 +85,21 @@ def test_the_quickstart_runs_end_to_end_and_a_second_run_says_it_is_complete(tmp
         refined = s.get(Policy, sec_pass[3].policy_id)
         assert (refined.kind, refined.skill, refined.stage) == ("skill", "set", 3)
         assert s.get(Policy, refined.parent_id).name == "skill-set"
-        stage3 = s.scalars(sa.select(Policy).where(Policy.stage == 3, Policy.kind == "high_level")).one()
+        stage3 = s.scalars(sa.select(Policy).where(Policy.run_id == summary["run"]["id"], Policy.stage == 3,
+                                                   Policy.kind == "high_level")).one()
         assert stage3.meta["skill_pool_version"] == 2 and stage3.meta["refined"][0]["skill"] == "set"
     engine.dispose()
+    # the report from this database: the run (members, curves, the refinement, its budget) and the
+    # finish's head-to-head, which is an experiment kept in the database
+    report = [HCSP, "report", "quickstart", "quickstart-stage3-vs-stage2", "--db", db, "--out",
+              str(tmp_path / "docs" / "results.md")]
+    written = subprocess.run(report, cwd=tmp_path, env=clean_env(ray_tmp), capture_output=True, text=True, timeout=120)
+    assert written.returncode == 0, written.stderr[-3000:]
+    text = (tmp_path / "docs" / "results.md").read_text()
+    assert "## Training run: quickstart" in text and "## Head-to-head: quickstart-stage3-vs-stage2" in text
+    assert f"| stage2 | {h['wins']} / {h['draws']} / {h['losses']} |" in text
+    assert "Stage III refinement of set" in text and "learning curves" in text
+    assert (tmp_path / "docs" / "results-quickstart-curves.png").is_file()
     again = subprocess.run(command, cwd=tmp_path, env=clean_env(ray_tmp), capture_output=True, text=True,
                            timeout=120)
     assert again.returncode == 0, again.stderr[-3000:]
