@@ -194,23 +194,18 @@ async function loadReplay(id) {
   document.getElementById("replay-events").textContent = events.join(" · ");
 }
 
+// The court and a metre around it (what lies further, a drone that flew off, is cut off); from the
+// side, up to just above the ball's highest point.
+const VIEW_MARGIN_M = 1.0;
+const VIEW_MAX_HEIGHT_M = 10.0;
+
 function viewBox(replay, vertical) {
   const c = replay.court;
-  const margin = 0.5;
-  let low = Infinity;
-  let high = -Infinity;
-  let xLow = -c.half_length - margin;
-  let xHigh = c.half_length + margin;
-  for (const step of replay.positions) {
-    for (const p of step) {
-      low = Math.min(low, vertical ? p[2] : p[1]);
-      high = Math.max(high, vertical ? p[2] : p[1]);
-      xLow = Math.min(xLow, p[0] - margin);
-      xHigh = Math.max(xHigh, p[0] + margin);
-    }
-  }
-  if (vertical) return [xLow, xHigh, 0, Math.max(high, c.net_height) + margin];
-  return [xLow, xHigh, Math.min(low, -c.half_width) - margin, Math.max(high, c.half_width) + margin];
+  const x = [-c.half_length - VIEW_MARGIN_M, c.half_length + VIEW_MARGIN_M];
+  if (!vertical) return [...x, -c.half_width - VIEW_MARGIN_M, c.half_width + VIEW_MARGIN_M];
+  const ball = replay.frames.indexOf("ball");
+  const top = Math.max(c.net_height, ...replay.positions.map((step) => step[ball][2])) + 0.5;
+  return [...x, 0, Math.min(top, VIEW_MAX_HEIGHT_M)];
 }
 
 function drawView(canvas, replay, step, vertical) {
