@@ -64,6 +64,8 @@ class ExperimentConfig(StrictModel):
     groups: dict[Label, list[Label]] = {}
     # the paper's figure beside ours in the report, by opponent or group label (and "average")
     paper: dict[Label, str] = {}
+    # sentences for the report's list of budgets against the paper's
+    notes: list[str] = []
 
     @model_validator(mode="after")
     def _sides_for_the_kind(self) -> ExperimentConfig:
@@ -202,11 +204,13 @@ def register(engine: sa.Engine, config: ExperimentConfig, entrants: list[Entrant
     def attempt() -> Registered:
         with write_session(engine) as s:
             run = s.scalars(sa.select(Run).where(Run.name == config.name)).first()
-            if run is not None and run.config.get("experiment") != stored:
+            if run is not None and _played(run.config.get("experiment", {})) != _played(stored):
                 raise UserError(f"the database already has a run named {config.name!r} with another configuration; "
                                 "name the experiment differently or use another --db")
             if run is None:
                 run = registry.create_run(s, config.name, {"experiment": stored})
+            elif run.config["experiment"] != stored:  # only what the report shows changed
+                run.config = {**run.config, "experiment": stored}
             registry.set_run_status(s, run.id, "running")
             found = {p.name: p for p in s.scalars(sa.select(Population).where(Population.run_id == run.id))}
             out = Registered(run.id, {}, {}, {})
@@ -224,6 +228,13 @@ def register(engine: sa.Engine, config: ExperimentConfig, entrants: list[Entrant
             return out
 
     return with_retry(attempt)
+
+
+PRESENTATION = ("paper", "notes")  # keys that change the report, not what is played
+
+
+def _played(config: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in config.items() if k not in PRESENTATION}
 
 
 def _job_for(engine: sa.Engine, run_id: int, payload: dict[str, Any]) -> Job | None:

@@ -117,6 +117,7 @@ def _experiment_section(engine: sa.Engine, run: Run, out: Path, stem: str, files
                              f"{len(report['matchups']) * seeds} matchup seeds are recorded.")
     section.lines.append(f"{episodes} episodes x {seeds} seeds per matchup (`hcsp eval experiment`, run "
                          f"{run.name!r}).")
+    budgets += [f"{run.name}: {note}" for note in config.get("notes", [])]
     if episodes * seeds < PAPER_EPISODES * PAPER_SEEDS:
         budgets.append(f"{run.name}: {episodes} episodes x {seeds} seeds per matchup, where the paper plays "
                        f"{PAPER_EPISODES} x {PAPER_SEEDS}.")
@@ -130,7 +131,7 @@ def _experiment_section(engine: sa.Engine, run: Run, out: Path, stem: str, files
     section.lines += [f"| {x['label']} | `{x['side']}` | {x['members']} | {x['env_steps']:,} | "
                       f"{x['wall_time_s']:.0f} s |" for x in report["sides"]]
     section.lines.append("\n(A member's own training: a Stage III policy's leaves out the Stage II high level it "
-                         "starts from; a built-in has none.)")
+                         "starts from, a warm-started snapshot's the snapshots before it; a built-in has none.)")
     steps = sum(m["env_steps"] for m in report["matchups"])
     wall = sum(m["wall_s"] for m in report["matchups"])
     threads = int(config["threads"])

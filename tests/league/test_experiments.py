@@ -207,3 +207,12 @@ def test_every_experiment_preset_loads(path):
     from league.experiments import load_experiment
 
     assert load_experiment(path).matchups()
+
+
+def test_changing_only_the_papers_figures_or_notes_updates_the_stored_experiment(engine, files):
+    first = head_to_head(files, seeds=1, opponents={"beta": str(files["b"])})
+    run_experiment(first, engine)
+    noted = head_to_head(files, seeds=1, opponents={"beta": str(files["b"])}, paper={"beta": "50%"},
+                         notes=["a note"])
+    report = run_experiment(noted, engine, lambda r: pytest.fail(f"played {r} again"))
+    assert report["config"]["paper"] == {"beta": "50%"} and report["config"]["notes"] == ["a note"]
