@@ -26,3 +26,18 @@ def test_the_shipped_population_plays_the_bot(capsys):
                  "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert sum(report["fault_counts"].values()) == 4 and report["a"].startswith("population file")
+
+
+BASELINES = {"sp": 8, "fsp": 8, "psro_uniform": 4, "psro_nash": 4}
+
+
+def test_the_shipped_flat_baselines_load_with_one_budget_and_play():
+    for name, size in BASELINES.items():
+        path = checkpoint.REPO / "checkpoints" / "league" / name / "population.json"
+        document = json.loads(path.read_text())
+        label, members, weights = load_population_side(path)  # checks every checkpoint's sha256
+        assert len(members) == size and all("weights" in m for m in members) and abs(sum(weights) - 1.0) < 1e-9
+        assert sum(m["steps"] for m in document["members"]) == 2_304_000
+        assert document["solver"] == name
+    sp = str(checkpoint.REPO / "checkpoints" / "league" / "sp" / "population.json")
+    assert main(["eval", "matchup", sp, "random", "--episodes", "4", "--seeds", "1", "--games", "4"]) == 0
