@@ -65,6 +65,7 @@ def write_report(engine: sa.Engine, runs: list[str], out: str | Path) -> Written
                 sections.append(_experiment_section(engine, run, out, stem, files, headline, budgets))
             else:
                 sections.append(_league_section(s, run, out, stem, files, budgets))
+    headline = _told_apart(headline)
     text = _markdown(runs, headline, sections, budgets)
     out.write_text(text)
 
@@ -76,6 +77,15 @@ def write_report(engine: sa.Engine, runs: list[str], out: str | Path) -> Written
             return report.id
 
     return Written(out, files, headline, with_retry(attempt))
+
+
+def _told_apart(headline: list[dict[str, str]]) -> list[dict[str, str]]:
+    """The headline rows; two experiments' rows that read the same are told apart by experiment."""
+    seen: dict[str, int] = {}
+    for row in headline:
+        seen[row["what"]] = seen.get(row["what"], 0) + 1
+    return [{k: v for k, v in {**row, "what": row["what"] + (f" ({row['run']})" if seen[row["what"]] > 1 else "")}
+             .items() if k != "run"} for row in headline]
 
 
 def _markdown(runs: list[str], headline: list[dict[str, str]], sections: list[Section], budgets: list[str]) -> str:
@@ -150,13 +160,13 @@ def _head_to_head(report: dict[str, Any], paper: dict[str, str], section: Sectio
                              f"{_interval(m['ci95'])} | {_pct(m['win_rate_mean'])} +- "
                              f"{100 * m['win_rate_std']:.1f} | {paper.get(m['b'], '-')} |")
         headline.append({"what": f"{subject} against {m['b']}", "ours": _pct(m["win_rate"]),
-                         "paper": paper.get(m["b"], "-")})
+                         "paper": paper.get(m["b"], "-"), "run": report["name"]})
     rates = [m["win_rate"] for m in report["matchups"] if m["win_rate"] is not None]
     if len(rates) > 1:
         average = sum(rates) / len(rates)
         section.lines.append(f"| average of {len(rates)} | | {_pct(average)} | | {paper.get('average', '-')} |")
         headline.append({"what": f"{subject}'s average against {len(rates)} opponents", "ours": _pct(average),
-                         "paper": paper.get("average", "-")})
+                         "paper": paper.get("average", "-"), "run": report["name"]})
     rally = [(m["b"], m["rally"]) for m in report["matchups"] if m["rally"]]
     if rally:
         section.lines += ["", "| against | hits per point | net crossings per point | points lost by a drone fault |",
@@ -189,7 +199,7 @@ def _nash(report: dict[str, Any], paper: dict[str, str], out: Path, stem: str, f
         section.lines.append(f"| {group} | {', '.join(r['member_labels'])} | {ours} | {paper.get(group, '-')} |")
         if group in paper:
             headline.append({"what": f"{group} against the Nash mixture of {len(nash['labels'])}", "ours": ours,
-                             "paper": paper[group]})
+                             "paper": paper[group], "run": report["name"]})
 
 
 # ------------------------------------------------------------------------------ league runs
