@@ -101,7 +101,7 @@ def finish_run(config: LeagueConfig, url: str, db_arg: str | None, config_path: 
                "populations": populations, "refinements": refinements, "skill_pool_versions": pool_versions,
                "head_to_head": head_to_head, "training_env_steps": env_steps,
                "finish_wall_s": round(time.perf_counter() - began, 1),
-               "next": [f"hcsp league show{db}", f"hcsp api{db}   # then open http://127.0.0.1:8000/dashboard",
+               "next": [f"hcsp league show{db}", f"hcsp api{db}   # then open http://127.0.0.1:8000/ (the dashboard)",
                  *([f"hcsp report {config.run.name} {head_to_head['experiment']}{db} --out "
                     f"{artifacts / 'results.md'}"] if head_to_head else []),
                         *([f"hcsp replay plot {next(iter(sorted(Path(head_to_head['replays']).glob('*.mcap'))), '')}"

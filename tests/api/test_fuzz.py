@@ -28,8 +28,9 @@ def api_schema(tmp_path_factory):
 
 def test_the_fuzzer_sees_every_operation(api_schema):
     labels = {result.ok().label for result in api_schema.get_all_operations()}
-    assert {"GET /populations/{population_id}/matrix", "POST /matchups", "POST /nash-evaluations"} <= labels
-    assert len(labels) == 24
+    assert {"GET /populations/{population_id}/matrix", "POST /matchups", "POST /nash-evaluations",
+            "GET /replays/{replay_id}/frames", "GET /reports/latest"} <= labels
+    assert len(labels) == 26
 
 
 @pytest.mark.parametrize("mode", list(schemathesis.GenerationMode), ids=lambda mode: mode.value)
