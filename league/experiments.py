@@ -117,7 +117,6 @@ class Entrant:
     Nash-averaging score belongs to."""
 
     label: Label
-    ref: str
     contender: Contender
     members: list[dict[str, Any]]  # register_policy keywords per member
     solver: str
@@ -135,7 +134,7 @@ def single_policy(ref: str) -> tuple[str, str | None]:
 def entrant(label: Label, ref: str, kind: str) -> Entrant:
     """A side of a head-to-head experiment (all of a population file), or one policy of a
     Nash-averaging experiment (one member of it)."""
-    from workers.checkpoint import checkpoint_kind, file_sha256, read_manifest
+    from workers.checkpoint import file_sha256
 
     path, name = single_policy(ref)
     if path.endswith(".json") and Path(path).is_file():
@@ -144,15 +143,14 @@ def entrant(label: Label, ref: str, kind: str) -> Entrant:
         raise UserError(f"{label}: {path!r} is not a population file; FILE#NAME names a member of one")
     if ref in BUILT_IN:
         row = {"name": label, "kind": "high_level", "meta": {"side": ref, "builtin": ref}}
-        return Entrant(label, ref, Contender(BUILT_IN[ref], [{"kind": ref}], [1.0]), [row], "fsp", label)
+        return Entrant(label, Contender(BUILT_IN[ref], [{"kind": ref}], [1.0]), [row], "fsp", label)
     if not Path(ref).is_file():
         raise UserError(f"{label}: {ref!r} is not a side of an experiment: " + SIDE_HELP)
-    manifest, _ = read_manifest(ref)
-    policy_kind = checkpoint_kind(manifest)
-    contender = checkpoint_side(ref)
+    contender = checkpoint_side(ref)  # reads the manifest once, refusing a skill's checkpoint
+    policy_kind = "high_level" if contender.states[0].get("kind") == "high_level" else "flat"
     row = {"name": label, "kind": policy_kind, "checkpoint_path": str(Path(ref).resolve()),
            "checkpoint_sha256": file_sha256(ref), "meta": {"side": ref}}
-    return Entrant(label, ref, contender, [row], "fsp", label)
+    return Entrant(label, contender, [row], "fsp", label)
 
 
 SIDE_HELP = ("a population.json (FILE#NAME: one member of it), a flat or high-level checkpoint path, 'bot' or "
@@ -175,7 +173,7 @@ def _from_population_file(label: Label, path: str, name: str | None, whole: bool
     group = str(document.get("population") or Path(path).parent.name)
     if whole:
         contender = Contender(f"population file {path}", states, weights)
-        return Entrant(label, path, contender, rows, solver, group)
+        return Entrant(label, contender, rows, solver, group)
     names = [m["name"] for m in members]
     if name is None:
         k = max(range(len(members)), key=lambda i: (weights[i], i))  # the largest weight, the newest on a tie
@@ -184,7 +182,7 @@ def _from_population_file(label: Label, path: str, name: str | None, whole: bool
     else:
         raise UserError(f"{label}: {path} has no member {name!r}; its members: {', '.join(names)}")
     contender = Contender(f"{names[k]} of {path}", [states[k]], [1.0])
-    return Entrant(label, f"{path}#{names[k]}", contender, [{**rows[k], "name": label}], solver, group)
+    return Entrant(label, contender, [{**rows[k], "name": label}], solver, group)
 
 
 # ------------------------------------------------------------------------------ the database

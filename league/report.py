@@ -212,9 +212,8 @@ def _league_section(s: Any, run: Run, out: Path, stem: str, files: list[Path], b
     section = Section(f"Training run: {run.name}")
     workers = config.get("workers", {})
     cpus = int(workers.get("rollout_workers", 1)) * int(workers.get("cpus_per_worker", 1))
-    train_jobs = [j for j in s.scalars(sa.select(Job).where(Job.run_id == run.id).order_by(Job.id))
-                  if j.kind in TRAIN_KINDS and j.state == "done"]
-    all_jobs = list(s.scalars(sa.select(Job).where(Job.run_id == run.id)))
+    all_jobs = list(s.scalars(sa.select(Job).where(Job.run_id == run.id).order_by(Job.id)))
+    train_jobs = [j for j in all_jobs if j.kind in TRAIN_KINDS and j.state == "done"]
     steps = sum(int((j.result or {}).get("env_steps", 0)) for j in train_jobs)
     cpu_s = sum(_held_s(j) * (cpus if j.kind != "matchup" else int(workers.get("cpus_per_worker", 1)))
                 for j in all_jobs)
