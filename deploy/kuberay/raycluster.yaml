@@ -54,8 +54,9 @@ spec:
               - {name: dashboard, containerPort: 8265}
               - {name: client, containerPort: 10001}
             # Measured on a 2-core machine during a league run: the Coordinator actor 0.4 GB RSS,
-            # the GCS, raylet and agents 0.5 GB together; the rest is room for the driver, a
-            # Learner (no CPU of its own) that Ray may place here, and the object store.
+            # the GCS, raylet and agents 0.5 GB together. 8Gi is headroom over that 0.9 GB, not a
+            # measurement: room for the drivers, a Learner (no CPU of its own) that Ray may place
+            # here, and the object store.
             resources:
               requests: {cpu: "2", memory: 8Gi}
               limits: {cpu: "2", memory: 8Gi}
@@ -63,7 +64,9 @@ spec:
               - {name: shared, mountPath: /shared}
           - name: api
             image: hcsp:cpu  # EDIT: as above
-            args: ["api", "--host", "0.0.0.0", "--port", "8000"]  # the image's entry point is hcsp
+            # The image's entry point is hcsp. --artifacts /shared: replays are served only from
+            # inside the folders named here (default /app/runs), and runs write theirs under /shared.
+            args: ["api", "--host", "0.0.0.0", "--port", "8000", "--artifacts", "/shared"]
             env:
               - name: HCSP_DATABASE_URL
                 valueFrom: {secretKeyRef: {name: hcsp-db, key: url}}
@@ -74,7 +77,7 @@ spec:
             readinessProbe:
               httpGet: {path: /health, port: 8000}
               periodSeconds: 10
-            resources:
+            resources:  # not measured: a guess for one uvicorn process
               requests: {cpu: 500m, memory: 1Gi}
               limits: {cpu: "1", memory: 1Gi}
             volumeMounts:
@@ -98,8 +101,9 @@ spec:
             - name: ray-worker
               image: hcsp:cpu  # EDIT: as above
               # A RolloutWorker measured 0.33-0.47 GB RSS (its games, torch, the policies sent to
-              # it); 8 of them and Ray's processes take about 5 GB, the rest is the object store
-              # (Ray gives it 30% of the memory) and room for larger game batches.
+              # it); 8 of them and Ray's processes take 3.1-4.3 GB. 16Gi is headroom over that,
+              # not a measurement: the object store (Ray gives it 30% of the memory) and room for
+              # larger game batches.
               resources:
                 requests: {cpu: "8", memory: 16Gi}
                 limits: {cpu: "8", memory: 16Gi}
@@ -123,6 +127,7 @@ spec:
           containers:
             - name: ray-worker
               image: hcsp:cuda  # EDIT: deploy/Dockerfile built with --build-arg TORCH=cuda
+              # Not measured (no GPU learner runs yet): 32Gi is a placeholder.
               resources:
                 requests: {cpu: "8", memory: 32Gi, nvidia.com/gpu: "1"}
                 limits: {cpu: "8", memory: 32Gi, nvidia.com/gpu: "1"}

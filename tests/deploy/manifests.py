@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import json
+import re
 import shlex
 from functools import cache
 from pathlib import Path
@@ -23,6 +24,8 @@ KUBERAY = DEPLOY / "kuberay"
 SCHEMAS = {"RayCluster": KUBERAY / "schema" / "raycluster.json", "RayJob": KUBERAY / "schema" / "rayjob.json"}
 MANIFESTS = sorted(KUBERAY.glob("*.yaml"))
 LAUNCHER = DEPLOY / "ray" / "cluster.yaml"
+README = DEPLOY / "README.md"
+FENCE = re.compile(r"^```[a-z]*\n(.*?)^```", re.M | re.S)
 BRANCHES = ("anyOf", "oneOf", "allOf", "not")  # alternatives: closing one would refuse the others' fields
 
 
@@ -84,3 +87,14 @@ def hcsp_argv(command: str) -> list[str] | None:
                     return rest[:end]
             return rest
     return None
+
+
+def readme_commands() -> list[list[str]]:
+    """The hcsp arguments of each command line in the README's fenced blocks (continued lines joined)."""
+    commands = []
+    for block in FENCE.findall(README.read_text()):
+        for line in block.replace("\\\n", " ").splitlines():
+            argv = hcsp_argv(line)
+            if argv is not None:
+                commands.append(argv)
+    return commands

@@ -28,6 +28,7 @@ from tests.deploy.manifests import (
     hcsp_argv,
     load_documents,
     pod_templates,
+    readme_commands,
 )
 
 IMAGE_ROOT = Path("/app")  # deploy/Dockerfile's WORKDIR, where it copies presets/
@@ -57,19 +58,21 @@ def test_kuberay_manifests_validate_against_the_closed_crd_schema(kind):
     validate(doc, crd_schema(kind))
 
 
-@pytest.mark.parametrize(("where", "field"), [
-    (("spec", "headGroupSpec"), "rayStartParam"),  # a misspelt field of KubeRay's own
-    (("spec", "headGroupSpec", "template", "spec", "containers", 0), "resource"),  # of a pod's container
-    (("spec", "gcsFaultToleranceOptions"), "redisAdress"),
+@pytest.mark.parametrize(("kind", "where", "field"), [
+    ("RayCluster", ("spec", "headGroupSpec"), "rayStartParam"),  # a misspelt field of KubeRay's own
+    ("RayCluster", ("spec", "headGroupSpec", "template", "spec", "containers", 0), "resource"),  # of a container
+    ("RayCluster", ("spec", "gcsFaultToleranceOptions"), "redisAdress"),
+    ("RayJob", ("spec",), "entrypiont"),
+    ("RayJob", ("spec",), "submissionMod"),
 ])
-def test_an_unknown_field_fails_validation(where, field):
-    doc = copy.deepcopy(documents("RayCluster")[0])
+def test_an_unknown_field_fails_validation(kind, where, field):
+    doc = copy.deepcopy(documents(kind)[0])
     node = doc
     for key in where:
         node = node[key]
     node[field] = {}
     with pytest.raises(jsonschema.ValidationError, match=field):
-        validate(doc, crd_schema("RayCluster"))
+        validate(doc, crd_schema(kind))
 
 
 def test_closing_keeps_fields_kubernetes_preserves():
@@ -133,6 +136,57 @@ def test_the_rayjob_targets_the_cluster_and_the_api_is_on_the_head_service():
     assert args.port == api_port and args.host == "0.0.0.0"
 
 
+def launcher_config() -> dict:
+    [config] = load_documents(LAUNCHER)
+    return config
+
+
+def api_container() -> dict:
+    [cluster] = documents("RayCluster")
+    [api] = [c for c in cluster["spec"]["headGroupSpec"]["template"]["spec"]["containers"] if c["name"] == "api"]
+    return api
+
+
+def served_roots(argv: list[str]) -> list[Path]:
+    """The folders an `hcsp api` command serves replays from (none named: its relative default)."""
+    args = build_parser().parse_args(argv)
+    assert args.func.__name__ == "run_serve"
+    return [Path(root) for root in args.artifacts or []]
+
+
+def run_folders() -> list[Path]:
+    """The artifact folders of the runs the deployment starts: the RayJob's entrypoint and each
+    `hcsp league run` in deploy/README.md."""
+    [job] = documents("RayJob")
+    commands = [hcsp_argv(job["spec"]["entrypoint"])] + readme_commands()
+    runs = [build_parser().parse_args(argv) for argv in commands if argv[:2] == ["league", "run"]]
+    return [Path(args.artifacts) for args in runs if args.artifacts]
+
+
+def launcher_mounts(config: dict) -> list[Path]:
+    """The container paths of the launcher's `docker run -v HOST:CONTAINER` options."""
+    options = [word for option in config["docker"]["run_options"] for word in option.split()]
+    return [Path(options[i + 1].split(":")[1]) for i, word in enumerate(options[:-1]) if word == "-v"]
+
+
+def test_the_api_serves_the_folder_the_runs_write_to():
+    folders = run_folders()
+    assert len(folders) >= 2 and all(folder.is_absolute() for folder in folders)  # the RayJob's, the README's
+    api = api_container()
+    launcher = launcher_config()
+    [vm_api] = [argv for argv in map(hcsp_argv, launcher["head_start_ray_commands"]) if argv]
+    for where, argv, mounts in (
+        ("kuberay/raycluster.yaml", api["args"], [Path(m["mountPath"]) for m in api["volumeMounts"]]),
+        ("ray/cluster.yaml", vm_api, launcher_mounts(launcher)),
+    ):
+        roots = served_roots(argv)
+        assert roots, f"{where}: hcsp api names no --artifacts, so it serves only its own runs folder"
+        for root in roots:
+            assert any(root.is_relative_to(mount) for mount in mounts), f"{where}: {root} is not on a mount"
+        for folder in folders:
+            assert any(folder.is_relative_to(root) for root in roots), f"{where}: the API does not serve {folder}"
+
+
 def image_path(argument: str) -> Path:
     """A path inside the image, as the file in this checkout that the Dockerfile copied there."""
     path = Path(argument)
@@ -147,11 +201,6 @@ def test_the_rayjob_entrypoint_is_a_league_run_the_cli_accepts_with_a_config_tha
     assert args.db is None  # the head's HCSP_DATABASE_URL, from the Secret
     assert args.artifacts.startswith("/shared/")
     load_config(image_path(args.config))
-
-
-def launcher_config() -> dict:
-    [config] = load_documents(LAUNCHER)
-    return config
 
 
 def test_the_cluster_launcher_config_validates_against_rays_schema():

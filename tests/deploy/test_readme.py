@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import contextlib
 import io
-import re
 import subprocess
 import sys
 from pathlib import Path
@@ -15,22 +14,9 @@ import pytest
 
 from league.cli import build_parser
 from league.config import load_config
-from tests.deploy.manifests import DEPLOY, ROOT, hcsp_argv
+from tests.deploy.manifests import ROOT, readme_commands
 
-README = DEPLOY / "README.md"
 HCSP = str(Path(sys.executable).parent / "hcsp")
-FENCE = re.compile(r"^```[a-z]*\n(.*?)^```", re.M | re.S)
-
-
-def readme_commands() -> list[list[str]]:
-    """The hcsp arguments of each command line in the README's fenced blocks (continued lines joined)."""
-    commands = []
-    for block in FENCE.findall(README.read_text()):
-        for line in block.replace("\\\n", " ").splitlines():
-            argv = hcsp_argv(line)
-            if argv is not None:
-                commands.append(argv)
-    return commands
 
 
 COMMANDS = readme_commands()
