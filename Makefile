@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml requirements/install.sh
 install: $(STAMP)
 
 run: install
-	$(BIN)/hcsp league run presets/quickstart.toml --db sqlite:///runs/quickstart.db
+	$(BIN)/hcsp league run presets/quickstart.toml
 
 test: install
 	$(BIN)/ruff check .

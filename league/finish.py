@@ -139,7 +139,8 @@ def print_summary(summary: dict[str, Any], wall_s: float | None = None) -> None:
               f"experiment {h['experiment']!r} in the database)")
         if h["replays"]:
             print(f"  replays    {h['replays']}")
-    print("\nnext:")
+    print("\nnext (in a shell with the virtual environment active: `source .venv/bin/activate`, or call "
+          "`.venv/bin/hcsp`):")
     for command in summary["next"]:
         print(f"  {command}")
 

@@ -105,6 +105,22 @@ def test_the_readme_says_how_to_reach_hcsp_and_its_commands_parse():
         assert parser.parse_args(argv[1:]).func is not None, argv
 
 
+def test_make_runs_league_run_gets_past_its_database_check_in_a_fresh_checkout(tmp_path, monkeypatch):
+    """`make run`'s command, from a folder holding no runs/ yet (a fresh clone): the database it
+    names can be created, and the README's next commands (`hcsp league show`, no --db) read it."""
+    from league.cli import build_parser
+    from league.db import open_database
+
+    makefile = (Path(__file__).resolve().parents[2] / "Makefile").read_text()
+    recipe = makefile[makefile.index("\nrun:"):].split("\n\n")[0]
+    (line,) = [x for x in recipe.splitlines() if "hcsp league run" in x]
+    args = build_parser().parse_args(line.split("hcsp", 1)[1].split())
+    monkeypatch.chdir(tmp_path)
+    open_database(args.db).dispose()  # what league run does before Ray starts
+    show = build_parser().parse_args(["league", "show"])
+    open_database(show.db, create=False).dispose()  # the next command finds it
+
+
 def test_the_readme_says_what_make_test_skips_and_how_to_enable_it():
     section = _readme_section("What `make test` runs")
     for words in ("HCSP_TEST_POSTGRES_URL", "127.0.0.1:5432", "HCSP_CHROMIUM", "HCSP_REQUIRE_BROWSER", "skipped"):
