@@ -37,7 +37,8 @@ def register(add) -> None:
         help=f"largest request body accepted, in bytes (default {DEFAULT_MAX_BODY_BYTES}; more is a 413)",
     )
     serve.add_argument(
-        "--log-level", default="info", choices=LOG_LEVELS, help="uvicorn's log level (info logs each request)"
+        "--log-level", default="info", choices=LOG_LEVELS,
+        help="uvicorn's log level (default info, which logs each request)",
     )
     serve.set_defaults(func=run_serve)
 

@@ -40,9 +40,10 @@ def register(add: AddCommand) -> None:
 
     bench = add("bench", "solvers", "seconds per solve and exploitability of psro_nash and maxent_nash")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
-    bench.add_argument("--sizes", default="10,50,100,200,500", help="comma-separated matrix sizes")
-    bench.add_argument("--repeats", type=int, default=5, help="random matrices per size")
-    bench.add_argument("--seed", type=int, default=0)
+    bench.add_argument("--sizes", default="10,50,100,200,500",
+                       help="comma-separated matrix sizes (default 10,50,100,200,500)")
+    bench.add_argument("--repeats", type=int, default=5, help="random matrices per size (default 5)")
+    bench.add_argument("--seed", type=int, default=0, help="seed of the random matrices (default 0)")
     bench.set_defaults(func=bench_command)
 
     from league import experiment_commands, run_commands

@@ -15,6 +15,7 @@ import os
 import pickle
 import subprocess
 import tempfile
+import warnings
 import zipfile
 from pathlib import Path
 from typing import Any, Literal
@@ -182,6 +183,22 @@ def checkpoint_file(path: str | Path) -> Path:
     return path
 
 
+def load_file(path: str | Path, what: str) -> Any:
+    """What the PyTorch file at ``path`` holds, loaded with `weights_only=True` onto the CPU. A
+    missing path, a directory, or a file that is not a PyTorch file of plain tensors is a one-line
+    `UserError` naming it as not ``what`` (e.g. "an hcsp skill checkpoint"). PyTorch's warnings
+    while it reads a foreign file (a pickle of another protocol, "please file an issue") are not
+    shown: the error says what is wrong, and a file that loads needs no warning."""
+    path = checkpoint_file(path)
+    try:  # (PyTorch's own message suggests weights_only=False: never passed on)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return torch.load(path, map_location="cpu", weights_only=True)
+    except (RuntimeError, ValueError, EOFError, TypeError, IndexError, KeyError, AttributeError, OSError,
+            pickle.UnpicklingError, zipfile.BadZipFile):
+        raise UserError(f"{path} is not {what} (not a PyTorch file of plain tensors)") from None
+
+
 def read_manifest(path: str | Path, kind: str | None = None) -> tuple[dict, dict]:
     """The manifest and payload of an hcsp checkpoint file (skill, flat or high level), loaded with
     `weights_only=True`, its weights a table of named tensors. With ``kind``, the checkpoint must
@@ -189,11 +206,7 @@ def read_manifest(path: str | Path, kind: str | None = None) -> tuple[dict, dict
     type. A missing, foreign or malformed file is a one-line `UserError` naming it."""
     path = checkpoint_file(path)
     what = f"{KIND_NAMES[kind]} " if kind else ""
-    try:  # (PyTorch's own message suggests weights_only=False: never passed on)
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except (RuntimeError, ValueError, EOFError, TypeError, IndexError, KeyError, AttributeError, OSError,
-            pickle.UnpicklingError, zipfile.BadZipFile):
-        raise UserError(f"{path} is not an hcsp {what}checkpoint (not a PyTorch file of plain tensors)") from None
+    payload = load_file(path, f"an hcsp {what}checkpoint")
     if not isinstance(payload, dict) or not isinstance(payload.get("manifest_json"), str):
         raise UserError(f"{path} is not an hcsp {what}checkpoint (it has no JSON manifest)")
     try:

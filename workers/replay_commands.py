@@ -46,18 +46,19 @@ def _bench(args: argparse.Namespace) -> int:
 def register(add) -> None:
     p = add("replay", "inspect",
             "metadata, channels, message counts, duration, event timeline and outcome of an MCAP replay")
-    p.add_argument("file")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("file", help="the MCAP replay to read")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_inspect)
 
     p = add("replay", "plot", "draw a rally: top and side views of ball and drone paths, hits and the fault")
-    p.add_argument("file")
+    p.add_argument("file", help="the MCAP replay to draw")
     p.add_argument("--out", required=True, help="PNG file to write")
     p.set_defaults(func=_plot)
 
     p = add("bench", "replay", "cost of MCAP logging at a sampling rate, and file size per simulated minute")
-    p.add_argument("--batch", type=int, default=256)
+    p.add_argument("--batch", type=int, default=256, help="games stepped together (default 256)")
     p.add_argument("--rate", type=float, default=None, help="episodes logged (default: the rollout default)")
-    p.add_argument("--seconds", type=float, default=6.0)
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--seconds", type=float, default=6.0,
+                   help="measuring time in seconds, split over interleaved rounds (default 6)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_bench)

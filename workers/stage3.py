@@ -148,6 +148,7 @@ def refinable(skills: list[str]) -> None:
         raise UserError(f"skills to refine: {bad or skills}; each one of {list(REFINABLE)}")
 
 
+RESUME_FILE = "the resume file (last.pt) of a Stage III refinement"
 REFINE_DEFAULTS = {"actor_lr": 1e-4, "critic_lr": 5e-4, "minibatches": 4}  # the refinement's PPO settings
 REFINE_PPO = ("actor_lr", "critic_lr", "epochs", "minibatches", "clip", "entropy", "gae_lambda", "gamma")
 
@@ -198,14 +199,29 @@ def refine_skill(skills: list[str], high_level: str | Path, opponents: list[dict
     last = out / "last.pt"
     done, steps, wall_before, saved = 0, 0, 0.0, []
     if last.exists():
-        payload = torch.load(last, weights_only=True)
-        hl_policy.load_state_dict(payload["high_level"])
-        hl_learner.optimizer.load_state_dict(payload["high_level_optimizer"])
-        for s in skills:
-            trainees[s][0].load_state_dict(payload["skills"][s])
-            learners[s].optimizer.load_state_dict(payload["skill_optimizers"][s])
-        meta = json.loads(payload["meta_json"])
-        done, steps, wall_before, saved = meta["updates"], meta["steps"], meta["wall_time_s"], meta["checkpoints"]
+        afresh = "move it away to start the refinement afresh"
+        try:  # a corrupt file: a UserError naming it
+            payload = checkpoint.load_file(last, RESUME_FILE)
+        except UserError as exc:
+            raise UserError(f"{exc}; {afresh}") from None
+        try:
+            if not isinstance(payload, dict):
+                raise TypeError(f"it holds a {type(payload).__name__}, not a table")
+            held = sorted(payload.get("skills") or {})
+            if held != sorted(skills):
+                raise ValueError(f"it refines {held}")
+            hl_policy.load_state_dict(payload["high_level"])
+            hl_learner.optimizer.load_state_dict(payload["high_level_optimizer"])
+            for s in skills:
+                trainees[s][0].load_state_dict(payload["skills"][s])
+                learners[s].optimizer.load_state_dict(payload["skill_optimizers"][s])
+            meta = json.loads(payload["meta_json"])
+            done, steps, wall_before, saved = meta["updates"], meta["steps"], meta["wall_time_s"], meta["checkpoints"]
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError, RuntimeError) as exc:
+            first = str(exc).strip().splitlines()[0].rstrip(":") if str(exc).strip() else type(exc).__name__
+            reason = (f"it has no {exc.args[0]!r}" if isinstance(exc, KeyError)
+                      else f"its networks do not fit: {first}" if isinstance(exc, RuntimeError) else first)
+            raise UserError(f"{last} is not {RESUME_FILE} of {skills} ({reason}); {afresh}") from None
         log(f"resuming the refinement of {skills} from {last} at update {done}")
         # an update logged but killed before its save is played again: its first line goes
         history = out / "progress.jsonl"
