@@ -106,7 +106,7 @@ def _eval_chain(args: argparse.Namespace) -> int:
 def _bench(args: argparse.Namespace) -> int:
     from workers.bench import bench_train
 
-    result = bench_train(args.skill, envs=args.envs, updates=args.updates)
+    result = bench_train(args.skill, envs=args.envs, updates=args.updates, threads=args.threads)
     print(json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items()))
     return 0
 
@@ -193,7 +193,8 @@ def register(add) -> None:
     p.add_argument("--no-reallocation", action="store_true",
                    help="the ablation: every control step is a transition repeating the last choice")
     p.add_argument("--threads", type=_positive_int, default=1, help="MuJoCo threads (default 1)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the network's start, the sampled choices and the games (default 0)")
     p.add_argument("--out", default="runs/high_level", help="output folder (default runs/high_level)")
     p.set_defaults(func=_train_high_level)
 
@@ -213,46 +214,54 @@ def register(add) -> None:
                              "their hovers): each link's success rate given the previous link")
     p.add_argument("--from", dest="opening", choices=("serve", "attack"), default="serve",
                    help="the other team's hit the rallies start from: serve (then receive, set, attack) or "
-                        "attack (then pass, set, attack)")
+                        "attack (then pass, set, attack); default serve")
     p.add_argument("--bank-size", type=_positive_int, default=2048,
                    help="states recorded at each frozen skill's hit, the rallies' starts (default 2048)")
-    p.add_argument("--episodes", type=_positive_int, default=500)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--episodes", type=_positive_int, default=500,
+                   help="rallies to play, one per world (default 500)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the recorded states and the rallies' starts (default 0)")
     p.add_argument("--config", help="TOML naming other checkpoints than the shipped ones ([partners])")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_eval_chain)
 
-    p = add("bench", "train", "PPO training throughput (collection + update) against bare mujoco.rollout")
-    p.add_argument("--skill", default="serve")
-    p.add_argument("--envs", type=_positive_int, default=512)
-    p.add_argument("--updates", type=_positive_int, default=3)
-    p.add_argument("--json", action="store_true")
+    p = add("bench", "train", "PPO training throughput (collection + update) against bare mujoco.rollout, "
+                              "serial and with each update overlapping the next collection")
+    p.add_argument("--skill", default="serve", choices=SkillNames(), metavar="SKILL",
+                   help="the skill whose training loop runs (default serve): %(choices)s")
+    p.add_argument("--envs", type=_positive_int, default=512, help="worlds stepped together (default 512)")
+    p.add_argument("--updates", type=_positive_int, default=16, help="PPO updates per measured loop (default 16)")
+    p.add_argument("--threads", type=_positive_int, help="MuJoCo threads (default: the CPU count)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_bench)
 
     p = add("bench", "rollout", "env steps/s with 1 and 2 RolloutWorkers (one MuJoCo thread each), speedup, waiting")
-    p.add_argument("--games", type=_positive_int, default=16, help="games per worker")
-    p.add_argument("--steps", type=_positive_int, default=64, help="control steps per call")
-    p.add_argument("--rounds", type=_positive_int, default=8, help="interleaved measured rounds (one call per worker)")
+    p.add_argument("--games", type=_positive_int, default=16, help="games per worker (default 16)")
+    p.add_argument("--steps", type=_positive_int, default=64, help="control steps per call (default 64)")
+    p.add_argument("--rounds", type=_positive_int, default=8,
+                   help="interleaved measured rounds (one call per worker; default 8)")
     p.add_argument("--high-level", action="store_true",
                    help="Stage II's collection (event transitions in the live game) instead of flat PPO data")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_bench_rollout)
 
     p = add("bench", "hierarchy", "the live game, Bot against Bot (both teams' controllers and skill inference), "
                                   "against bare mujoco.rollout of the same world and batch")
     p.add_argument("--batch", type=_positive_int, default=256, help="games stepped together (default 256)")
     p.add_argument("--threads", type=_positive_int, help="MuJoCo threads (default: the CPU count)")
-    p.add_argument("--seconds", type=float, default=6.0, help="measuring time, split over interleaved rounds")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--seconds", type=float, default=6.0,
+                   help="measuring time in seconds, split over interleaved rounds (default 6)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_bench_hierarchy)
 
     def loop_bench(stage: str, help_text: str, func):
         p = add("bench", stage, help_text)
         p.add_argument("--batch", type=_positive_int, default=256, help="games stepped together (default 256)")
         p.add_argument("--threads", type=_positive_int, help="MuJoCo threads (default: the CPU count)")
-        p.add_argument("--rollout-steps", type=_positive_int, default=100, help="control steps per update")
-        p.add_argument("--updates", type=_positive_int, default=3, help="rounds (collection + updates each)")
-        p.add_argument("--json", action="store_true")
+        p.add_argument("--rollout-steps", type=_positive_int, default=100,
+                       help="control steps per update (default 100)")
+        p.add_argument("--updates", type=_positive_int, default=3, help="rounds (collection + updates each; default 3)")
+        p.add_argument("--json", action="store_true", help="print one JSON object")
         p.set_defaults(func=func)
         return p
 

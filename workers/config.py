@@ -6,6 +6,7 @@ unknown key or a bad value is an error naming the key before anything starts.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Annotated
 
@@ -53,6 +54,18 @@ class SkillTrainConfig(_Strict):
     # One torch thread: with more, torch and the MuJoCo threads fight over the cores (measured 6x
     # slower inference on 2 busy cores).
     torch_threads: int = Field(1, ge=1)
+    # Overlap each PPO update with the next rollout's collection, on a thread of its own (and a
+    # core: MuJoCo then gets one thread fewer). A rollout is then collected by the policy from
+    # before the last update (one update stale); its update clips around the current policy and
+    # weights each sample by current / acting probability (`PPO.update_samples`, stale).
+    overlap: bool = True
+
+    def sim_threads(self) -> int:
+        """MuJoCo threads: `threads`, else the CPU count, less the core an overlapped update takes."""
+        if self.threads:
+            return self.threads
+        cpus = os.cpu_count() or 1
+        return max(1, cpus - 1) if self.overlap else cpus
     checkpoint_every_s: float = Field(180.0, gt=0)
     ppo: PPOConfig = PPOConfig()
     rewards: dict[str, float] = {}

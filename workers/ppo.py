@@ -80,23 +80,34 @@ class PPO:
             eps=1e-5,
         )
 
-    def update(self, rollout: Rollout, last_value: np.ndarray | None = None) -> dict[str, float]:
-        """One update from a rollout (bootstrapped from `last_value`, by default the rollout's own)."""
+    def update(self, rollout: Rollout, last_value: np.ndarray | None = None, stale: bool = False) -> dict[str, float]:
+        """One update from a rollout (bootstrapped from `last_value`, by default the rollout's own).
+        `stale`: the rollout was collected by an earlier policy than this one (the overlapped loop)."""
         c = self.config
         last_value = rollout.last_value if last_value is None else last_value
         adv, returns = gae(rollout.rewards, rollout.values, rollout.dones, last_value, c.gamma, c.gae_lambda)
         return self.update_samples(rollout.obs.reshape(-1, rollout.obs.shape[-1]),
                                    rollout.actions.reshape(-1, rollout.actions.shape[-1]), rollout.logp.reshape(-1),
-                                   adv.reshape(-1), returns.reshape(-1))
+                                   adv.reshape(-1), returns.reshape(-1), stale=stale)
 
     def update_samples(self, features: np.ndarray, actions: np.ndarray, logp: np.ndarray, advantages: np.ndarray,
-                       returns: np.ndarray) -> dict[str, float]:
+                       returns: np.ndarray, stale: bool = False) -> dict[str, float]:
         """The PPO epochs over samples (N, ...): normalised features as the policy saw them, the
-        actions taken, their log-probabilities then, advantages and returns (real units)."""
+        actions taken, their log-probabilities then, advantages and returns (real units).
+
+        `stale`: the samples came from an earlier policy than the one updated (one update behind,
+        in the overlapped loop). Then the clip is taken around the policy as it is now (the
+        proximal policy) and each sample is weighted by proximal / behaviour probability: PPO with
+        a decoupled behaviour policy (Hilton et al., 2021), which is plain PPO when the two agree."""
         c, policy = self.config, self.policy
         features = torch.as_tensor(features, dtype=torch.float32)
         actions = torch.as_tensor(actions, dtype=torch.float32)
         old_logp = torch.as_tensor(logp, dtype=torch.float32)
+        weights = None
+        if stale:
+            with torch.no_grad():
+                proximal = policy.distribution(features).log_prob(actions).sum(-1)
+            weights, old_logp = torch.exp(proximal - old_logp), proximal
         adv_t, target = normalised(policy, advantages, returns)
 
         def evaluate(idx: torch.Tensor):
@@ -105,7 +116,8 @@ class PPO:
             value_loss = 0.5 * (policy.value(x) - target[idx]).pow(2).mean()
             return dist.log_prob(actions[idx]).sum(-1), value_loss, dist.entropy().sum(-1).mean()
 
-        return clipped_epochs(policy, self.optimizer, c, self.generator, features.shape[0], old_logp, adv_t, evaluate)
+        return clipped_epochs(policy, self.optimizer, c, self.generator, features.shape[0], old_logp, adv_t, evaluate,
+                              weights)
 
 
 def normalised(policy: torch.nn.Module, advantages: np.ndarray, returns: np.ndarray
@@ -120,11 +132,13 @@ def normalised(policy: torch.nn.Module, advantages: np.ndarray, returns: np.ndar
 
 
 def clipped_epochs(policy: torch.nn.Module, optimizer: torch.optim.Optimizer, c, generator: torch.Generator, n: int,
-                   old_logp: torch.Tensor, advantages: torch.Tensor, evaluate) -> dict[str, float]:
+                   old_logp: torch.Tensor, advantages: torch.Tensor, evaluate,
+                   weights: torch.Tensor | None = None) -> dict[str, float]:
     """PPO's update loop, for skills and high levels alike: `c.epochs` passes over `c.minibatches`
     shuffled minibatches of the n samples; `evaluate(idx)` gives a minibatch's new log-probabilities,
-    value loss and mean entropy. Loss: clipped surrogate + c.value_coef x value - c.entropy x
-    entropy, gradients clipped to c.max_grad_norm. Returns the mean statistics."""
+    value loss and mean entropy. Loss: clipped surrogate (each sample's term times `weights`, when
+    given) + c.value_coef x value - c.entropy x entropy, gradients clipped to c.max_grad_norm.
+    Returns the mean statistics."""
     size = max(1, n // c.minibatches)
     stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0, "clip_frac": 0.0}
     count = 0
@@ -135,7 +149,8 @@ def clipped_epochs(policy: torch.nn.Module, optimizer: torch.optim.Optimizer, c,
             logp, value_loss, entropy = evaluate(idx)
             ratio = torch.exp(logp - old_logp[idx])
             a = advantages[idx]
-            policy_loss = -torch.min(ratio * a, ratio.clamp(1 - c.clip, 1 + c.clip) * a).mean()
+            surrogate = torch.min(ratio * a, ratio.clamp(1 - c.clip, 1 + c.clip) * a)
+            policy_loss = -(surrogate if weights is None else weights[idx] * surrogate).mean()
             loss = policy_loss + c.value_coef * value_loss - c.entropy * entropy
             optimizer.zero_grad(set_to_none=True)
             loss.backward()

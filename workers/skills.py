@@ -6,9 +6,11 @@ TensorBoard scalars and a checkpoint every few minutes, and resumes from its las
 
 from __future__ import annotations
 
+import copy
 import signal
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -93,7 +95,7 @@ def train_skill(name: str, config: SkillTrainConfig, steps: int, out: Path, log=
     _threads(config)
     torch.manual_seed(config.seed)
     partners, chained_with = load_partners(task_cls, config)
-    task = task_cls(config.envs, seed=config.seed, nthread=config.threads, weights=config.rewards,
+    task = task_cls(config.envs, seed=config.seed, nthread=config.sim_threads(), weights=config.rewards,
                     partners=partners)
     policy = SkillPolicy(task.obs_dim, 4, config.ppo)
     ppo = PPO(policy, config.ppo, seed=config.seed)
@@ -123,7 +125,9 @@ def train_skill(name: str, config: SkillTrainConfig, steps: int, out: Path, log=
             policy.log_std.fill_(float(np.log(config.ppo.init_std)))
     stats = EpisodeStats(config.envs)
     c = config.ppo
-    rollout = Rollout.empty(c.rollout_steps, config.envs, task.obs_dim, 4)
+    # The policy that acts: the learner itself, or (overlap) a copy that is one update behind it
+    actor = copy.deepcopy(policy) if config.overlap else policy
+    buffers = [Rollout.empty(c.rollout_steps, config.envs, task.obs_dim, 4) for _ in range(2 if config.overlap else 1)]
     obs = task.reset()
     start, last_save = time.perf_counter(), time.perf_counter()
     per_update = c.rollout_steps * config.envs
@@ -133,23 +137,53 @@ def train_skill(name: str, config: SkillTrainConfig, steps: int, out: Path, log=
                                wall_before + time.perf_counter() - start, chained_with,
                                trainer={"optimizer": ppo.optimizer.state_dict(), "updates": updates})
 
+    def collect(rollout: Rollout) -> np.ndarray:
+        """Fills `rollout` with the actor's next c.rollout_steps steps; returns the value after them."""
+        nonlocal obs
+        for t in range(c.rollout_steps):
+            x, action, logp, value = actor.sample(obs)
+            step = task.step(action)
+            reward = step.reward.copy()
+            if step.timeout.any():  # a time limit is not a terminal state: bootstrap its value
+                reward[step.timeout] += c.gamma * actor.values(step.final_obs[step.timeout])
+            rollout.obs[t], rollout.actions[t], rollout.logp[t], rollout.values[t] = x, action, logp, value
+            rollout.rewards[t], rollout.dones[t] = reward, step.done
+            stats.add(step.reward, step.done, step.success)
+            obs = step.obs
+        return actor.values(obs)
+
+    def sync() -> None:
+        """The actor takes the learner's weights; the learner the actor's observation statistics."""
+        policy.obs_norm.load_state_dict(actor.obs_norm.state_dict())
+        actor.load_state_dict(policy.state_dict())
+
     first_step = done_steps
     stop = _StopOnSignal()
     progress = ProgressLog(out, name, steps, done=done_steps, postfix=("mean_return", "success_rate", "steps_per_s"),
                            every=10, log=log)
+    learner = ThreadPoolExecutor(1, thread_name_prefix="ppo-update") if config.overlap else None
+    pending = None  # the update running beside the collection (overlap)
+    finished: dict = {}  # the losses of an update a checkpoint waited for, not yet recorded
+
+    def finish() -> dict:
+        """Waits for the running update (if any), syncs the actor, and returns its losses."""
+        nonlocal pending
+        if pending is None:
+            return {}
+        losses, pending = pending.result(), None
+        sync()
+        return losses
     try:
         while done_steps < steps and not stop.requested:
-            for t in range(c.rollout_steps):
-                x, action, logp, value = policy.sample(obs)
-                step = task.step(action)
-                reward = step.reward.copy()
-                if step.timeout.any():  # a time limit is not a terminal state: bootstrap its value
-                    reward[step.timeout] += c.gamma * policy.values(step.final_obs[step.timeout])
-                rollout.obs[t], rollout.actions[t], rollout.logp[t], rollout.values[t] = x, action, logp, value
-                rollout.rewards[t], rollout.dones[t] = reward, step.done
-                stats.add(step.reward, step.done, step.success)
-                obs = step.obs
-            losses = ppo.update(rollout, policy.values(obs))
+            rollout = buffers[updates % len(buffers)]
+            last_value = collect(rollout)
+            if learner is None:
+                losses = ppo.update(rollout, last_value)
+            else:
+                # the update of the previous rollout ran during this collection; the next
+                # collection runs beside this rollout's update
+                losses, finished = {**finished, **finish()}, {}
+                pending = learner.submit(ppo.update, rollout, last_value, stale=True)
             updates += 1
             done_steps += per_update
             elapsed = time.perf_counter() - start
@@ -161,9 +195,13 @@ def train_skill(name: str, config: SkillTrainConfig, steps: int, out: Path, log=
                 "steps_per_s": round(summary["steps_per_s"]), "eta_s": round(eta),
                 "mean_return": summary["mean_return"], "success_rate": summary["success_rate"]})
             if time.perf_counter() - last_save > config.checkpoint_every_s:
+                finished = finish()  # a checkpoint holds every update it counts
                 save(last)
                 last_save = time.perf_counter()
     finally:
+        finish()
+        if learner is not None:
+            learner.shutdown()
         stop.restore()
         progress.close()
         manifest = save(last)

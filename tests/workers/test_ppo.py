@@ -91,3 +91,45 @@ def test_value_normalisation_tracks_return_scale():
     rollout.dones[:] = 1.0
     ppo.update(rollout, np.zeros(4))
     assert policy.value_norm.mean.item() == pytest.approx(100.0, rel=1e-3)
+
+
+def _stale_case(shift: float):
+    """A policy, samples of its own actions, and their log-probabilities under it minus `shift`
+    (as if an earlier policy, less likely to take them by exp(-shift), had acted)."""
+    torch.manual_seed(0)
+    config = PPOConfig(hidden=[16], epochs=1, minibatches=1, max_grad_norm=1e9)
+    policy = SkillPolicy(3, 2, config)
+    features = torch.randn(64, 3)
+    with torch.no_grad():
+        actions = policy.distribution(features).sample()
+        logp = policy.distribution(features).log_prob(actions).sum(-1)
+    rng = np.random.default_rng(0)
+    return (policy, config, features.numpy(), actions.numpy(), (logp - shift).numpy(), rng.normal(size=64),
+            rng.normal(size=64))
+
+
+def test_a_stale_update_clips_around_the_current_policy_and_weights_by_its_probability_ratio():
+    """`stale`: the clip is around the policy being updated (the proximal one), each sample weighted
+    by proximal / behaviour probability. When behaviour and proximal agree it is plain PPO, to the
+    bit; when the behaviour policy was exp(-d) times less likely to act so, the surrogate's
+    gradient is exp(d) times plain PPO's with the proximal policy as the old one (the actor's
+    weights feel only the surrogate)."""
+    import copy
+
+    policy, config, features, actions, logp, adv, ret = _stale_case(0.0)
+    twin = copy.deepcopy(policy)
+    plain = PPO(policy, config, seed=1).update_samples(features, actions, logp, adv, ret)
+    stale = PPO(twin, config, seed=1).update_samples(features, actions, logp, adv, ret, stale=True)
+    assert stale == plain
+    assert all(torch.equal(a, b) for a, b in zip(policy.state_dict().values(), twin.state_dict().values(), strict=True))
+
+    d = 0.3
+    policy, config, features, actions, behaviour, adv, ret = _stale_case(d)
+    proximal = behaviour + d
+    twin = copy.deepcopy(policy)
+    plain = PPO(twin, config, seed=1).update_samples(features, actions, proximal, adv, ret)
+    stale = PPO(policy, config, seed=1).update_samples(features, actions, behaviour, adv, ret, stale=True)
+    assert stale["clip_frac"] == plain["clip_frac"] == 0.0  # the first step starts at ratio 1 around the proximal policy
+    for mine, theirs in zip(policy.actor.parameters(), twin.actor.parameters(), strict=True):
+        assert torch.allclose(mine.grad, np.exp(d) * theirs.grad, rtol=1e-4, atol=1e-9)
+    assert max(float(g.grad.abs().max()) for g in twin.actor.parameters()) > 1e-4  # a gradient to compare

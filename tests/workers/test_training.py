@@ -21,8 +21,9 @@ def tiny_config(tmp_path, text=""):
     return load_config("goto", path)
 
 
-def test_training_writes_checkpoints_and_resumes_where_it_stopped(tmp_path):
-    config = tiny_config(tmp_path)
+@pytest.mark.parametrize("overlap", [False, True], ids=["serial", "overlapped"])
+def test_training_writes_checkpoints_and_resumes_where_it_stopped(tmp_path, overlap):
+    config = tiny_config(tmp_path).model_copy(update={"overlap": overlap})
     per_update = 8 * 8
     logs = []
     first = train_skill("goto", config, per_update, tmp_path / "out", log=logs.append)
@@ -34,7 +35,29 @@ def test_training_writes_checkpoints_and_resumes_where_it_stopped(tmp_path):
     assert [json.loads(line)["steps"] for line in lines] == [64, 128, 192]
     assert list((tmp_path / "out" / "tb").iterdir())  # TensorBoard event files
     _, manifest, trainer = checkpoint.load(tmp_path / "out" / "last.pt", skill="goto")
-    assert manifest["config"]["envs"] == 8 and trainer["updates"] == 3
+    assert manifest["config"]["envs"] == 8 and trainer["updates"] == 3 and manifest["config"]["overlap"] is overlap
+
+
+def test_overlapped_updates_are_all_saved_and_the_actor_statistics_reach_the_learner(tmp_path):
+    """With `overlap`, each update runs beside the next collection; every update still lands in
+    the checkpoint (Adam has stepped epochs x minibatches times per update), the observation
+    statistics the acting copy gathered are the saved ones, and a resumed run goes on."""
+    config = tiny_config(tmp_path, "").model_copy(update={"overlap": True, "checkpoint_every_s": 1e-9})
+    per_update = 8 * 8
+    first = train_skill("goto", config, 2 * per_update, tmp_path / "out", log=lambda line: None)
+    second = train_skill("goto", config, 5 * per_update, tmp_path / "out", log=lambda line: None)
+    assert first["steps"] == 2 * per_update and second["steps"] == 5 * per_update
+    policy, manifest, trainer = checkpoint.load(tmp_path / "out" / "last.pt", skill="goto")
+    assert trainer["updates"] == 5 and manifest["config"]["overlap"] is True
+    adam_steps = {int(state["step"]) for state in trainer["optimizer"]["state"].values()}
+    assert adam_steps == {5 * 1 * 2}  # 5 updates x 1 epoch x 2 minibatches
+    # every observation the actor saw (8 worlds x 8 steps per update) is in the saved statistics
+    assert float(policy.obs_norm.count) == pytest.approx(5 * per_update, abs=1e-3)
+    lines = (tmp_path / "out" / "progress.jsonl").read_text().splitlines()
+    records = [json.loads(line) for line in lines]
+    assert [r["steps"] for r in records] == [64, 128, 192, 256, 320]
+    # a record reports the update before it (the first of each run has none before it)
+    assert ["policy_loss" in r for r in records] == [False, True, False, True, True]
 
 
 def test_init_from_warm_starts_another_skill_with_the_same_observations(tmp_path):
