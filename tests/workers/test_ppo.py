@@ -129,7 +129,7 @@ def test_a_stale_update_clips_around_the_current_policy_and_weights_by_its_proba
     twin = copy.deepcopy(policy)
     plain = PPO(twin, config, seed=1).update_samples(features, actions, proximal, adv, ret)
     stale = PPO(policy, config, seed=1).update_samples(features, actions, behaviour, adv, ret, stale=True)
-    assert stale["clip_frac"] == plain["clip_frac"] == 0.0  # the first step starts at ratio 1 around the proximal policy
+    assert stale["clip_frac"] == plain["clip_frac"] == 0.0  # the first step: ratio 1 around the proximal policy
     for mine, theirs in zip(policy.actor.parameters(), twin.actor.parameters(), strict=True):
         assert torch.allclose(mine.grad, np.exp(d) * theirs.grad, rtol=1e-4, atol=1e-9)
     assert max(float(g.grad.abs().max()) for g in twin.actor.parameters()) > 1e-4  # a gradient to compare
