@@ -143,3 +143,14 @@ def test_imitation_fits_the_position_controller_before_ppo(tmp_path):
     assert any("imitation round 1/1" in line for line in logs)
     trained = checkpoint.load(result["checkpoint"], skill="goto")[0]
     assert torch.allclose(trained.log_std.exp(), torch.full((4,), 0.05), atol=0.01)
+
+
+def test_bench_train_measures_the_serial_and_the_overlapped_loop_in_one_run():
+    from workers.bench import bench_train
+
+    result = bench_train("goto", envs=8, updates=2, threads=1)
+    assert result["overlap"] is True and result["ratio"] == result["overlap_ratio"]
+    assert result["serial_threads"] == result["overlap_threads"] == result["bare_threads"] == 1
+    for key in ("serial_ratio", "overlap_ratio"):
+        assert 0.0 < result[key] < 1.0  # the training loop never beats bare rollout of its worlds
+    assert result["train_steps_per_s"] > 0 and result["raw_steps_per_s"] > result["train_steps_per_s"]
