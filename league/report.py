@@ -12,6 +12,7 @@ table the dashboard shows.
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
@@ -81,11 +82,9 @@ def write_report(engine: sa.Engine, runs: list[str], out: str | Path) -> Written
 
 def _told_apart(headline: list[dict[str, str]]) -> list[dict[str, str]]:
     """The headline rows; two experiments' rows that read the same are told apart by experiment."""
-    seen: dict[str, int] = {}
-    for row in headline:
-        seen[row["what"]] = seen.get(row["what"], 0) + 1
-    return [{k: v for k, v in {**row, "what": row["what"] + (f" ({row['run']})" if seen[row["what"]] > 1 else "")}
-             .items() if k != "run"} for row in headline]
+    seen = Counter(row["what"] for row in headline)
+    return [{"what": row["what"] + (f" ({row['run']})" if seen[row["what"]] > 1 else ""),
+             "ours": row["ours"], "paper": row["paper"]} for row in headline]
 
 
 def _markdown(runs: list[str], headline: list[dict[str, str]], sections: list[Section], budgets: list[str]) -> str:

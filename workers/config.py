@@ -59,13 +59,6 @@ class SkillTrainConfig(_Strict):
     # before the last update (one update stale); its update clips around the current policy and
     # weights each sample by current / acting probability (`PPO.update_samples`, stale).
     overlap: bool = True
-
-    def sim_threads(self) -> int:
-        """MuJoCo threads: `threads`, else the CPU count, less the core an overlapped update takes."""
-        if self.threads:
-            return self.threads
-        cpus = os.cpu_count() or 1
-        return max(1, cpus - 1) if self.overlap else cpus
     checkpoint_every_s: float = Field(180.0, gt=0)
     ppo: PPOConfig = PPOConfig()
     rewards: dict[str, float] = {}
@@ -76,6 +69,13 @@ class SkillTrainConfig(_Strict):
     # Position skills only: DAgger rounds of imitating the position controller before PPO
     # (workers/imitation.py); used only when OUT holds no checkpoint to resume. 0: none.
     imitate_rounds: int = Field(0, ge=0)
+
+    def sim_threads(self) -> int:
+        """MuJoCo threads: `threads`, else the CPU count, less the core an overlapped update takes."""
+        if self.threads:
+            return self.threads
+        cpus = os.cpu_count() or 1
+        return max(1, cpus - 1) if self.overlap else cpus
 
 
 def default_config(skill: str) -> SkillTrainConfig:

@@ -163,7 +163,6 @@ def train_skill(name: str, config: SkillTrainConfig, steps: int, out: Path, log=
                            every=10, log=log)
     learner = ThreadPoolExecutor(1, thread_name_prefix="ppo-update") if config.overlap else None
     pending = None  # the update running beside the collection (overlap)
-    finished: dict = {}  # the losses of an update a checkpoint waited for, not yet recorded
 
     def finish() -> dict:
         """Waits for the running update (if any), syncs the actor, and returns its losses."""
@@ -173,6 +172,13 @@ def train_skill(name: str, config: SkillTrainConfig, steps: int, out: Path, log=
         losses, pending = pending.result(), None
         sync()
         return losses
+
+    def save_if_due() -> None:
+        nonlocal last_save
+        if time.perf_counter() - last_save > config.checkpoint_every_s:
+            save(last)
+            last_save = time.perf_counter()
+
     try:
         while done_steps < steps and not stop.requested:
             rollout = buffers[updates % len(buffers)]
@@ -180,9 +186,11 @@ def train_skill(name: str, config: SkillTrainConfig, steps: int, out: Path, log=
             if learner is None:
                 losses = ppo.update(rollout, last_value)
             else:
-                # the update of the previous rollout ran during this collection; the next
-                # collection runs beside this rollout's update
-                losses, finished = {**finished, **finish()}, {}
+                # the update of the previous rollout ran during this collection; with none in
+                # flight the checkpoint holds every update it counts; then this rollout's update
+                # runs beside the next collection
+                losses = finish()
+                save_if_due()
                 pending = learner.submit(ppo.update, rollout, last_value, stale=True)
             updates += 1
             done_steps += per_update
@@ -194,10 +202,8 @@ def train_skill(name: str, config: SkillTrainConfig, steps: int, out: Path, log=
             progress.record(summary, done_steps, per_update, line={
                 "steps_per_s": round(summary["steps_per_s"]), "eta_s": round(eta),
                 "mean_return": summary["mean_return"], "success_rate": summary["success_rate"]})
-            if time.perf_counter() - last_save > config.checkpoint_every_s:
-                finished = finish()  # a checkpoint holds every update it counts
-                save(last)
-                last_save = time.perf_counter()
+            if learner is None:
+                save_if_due()
     finally:
         finish()
         if learner is not None:
