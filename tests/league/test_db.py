@@ -96,6 +96,16 @@ def test_processes_opening_a_fresh_database_at_once_migrate_it_once(db_url, proc
     assert versions == [head_version()] * 8
 
 
+@pytest.mark.slow
+def test_no_process_replays_a_migration_another_committed_while_it_waited(tmp_path, processes):
+    # The race needs one process to read the revision while another is between two migrations,
+    # so it shows up once in a few tens of fresh files (it did when each migration let the
+    # write lock go): twenty fresh SQLite files, eight processes on each.
+    for index in range(20):
+        url = f"sqlite:///{tmp_path / f'league-{index}.db'}"
+        assert processes.map(_open, [url] * 8, chunksize=1) == [head_version()] * 8, url
+
+
 def _insert_run(engine: sa.Engine, name: str) -> int:
     with write_session(engine) as session:
         return create_run(session, name).id
