@@ -41,3 +41,26 @@ def test_the_shipped_flat_baselines_load_with_one_budget_and_play():
         assert document["solver"] == name
     sp = str(checkpoint.REPO / "checkpoints" / "league" / "sp" / "population.json")
     assert main(["eval", "matchup", sp, "random", "--episodes", "4", "--seeds", "1", "--games", "4"]) == 0
+
+
+COPY_AVERAGE = checkpoint.REPO / "checkpoints" / "league" / "stage3_copy_average" / "population.json"
+
+
+def test_the_shipped_copy_average_stage3_plays_its_grown_pool_against_stage2(capsys):
+    from workers.hierarchy import high_level_from_spec, pool_of
+
+    document = json.loads(COPY_AVERAGE.read_text())
+    label, [member], weights = load_population_side(COPY_AVERAGE)  # checks every checkpoint's sha256
+    assert weights == [1.0] and [r["skill"] for r in member["refined"]] == ["set"]
+    pool, paths = pool_of([member])
+    assert pool.head_sizes == (6, 4, 4)  # SecPass grew by the refined Set
+    assert high_level_from_spec(member, pool).policy.head_sizes == (6, 4, 4)
+    shipped = checkpoint.shipped_manifest()["skills"]
+    assert {e["skill"]: e["sha256"] for e in document["skill_pool"]} == {
+        e["skill"]: shipped[e["skill"]]["sha256"] for e in document["skill_pool"]}
+    refined = member["refined"][0]["path"]
+    assert checkpoint.file_sha256(refined) != shipped["set"]["sha256"]
+    assert main(["eval", "matchup", str(COPY_AVERAGE), str(POPULATION), "--episodes", "4", "--seeds", "1",
+                 "--games", "4", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert sum(report["fault_counts"].values()) == 4
