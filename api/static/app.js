@@ -164,7 +164,7 @@ async function drawReport() {
 const TEAM_COLORS = ["#d9402f", "#3366d9"];
 const BALL_COLOR = "#ff8c00";
 const TRAIL_STEPS = 40;
-const viewer = { replay: null, loadedId: null, start: 0, playing: true, pausedAt: 0, step: 0 };
+const viewer = { replay: null, loadedId: null, start: 0, playing: true, pausedAt: 0, shownAt: null, step: 0 };
 
 function replayLabel(r) {
   const meta = r.meta || {};
@@ -260,6 +260,7 @@ function animate(now) {
     const times = replay.times_s;
     const duration = times[times.length - 1] - times[0];
     const elapsed = viewer.playing ? (now - viewer.start) / 1000 : viewer.pausedAt;
+    viewer.shownAt = elapsed;  // the time of the frame on screen, where a pause holds it
     const t = times[0] + (duration > 0 ? elapsed % (duration + 0.5) : 0);
     let step = 0;
     while (step + 1 < times.length && times[step + 1] <= t) step += 1;
@@ -277,7 +278,8 @@ function animate(now) {
 
 document.getElementById("replay-play").addEventListener("click", (event) => {
   if (viewer.playing) {
-    viewer.pausedAt = (performance.now() - viewer.start) / 1000;
+    // hold the frame on screen (a later time could show the next step once paused)
+    viewer.pausedAt = viewer.shownAt ?? (performance.now() - viewer.start) / 1000;
   } else {
     viewer.start = performance.now() - viewer.pausedAt * 1000;
   }

@@ -209,14 +209,16 @@ def test_the_replay_viewer_animates_a_point_from_its_mcap_file(page, replay_id):
     })""")
     for ball, team, many in colours:
         assert ball and team and many > 3
-    # pausing holds the frame; playing moves it again
-    page.click("#replay-play")
-    held = page.locator("#replay-top").get_attribute("data-step")
-    page.wait_for_timeout(400)
-    assert page.locator("#replay-top").get_attribute("data-step") == held
-    assert page.locator("#replay-play").inner_text() == "play"
-    page.click("#replay-play")
-    page.wait_for_function(f"() => document.getElementById('replay-top').dataset.step !== '{held}'")
+    # pausing holds the frame on screen (not the next one); playing moves it again; a few times,
+    # since a pause that lands between two frames is what could show a later step
+    for _ in range(4):
+        page.click("#replay-play")
+        held = page.locator("#replay-top").get_attribute("data-step")
+        page.wait_for_timeout(300)
+        assert page.locator("#replay-top").get_attribute("data-step") == held
+        assert page.locator("#replay-play").inner_text() == "play"
+        page.click("#replay-play")
+        page.wait_for_function(f"() => document.getElementById('replay-top').dataset.step !== '{held}'")
 
 
 def test_the_dashboard_needs_nothing_its_policy_refuses(dashboard):
