@@ -163,13 +163,18 @@ def train_skill(name: str, config: SkillTrainConfig, steps: int, out: Path, log=
                            every=10, log=log)
     learner = ThreadPoolExecutor(1, thread_name_prefix="ppo-update") if config.overlap else None
     pending = None  # the update running beside the collection (overlap)
+    # Where this session's wall time went: collecting, and updating (serial) or waiting for the
+    # update beside the collection to finish (overlap)
+    timing = {"collect_s": 0.0, "update_s": 0.0}
 
     def finish() -> dict:
         """Waits for the running update (if any), syncs the actor, and returns its losses."""
         nonlocal pending
         if pending is None:
             return {}
+        began = time.perf_counter()
         losses, pending = pending.result(), None
+        timing["update_s"] += time.perf_counter() - began
         sync()
         return losses
 
@@ -182,9 +187,13 @@ def train_skill(name: str, config: SkillTrainConfig, steps: int, out: Path, log=
     try:
         while done_steps < steps and not stop.requested:
             rollout = buffers[updates % len(buffers)]
+            began = time.perf_counter()
             last_value = collect(rollout)
+            timing["collect_s"] += time.perf_counter() - began
             if learner is None:
+                began = time.perf_counter()
                 losses = ppo.update(rollout, last_value)
+                timing["update_s"] += time.perf_counter() - began
             else:
                 # the update of the previous rollout ran during this collection; with none in
                 # flight the checkpoint holds every update it counts; then this rollout's update
@@ -216,7 +225,8 @@ def train_skill(name: str, config: SkillTrainConfig, steps: int, out: Path, log=
         log(f"{name}: stopped by signal at {done_steps} steps; saved {last}")
     session = done_steps - first_step
     return {"skill": name, "checkpoint": str(last), **manifest, **stats.summary(),
-            "session_steps_per_s": session / max(time.perf_counter() - start, 1e-9)}
+            "session_steps_per_s": session / max(time.perf_counter() - start, 1e-9),
+            "collect_steps_per_s": session / max(timing["collect_s"], 1e-9), **timing}
 
 
 def evaluate_skill(name: str, path: str | Path, episodes: int, seed: int, config: SkillTrainConfig | None = None,

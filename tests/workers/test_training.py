@@ -154,3 +154,5 @@ def test_bench_train_measures_the_serial_and_the_overlapped_loop_in_one_run():
     for key in ("serial_ratio", "overlap_ratio"):
         assert 0.0 < result[key] < 1.0  # the training loop never beats bare rollout of its worlds
     assert result["train_steps_per_s"] > 0 and result["raw_steps_per_s"] > result["train_steps_per_s"]
+    # the serial loop's collection alone is faster than the loop with its updates
+    assert result["serial_ratio"] < result["collect_ratio"]
