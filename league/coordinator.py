@@ -163,7 +163,9 @@ class Coordinator:
         if not self.finished:
             self._heartbeat()
             self._probe_due()
-            if (not self.pending and not self.reprobe and self.training is None and self.refining is None
+            # (a worker's probe does not hold the plan back: one that cannot come back, its node
+            # gone for good, would otherwise stop the run while the others stand idle)
+            if (not self._tasks_in_flight() and self.training is None and self.refining is None
                     and not self._open_jobs()):
                 self._plan()
             self._dispatch()
@@ -185,8 +187,22 @@ class Coordinator:
         """Matchup jobs in flight: job id -> the index of the worker playing it."""
         return {job_id: worker for what, worker, job_id in self.pending.values() if what == "matchup"}
 
-    def worker_nodes(self) -> list[dict[str, Any]]:
-        return ray.get([w.node.remote() for w in self.workers])
+    def worker_nodes(self, timeout_s: float = 30.0) -> list[dict[str, Any]]:
+        """Where each worker runs (`Rollouts.node`); a worker that does not answer within
+        `timeout_s`, or is restarting (waiting for a node with a free CPU), has node_id and pid None."""
+        refs = [w.node.remote() for w in self.workers]
+        ready = set(ray.wait(refs, num_returns=len(refs), timeout=timeout_s)[0])
+        placed = []
+        for ref in refs:
+            try:
+                placed.append(ray.get(ref) if ref in ready else {"node_id": None, "pid": None})
+            except RayError:
+                placed.append({"node_id": None, "pid": None})
+        return placed
+
+    def _tasks_in_flight(self) -> bool:
+        """Whether a job's task is still out (probes of workers coming back do not count)."""
+        return any(what != "probe" for what, _, _ in self.pending.values())
 
     def _open_jobs(self) -> int:
         with read_session(self.engine) as s:

@@ -253,6 +253,32 @@ def test_a_node_removed_while_its_workers_play_is_survived(tmp_path, sqlite_url,
     engine.dispose()
 
 
+def test_a_node_lost_for_good_leaves_the_run_to_the_workers_left(tmp_path, sqlite_url, ray_cluster):
+    """No node comes back (or the new one is lost too, as a loaded machine can make it): the worker
+    that lived there waits for a CPU that never frees, and the others finish the run (a job its
+    task left unanswered is taken back after `stale_s`)."""
+    import ray
+
+    from tests.ray_fixtures import free_port
+
+    node = ray_cluster.add_node(num_cpus=1, dashboard_agent_listen_port=free_port())
+    ray_cluster.wait_for_nodes()
+    config = league_config(tmp_path, workers=3, seeds=3, episodes=24, stale_s=5.0)
+    engine = open_database(sqlite_url)
+    coordinator = start(config, sqlite_url)
+    try:
+        progress = drive(coordinator, until=lambda p: len(running_jobs(engine, p["run_id"], "matchup")) >= 2)
+        ray_cluster.remove_node(node, allow_graceful=False)
+        progress = drive(coordinator, max_steps=240)  # each step waits at most 0.5 s for a result
+        assert progress["stage"] == "done"
+        placed = ray.get(coordinator.worker_nodes.remote(timeout_s=2.0))
+        assert sum(w["node_id"] is None for w in placed) == 1  # still waiting for a CPU
+    finally:
+        stop(coordinator)
+    check_exact(engine, progress["run_id"], config)
+    engine.dispose()
+
+
 def test_a_locked_database_is_retried_then_a_clear_error_and_nothing_is_lost(tmp_path, sqlite_url):
     import ray
 
