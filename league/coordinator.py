@@ -192,13 +192,16 @@ class Coordinator:
         `timeout_s`, or is restarting (waiting for a node with a free CPU), has node_id and pid None."""
         refs = [w.node.remote() for w in self.workers]
         ready = set(ray.wait(refs, num_returns=len(refs), timeout=timeout_s)[0])
-        placed = []
-        for ref in refs:
+
+        def placed(ref) -> dict[str, Any]:
             try:
-                placed.append(ray.get(ref) if ref in ready else {"node_id": None, "pid": None})
+                if ref in ready:
+                    return ray.get(ref)
             except RayError:
-                placed.append({"node_id": None, "pid": None})
-        return placed
+                pass
+            return {"node_id": None, "pid": None}
+
+        return [placed(ref) for ref in refs]
 
     def _tasks_in_flight(self) -> bool:
         """Whether a job's task is still out (probes of workers coming back do not count)."""

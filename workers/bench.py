@@ -26,17 +26,16 @@ from workers.skills import train_skill
 
 
 def bench_train(skill: str = "serve", envs: int = 512, updates: int = 16, threads: int | None = None) -> dict:
-    rates, threads_of, collect_rate = {}, {}, 0.0
+    runs, threads_of = {}, {}
     for overlap in (False, True):
         config = default_config(skill).model_copy(update={"envs": envs, "threads": threads, "overlap": overlap,
                                                           "checkpoint_every_s": 1e9})
         threads_of[overlap] = config.sim_threads()
         steps = updates * config.ppo.rollout_steps * envs
         with tempfile.TemporaryDirectory() as out:
-            result = train_skill(skill, config, steps, Path(out), log=lambda *_: None)
-        rates[overlap] = result["session_steps_per_s"]
-        if not overlap:
-            collect_rate = result["collect_steps_per_s"]
+            runs[overlap] = train_skill(skill, config, steps, Path(out), log=lambda *_: None)
+    rates = {overlap: run["session_steps_per_s"] for overlap, run in runs.items()}
+    collect_rate = runs[False]["collect_steps_per_s"]
     task = task_class(skill)(envs, seed=0, nthread=threads)
     bare = BareRollout(task.sim, task.sim.state, prt_to_ctrl(np.full((envs, task.n, 4), task.hover)))
     bare.step()

@@ -11,6 +11,7 @@ import signal
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -167,14 +168,21 @@ def train_skill(name: str, config: SkillTrainConfig, steps: int, out: Path, log=
     # update beside the collection to finish (overlap)
     timing = {"collect_s": 0.0, "update_s": 0.0}
 
+    @contextmanager
+    def timed(key: str):
+        began = time.perf_counter()
+        try:
+            yield
+        finally:
+            timing[key] += time.perf_counter() - began
+
     def finish() -> dict:
         """Waits for the running update (if any), syncs the actor, and returns its losses."""
         nonlocal pending
         if pending is None:
             return {}
-        began = time.perf_counter()
-        losses, pending = pending.result(), None
-        timing["update_s"] += time.perf_counter() - began
+        with timed("update_s"):
+            losses, pending = pending.result(), None
         sync()
         return losses
 
@@ -187,13 +195,11 @@ def train_skill(name: str, config: SkillTrainConfig, steps: int, out: Path, log=
     try:
         while done_steps < steps and not stop.requested:
             rollout = buffers[updates % len(buffers)]
-            began = time.perf_counter()
-            last_value = collect(rollout)
-            timing["collect_s"] += time.perf_counter() - began
+            with timed("collect_s"):
+                last_value = collect(rollout)
             if learner is None:
-                began = time.perf_counter()
-                losses = ppo.update(rollout, last_value)
-                timing["update_s"] += time.perf_counter() - began
+                with timed("update_s"):
+                    losses = ppo.update(rollout, last_value)
             else:
                 # the update of the previous rollout ran during this collection; with none in
                 # flight the checkpoint holds every update it counts; then this rollout's update

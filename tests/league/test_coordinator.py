@@ -225,22 +225,37 @@ def test_a_killed_coordinator_comes_back_and_resumes_from_the_database(tmp_path,
     engine.dispose()
 
 
+def add_a_node(ray_cluster) -> Any:
+    from tests.ray_fixtures import free_port
+
+    node = ray_cluster.add_node(num_cpus=1, dashboard_agent_listen_port=free_port())
+    ray_cluster.wait_for_nodes()
+    return node
+
+
+def lose_node_mid_matchups(ray_cluster, node, coordinator: Any, engine: sa.Engine) -> None:
+    """Checks that the Coordinator's 3 one-CPU workers fill `node` and the head, drives it until
+    two matchups run, and removes `node` ungracefully."""
+    import ray
+
+    placed = ray.get(coordinator.worker_nodes.remote())
+    assert node.node_id in {w["node_id"] for w in placed}  # 3 one-CPU workers fill both nodes
+    drive(coordinator, until=lambda p: len(running_jobs(engine, p["run_id"], "matchup")) >= 2)
+    ray_cluster.remove_node(node, allow_graceful=False)
+
+
 def test_a_node_removed_while_its_workers_play_is_survived(tmp_path, sqlite_url, ray_cluster):
     import ray
 
     from tests.ray_fixtures import free_port
 
-    node = ray_cluster.add_node(num_cpus=1, dashboard_agent_listen_port=free_port())
-    ray_cluster.wait_for_nodes()
+    node = add_a_node(ray_cluster)
     config = league_config(tmp_path, workers=3, seeds=3, episodes=24)
     engine = open_database(sqlite_url)
     coordinator = start(config, sqlite_url)
     replacement = None
     try:
-        placed = ray.get(coordinator.worker_nodes.remote())
-        assert node.node_id in {w["node_id"] for w in placed}  # 3 one-CPU workers fill both nodes
-        progress = drive(coordinator, until=lambda p: len(running_jobs(engine, p["run_id"], "matchup")) >= 2)
-        ray_cluster.remove_node(node, allow_graceful=False)
+        lose_node_mid_matchups(ray_cluster, node, coordinator, engine)
         replacement = ray_cluster.add_node(num_cpus=1, dashboard_agent_listen_port=free_port())
         progress = drive(coordinator)
         assert progress["stage"] == "done"
@@ -259,16 +274,12 @@ def test_a_node_lost_for_good_leaves_the_run_to_the_workers_left(tmp_path, sqlit
     task left unanswered is taken back after `stale_s`)."""
     import ray
 
-    from tests.ray_fixtures import free_port
-
-    node = ray_cluster.add_node(num_cpus=1, dashboard_agent_listen_port=free_port())
-    ray_cluster.wait_for_nodes()
+    node = add_a_node(ray_cluster)
     config = league_config(tmp_path, workers=3, seeds=3, episodes=24, stale_s=5.0)
     engine = open_database(sqlite_url)
     coordinator = start(config, sqlite_url)
     try:
-        progress = drive(coordinator, until=lambda p: len(running_jobs(engine, p["run_id"], "matchup")) >= 2)
-        ray_cluster.remove_node(node, allow_graceful=False)
+        lose_node_mid_matchups(ray_cluster, node, coordinator, engine)
         progress = drive(coordinator, max_steps=240)  # each step waits at most 0.5 s for a result
         assert progress["stage"] == "done"
         placed = ray.get(coordinator.worker_nodes.remote(timeout_s=2.0))

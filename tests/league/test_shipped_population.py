@@ -50,9 +50,9 @@ def test_the_shipped_copy_average_stage3_plays_its_grown_pool_against_stage2(cap
     from workers.hierarchy import high_level_from_spec, pool_of
 
     document = json.loads(COPY_AVERAGE.read_text())
-    label, [member], weights = load_population_side(COPY_AVERAGE)  # checks every checkpoint's sha256
+    _, [member], weights = load_population_side(COPY_AVERAGE)  # checks every checkpoint's sha256
     assert weights == [1.0] and [r["skill"] for r in member["refined"]] == ["set"]
-    pool, paths = pool_of([member])
+    pool, _ = pool_of([member])
     assert pool.head_sizes == (6, 4, 4)  # SecPass grew by the refined Set
     assert high_level_from_spec(member, pool).policy.head_sizes == (6, 4, 4)
     shipped = checkpoint.shipped_manifest()["skills"]
