@@ -13,6 +13,7 @@ job's seed, so a redone job gives the same counts.
 
 from __future__ import annotations
 
+import copy
 import os
 import time
 from collections import Counter
@@ -251,7 +252,10 @@ class Rollouts:
         the learner's team. Returns the event transitions (`workers.mappo.EventBatch`, one per
         decision; with ``reallocation`` off one per control step, repeating the last choice) and
         the points' outcomes. ``learner`` is {"head_sizes", "weights"} of a `HighLevelPolicy`, and
-        "refined" when it plays a grown skill pool (`workers.hierarchy.pool_of`).
+        "refined" when it plays a grown skill pool (`workers.hierarchy.pool_of`). The games go on
+        from call to call unless ``reset``, and so do their opponents: built once per reset (or
+        when ``opponents`` change), they keep what they hold per seat (the Bot's attack side
+        alternates across calls as it does in a matchup).
 
         With ``refine`` ({"kl_coef", "trainees": {pool key: `workers.stage3.trainee_state`}}) the
         learner's drones run those skills under training (Stage III): "skill_events" then holds
@@ -276,11 +280,15 @@ class Rollouts:
             view = game.reset(seed=seed)
             controller.new_points(rows, game.serving.copy())
             self._train = {"rng": rng, "view": view, "opponent": rng.choice(len(opponents), size=batch, p=weights),
-                           "pending": PendingTransitions(batch, gamma)}
+                           "pending": PendingTransitions(batch, gamma), "specs": None}
         state = self._train
         rng, view, opponent, pending = state["rng"], state["view"], state["opponent"], state["pending"]
         pending.gamma = gamma
-        others = [high_level_from_spec(spec, controller.pool, seed=seed + 1 + k) for k, spec in enumerate(opponents)]
+        if state["specs"] != opponents:  # the opponents live as long as their games: the Bot keeps per-seat state
+            state["others"] = [high_level_from_spec(spec, controller.pool, seed=seed + 1 + k)
+                               for k, spec in enumerate(opponents)]
+            state["specs"] = copy.deepcopy(opponents)
+        others = state["others"]
         learner_hl = LearningHighLevel(policy, pending, seed=seed, record=reallocation)
         trainees = {key: SkillTrainee(t, batch, gamma, refine["kl_coef"], seed=seed + 31 + k)
                     for k, (key, t) in enumerate((refine or {}).get("trainees", {}).items())}
