@@ -85,23 +85,26 @@ class Bot(HighLevel):
     down there (ballistic prediction), toward the side it comes down on, and otherwise waits at
     the middle (goto middle); SecPass and Att go to their posts (as they do while their team
     serves). After its FirstPass's touch SecPass sets; after SecPass's touch Att attacks,
-    alternating left and right per seat (left first in each game). Drones that have played hover
-    at their posts. The serve override plays the serve and the receive."""
+    alternating left and right per seat from a side drawn per seat (seeded): a Bot that began every
+    game on the same side was a different opponent in a game's first point than in later ones, so
+    a matchup's figure depended on how many points each game played. Drones that have played
+    hover at their posts. The serve override plays the serve and the receive."""
 
     kind = "bot"
 
-    def __init__(self, pool: SkillPool = DEFAULT_POOL) -> None:
+    def __init__(self, pool: SkillPool = DEFAULT_POOL, seed: int = 0) -> None:
         idx = pool.index
+        self.rng = np.random.default_rng(seed)
         self.fp = {k: idx(0, k) for k in ("goto_middle", "pass_left", "pass_right", "hover")}
         self.sp = {k: idx(1, k) for k in ("goto", "set", "hover")}
         self.att = {k: idx(2, k) for k in ("goto", "attack_left", "attack_right", "hover")}
-        self.attacks = np.zeros(0, dtype=np.int64)  # attacks chosen per seat (the side alternates)
+        self.attacks = np.zeros(0, dtype=np.int64)  # per seat: attacks chosen, from a random 0 or 1 (the side's parity)
         self.attacking = np.zeros(0, dtype=bool)  # the seat's current choice is an attack
 
     def _grow(self, seats: np.ndarray) -> None:
         need = int(seats.max()) + 1 if seats.size else 0
-        if need > self.attacks.size:
-            self.attacks = np.concatenate([self.attacks, np.zeros(need - self.attacks.size, dtype=np.int64)])
+        if need > self.attacks.size:  # a new seat's first attack goes left (count 0) or right (1) at random
+            self.attacks = np.concatenate([self.attacks, self.rng.integers(0, 2, size=need - self.attacks.size)])
             self.attacking = np.concatenate([self.attacking, np.zeros(need - self.attacking.size, dtype=bool)])
 
     def choose(self, obs, seats):
@@ -181,7 +184,7 @@ def high_level_from_spec(spec: Mapping[str, Any], pool: SkillPool = DEFAULT_POOL
     "skills" ({pool key: skill checkpoint}) are networks its drones run instead of the pool's."""
     kind = spec.get("kind")
     if kind == "bot":
-        player: HighLevel = Bot(DEFAULT_POOL)
+        player: HighLevel = Bot(DEFAULT_POOL, seed=seed)
     elif kind == "random":
         player = RandomHighLevel(pool_of([spec])[0], seed=seed)
     elif kind == "high_level":

@@ -222,14 +222,32 @@ def test_bot_passes_toward_the_side_the_ball_comes_down_on():
     choice = bot.choose(obs, np.arange(2))
     names = [DEFAULT_POOL.heads[0][c].name for c in choice[:, 0]]
     assert names == ["pass_left", "pass_right"]
-    # after its SecPass's touch, Att attacks: left, then right in the next possession
+    # after its SecPass's touch, Att attacks, on the other side in the next possession
     obs[:, 84:90] = [0.0, 1.0, 1.0, 0.0, 0.0, 1.0]
     first = DEFAULT_POOL.heads[2][bot.choose(obs[:1], np.array([5]))[0, 2]].name
     obs[:, 84:90] = [0.0, 1.0, 0.0, 1.0, 0.0, 1.0]
     bot.choose(obs[:1], np.array([5]))
     obs[:, 84:90] = [0.0, 1.0, 1.0, 0.0, 0.0, 1.0]
     second = DEFAULT_POOL.heads[2][bot.choose(obs[:1], np.array([5]))[0, 2]].name
-    assert (first, second) == ("attack_left", "attack_right")
+    assert {first, second} == {"attack_left", "attack_right"}
+
+
+def _first_attacks(seed):
+    """The side of each of 64 seats' first attack, for a Bot with this seed."""
+    bot = Bot(seed=seed)
+    obs = np.zeros((64, 100))
+    obs[:, 84:90] = [0.0, 1.0, 1.0, 0.0, 0.0, 1.0]  # SecPass has touched: Att attacks
+    obs[:, 99] = 1.0
+    return [DEFAULT_POOL.heads[2][c].name for c in bot.choose(obs, np.arange(64))[:, 2]]
+
+
+def test_the_bots_first_attack_side_is_drawn_per_seat_and_seeded():
+    """Left first in every game made a game's first point another Bot than its later ones: a best
+    response won 0.31 of 250 first points and 0.44 of later ones."""
+    sides = _first_attacks(0)
+    assert set(sides) == {"attack_left", "attack_right"}
+    assert 16 < sides.count("attack_left") < 48
+    assert _first_attacks(0) == sides and _first_attacks(1) != sides
 
 
 def test_matchup_sides_random_and_high_level_checkpoints(tmp_path, capsys):

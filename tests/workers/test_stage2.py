@@ -77,7 +77,7 @@ def test_collection_gives_one_transition_per_decision_unless_reallocation_is_off
 
 def test_opponents_live_as_long_as_their_games_across_collection_calls(rollouts):
     """The Bot alternates its attack side per seat; built afresh for every call (every update), it
-    restarted at "left" each time, a Bot no matchup plays."""
+    started its alternation again each time, a Bot no matchup plays."""
     policy = HighLevelPolicy()
     rollouts.collect_high_level(_state(policy), [{"kind": "bot"}], [1.0], 400, seed=5, reset=True)
     bot = rollouts._train["others"][0]
@@ -86,11 +86,11 @@ def test_opponents_live_as_long_as_their_games_across_collection_calls(rollouts)
         rollouts.collect_high_level(_state(policy), [{"kind": "bot"}], [1.0], 400, seed=6 + k, reset=False)
     assert rollouts._train["others"][0] is bot
     grown = bot.attacks[: before.size] - before
-    assert before.sum() > 0 and (grown >= 0).all() and bot.attacks.sum() > before.sum()
+    assert (grown >= 0).all() and grown.sum() > 0  # its attacks go on being counted
     rollouts.collect_high_level(_state(policy), [{"kind": "random"}], [1.0], 10, seed=8, reset=False)
     assert rollouts._train["others"][0] is not bot  # other opponents are built for them
     rollouts.collect_high_level(_state(policy), [{"kind": "bot"}], [1.0], 10, seed=9, reset=True)
-    assert rollouts._train["others"][0] is not bot and rollouts._train["others"][0].attacks.sum() == 0
+    assert rollouts._train["others"][0] is not bot
 
 
 def test_training_writes_a_checkpoint_resumes_and_plays_as_a_side(tmp_path, capsys):
