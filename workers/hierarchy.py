@@ -85,10 +85,10 @@ class Bot(HighLevel):
     down there (ballistic prediction), toward the side it comes down on, and otherwise waits at
     the middle (goto middle); SecPass and Att go to their posts (as they do while their team
     serves). After its FirstPass's touch SecPass sets; after SecPass's touch Att attacks,
-    alternating left and right per seat from a side drawn per seat (seeded): a Bot that began every
-    game on the same side was a different opponent in a game's first point than in later ones, so
-    a matchup's figure depended on how many points each game played. Drones that have played
-    hover at their posts. The serve override plays the serve and the receive."""
+    alternating left and right per seat from a side drawn per seat (seeded), so that a game's first
+    point meets the same Bot as its later ones and a matchup's figure does not depend on how many
+    points each game plays. Drones that have played hover at their posts. The serve override plays
+    the serve and the receive."""
 
     kind = "bot"
 

@@ -242,8 +242,8 @@ def _first_attacks(seed):
 
 
 def test_the_bots_first_attack_side_is_drawn_per_seat_and_seeded():
-    """Left first in every game made a game's first point another Bot than its later ones: a best
-    response won 0.31 of 250 first points and 0.44 of later ones."""
+    """Left first in every game would make a game's first point another Bot than its later ones (a
+    best response won 0.31 of 250 such first points and 0.44 of later ones)."""
     sides = _first_attacks(0)
     assert set(sides) == {"attack_left", "attack_right"}
     assert 16 < sides.count("attack_left") < 48

@@ -77,7 +77,7 @@ def test_collection_gives_one_transition_per_decision_unless_reallocation_is_off
 
 def test_opponents_live_as_long_as_their_games_across_collection_calls(rollouts):
     """The Bot alternates its attack side per seat; built afresh for every call (every update), it
-    started its alternation again each time, a Bot no matchup plays."""
+    would restart its alternation each time, a Bot no matchup plays."""
     policy = HighLevelPolicy()
     rollouts.collect_high_level(_state(policy), [{"kind": "bot"}], [1.0], 400, seed=5, reset=True)
     bot = rollouts._train["others"][0]
