@@ -38,6 +38,7 @@ from league.results import Side, record_result
 from league.solvers import SOLVERS
 from sim.errors import UserError
 from sim.tomlfiles import Seed, StrictModel, problems, read_toml
+from workers.sides import BUILT_IN_HELP
 
 KINDS = ("head_to_head", "nash_averaging")
 JOB_KIND = "eval_matchup"
@@ -153,8 +154,8 @@ def entrant(label: Label, ref: str, kind: str) -> Entrant:
     return Entrant(label, contender, [row], "fsp", label)
 
 
-SIDE_HELP = ("a population.json (FILE#NAME: one member of it), a flat or high-level checkpoint path, 'bot' or "
-             "'random'")
+SIDE_HELP = ("a population.json (FILE#NAME: one member of it), a flat or high-level checkpoint path, or "
+             + BUILT_IN_HELP)
 
 
 def _from_population_file(label: Label, path: str, name: str | None, whole: bool) -> Entrant:

@@ -25,10 +25,7 @@ from sim.errors import UserError
 from sim.options import grown_pool
 from workers import checkpoint, flat, highlevel
 from workers.rollout import Rollouts, rally_summary
-
-SIDE_HELP = ("a policy id, a population name, a population.json file, a flat or high-level checkpoint path, "
-             "'bot' (the rule-based Bot) or 'random' (a uniformly random high level)")
-BUILT_IN = {"bot": "the rule-based Bot", "random": "a uniformly random high level"}
+from workers.sides import BUILT_IN, SIDE_HELP
 
 
 @dataclass

@@ -15,10 +15,9 @@ from pathlib import Path
 from typing import Any
 
 from sim.errors import UserError
+from workers.sides import SIDE_HELP
 
 AddCommand = Callable[[str | None, str, str], argparse.ArgumentParser]
-SIDE_HELP = ("policy id, population name, population.json file, flat or high-level checkpoint path, 'bot' (the "
-             "rule-based Bot) or 'random' (a uniformly random high level)")
 PROGRESS_EVERY_S = 2.0  # structured progress lines when not a terminal
 
 

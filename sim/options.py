@@ -164,9 +164,9 @@ def grown_pool(refined: list[tuple[str, str]] | tuple[tuple[str, str], ...]) -> 
 def skill_obs(skill: str, view: TeamView, rows: np.ndarray, team: np.ndarray, slot: np.ndarray,
               target: np.ndarray | None = None, side: np.ndarray | None = None) -> np.ndarray:
     """(N, d) the observation `skill` is trained on, of drone `slot` (team order) of `team` in
-    games `rows`, in that team's frame. `target` (N, 3) for position skills, `side` (N,) for
-    Pass and Attack. May-hit is "this drone has not touched the ball in this possession", as a
-    training task's "not yet hit"."""
+    games `rows`, in that team's frame. `target` (N, 3) for position skills and Serve (its anchor at
+    height 0), `side` (N,) for Pass and Attack. May-hit is "this drone has not touched the ball in
+    this possession", as a training task's "not yet hit"."""
     state = view.drones[rows, team, slot]
     if skill not in BALL_SKILLS:
         return position_obs(state, target)
@@ -174,6 +174,6 @@ def skill_obs(skill: str, view: TeamView, rows: np.ndarray, team: np.ndarray, sl
     extra = None
     if skill in SIDED:
         extra = np.eye(2)[side]
-    elif skill == "serve":
-        extra = ball - np.array([*SERVE_ANCHOR, 0.0])
+    elif skill == "serve":  # toward the anchor in `target` (x, y, 0), else the live game's SERVE_ANCHOR
+        extra = ball - (np.array([*SERVE_ANCHOR, 0.0]) if target is None else target)
     return ball_skill_obs(state, ball, vel, ~view.touched[rows, team, slot], extra)

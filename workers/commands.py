@@ -8,6 +8,7 @@ import shutil
 from pathlib import Path
 
 from sim.errors import UserError
+from workers.sides import BUILT_IN
 
 
 class SkillNames:
@@ -128,7 +129,7 @@ def _bench_hierarchy(args: argparse.Namespace) -> int:
 
 
 def _opponent(text: str) -> dict:
-    if text in ("bot", "random"):
+    if text in BUILT_IN:
         return {"kind": text}
     from sim.options import DEFAULT_POOL
     from workers import highlevel

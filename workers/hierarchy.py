@@ -8,10 +8,11 @@ override, and turns choices into PRT actions each 50 Hz step: only each drone's 
 runs, and drones that run the same skill (across games and both teams) share one forward pass of
 that skill.
 
-High levels here: `Bot` (the paper's rule-based baseline), `RandomHighLevel` (uniform over each
+High levels here: `Bot` (rule-based, every possession of a rally), `PaperBot` (the paper's
+rule-based baseline: one exchange per point, then hover), `RandomHighLevel` (uniform over each
 head's options: Stage II's first population member) and `LearnedHighLevel` (a `HighLevelPolicy`
-checkpoint). A side of a matchup names one by a picklable spec: {"kind": "bot"}, {"kind":
-"random"} or {"kind": "high_level", "path": ...}; flat policies stay `PolicyState`s.
+checkpoint). A side of a matchup names one by a picklable spec: {"kind": "bot"}, {"kind": "paper_bot"},
+{"kind": "random"} or {"kind": "high_level", "path": ...}; flat policies stay `PolicyState`s.
 """
 
 from __future__ import annotations
@@ -34,10 +35,19 @@ from sim.observations import (
     TeamView,
     high_level_obs,
 )
-from sim.options import DEFAULT_POOL, RECEIVER_READY, SERVE_POST, SkillPool, grown_pool, skill_obs
+from sim.options import (
+    DEFAULT_POOL,
+    RECEIVER_READY,
+    SERVE_ANCHOR,
+    SERVE_POST,
+    SkillPool,
+    grown_pool,
+    skill_obs,
+)
 from sim.spec import HOVER_ACTION, ROLES
 from workers import highlevel
 from workers.config import SkillTrainConfig
+from workers.sides import HIGH_LEVEL_KINDS
 from workers.skills import load_skills
 
 Policy = Callable[[np.ndarray], np.ndarray]
@@ -64,6 +74,11 @@ class HighLevel:
     def new_points(self, seats: np.ndarray) -> None:
         """The points of these seats ended; new ones begin."""
 
+    def serve_anchor(self, seats: np.ndarray) -> np.ndarray | None:
+        """(N, 2) where these seats' serves aim (team frame), or None for the live game's SERVE_ANCHOR.
+        Asked at each decision; the one made at a point's start holds for its serve."""
+        return None
+
 
 class RandomHighLevel(HighLevel):
     """Uniformly random over each head's options (every option is legal at every event)."""
@@ -79,7 +94,7 @@ class RandomHighLevel(HighLevel):
 
 
 class Bot(HighLevel):
-    """The rule-based baseline, from the team observation alone.
+    """A rule-based team that plays every possession of a rally, from the team observation alone.
 
     With no touch of its own team yet: FirstPass passes when the ball is in its half or will come
     down there (ballistic prediction), toward the side it comes down on, and otherwise waits at
@@ -139,6 +154,74 @@ class Bot(HighLevel):
         self.attacking[seats] = False
 
 
+class PaperBot(HighLevel):
+    """The paper's rule-based baseline: one exchange per point, then hover.
+
+    Per seat, a turn that only moves forward within a point. A team that serves serves (the serve
+    override), aiming at an anchor drawn per point in SERVE_BOX, and its three drones hover for the
+    rest of the point. A team that receives waits at its posts while the serve override plays the
+    receive; then SecPass sets, Att attacks toward a side drawn once per point (seeded), and once
+    the attack is hit, or the ball has left the team's half after a touch of its own, all three
+    hover for the rest of the point, whatever comes back. `Bot` plays every possession of a rally
+    instead."""
+
+    kind = "paper_bot"
+    SERVE_BOX = ((-6.0, -2.0), (-4.2, 2.0))  # team frame (the other half is x < 0): x in [-6, -4.2], y in [-2, 2]
+    NEW, SERVING, RECEIVING, OVER = range(4)  # a seat's turn within its point
+
+    def __init__(self, pool: SkillPool = DEFAULT_POOL, seed: int = 0) -> None:
+        idx = pool.index
+        self.rng = np.random.default_rng(seed)
+        self.hover = np.array([idx(0, "hover"), idx(1, "hover"), idx(2, "hover")])
+        self.posts = np.array([idx(0, "goto_middle"), idx(1, "goto"), idx(2, "goto")])
+        self.set = idx(1, "set")
+        self.attacks = np.array([idx(2, "attack_left"), idx(2, "attack_right")])
+        self.turn = np.zeros(0, dtype=np.int64)
+        self.touched = np.zeros(0, dtype=bool)  # the seat's team has touched the ball this point
+        self.side = np.zeros(0, dtype=np.int64)  # this point's attack side
+        self.anchor = np.zeros((0, 2))  # this point's serve anchor
+
+    def _grow(self, seats: np.ndarray) -> None:
+        need = int(seats.max()) + 1 if seats.size else 0
+        if need > self.turn.size:
+            more = need - self.turn.size
+            self.turn = np.concatenate([self.turn, np.full(more, self.NEW)])
+            self.touched = np.concatenate([self.touched, np.zeros(more, dtype=bool)])
+            self.side = np.concatenate([self.side, self.rng.integers(0, 2, size=more)])
+            self.anchor = np.concatenate([self.anchor, self.rng.uniform(*self.SERVE_BOX, size=(more, 2))])
+
+    def choose(self, obs, seats):
+        seats = np.asarray(seats, dtype=np.int64)
+        self._grow(seats)
+        turn = self.turn[seats]
+        own_half = obs[:, HL_OWN_HALF] > 0.5
+        # a point starts with the ball at the server: in its own half
+        turn = np.where(turn == self.NEW, np.where(own_half, self.SERVING, self.RECEIVING), turn)
+        touched = (obs[:, HL_OWN_TOUCHED] > 0.5) & (obs[:, HL_IN_SERVE] < 0.5)[:, None]  # (N, 3)
+        played = self.touched[seats] | touched.any(axis=1)
+        over = (turn == self.RECEIVING) & (touched[:, 2] | (played & ~own_half))
+        turn = np.where(over, self.OVER, turn)
+        self.turn[seats], self.touched[seats] = turn, played
+        choice = np.broadcast_to(self.posts, (len(obs), TEAM)).copy()
+        choice[:, 0] = np.where(touched.any(axis=1), self.hover[0], choice[:, 0])
+        choice[:, 1] = np.where(touched[:, 0], self.set, choice[:, 1])
+        choice[:, 1] = np.where(touched[:, 1] | touched[:, 2], self.hover[1], choice[:, 1])
+        choice[:, 2] = np.where(touched[:, 1], self.attacks[self.side[seats]], choice[:, 2])
+        return np.where((turn == self.RECEIVING)[:, None], choice, self.hover)
+
+    def new_points(self, seats):
+        seats = np.asarray(seats, dtype=np.int64)
+        self._grow(seats)
+        self.turn[seats], self.touched[seats] = self.NEW, False
+        self.side[seats] = self.rng.integers(0, 2, size=seats.size)
+        self.anchor[seats] = self.rng.uniform(*self.SERVE_BOX, size=(seats.size, 2))
+
+    def serve_anchor(self, seats):
+        seats = np.asarray(seats, dtype=np.int64)
+        self._grow(seats)
+        return self.anchor[seats]
+
+
 class LearnedHighLevel(HighLevel):
     """A `HighLevelPolicy` checkpoint, sampling its heads (seeded)."""
 
@@ -171,7 +254,6 @@ class LearningHighLevel(HighLevel):
         return actions
 
 
-HIGH_LEVEL_KINDS = ("bot", "random", "high_level")
 
 
 def is_high_level(spec: Mapping[str, Any]) -> bool:
@@ -185,6 +267,8 @@ def high_level_from_spec(spec: Mapping[str, Any], pool: SkillPool = DEFAULT_POOL
     kind = spec.get("kind")
     if kind == "bot":
         player: HighLevel = Bot(DEFAULT_POOL, seed=seed)
+    elif kind == "paper_bot":
+        player = PaperBot(DEFAULT_POOL, seed=seed)
     elif kind == "random":
         player = RandomHighLevel(pool_of([spec])[0], seed=seed)
     elif kind == "high_level":
@@ -274,6 +358,7 @@ class TeamController:
         self.serve_on = np.ones(batch, dtype=bool)  # the serve override holds
         self.served = np.zeros(batch, dtype=bool)  # the server has hit
         self.serving = np.zeros(batch, dtype=np.int64)
+        self.anchor = np.broadcast_to(np.array([*SERVE_ANCHOR, 0.0]), (batch, 2, 3)).copy()  # serve aims (team frame)
         self.decisions = 0  # high-level calls made (rows asked)
         self.last_skill = np.zeros((batch, 2, TEAM), dtype=np.int64)
         self.last_decisions: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
@@ -330,6 +415,8 @@ class TeamController:
             if choices.shape != (g.size, TEAM) or (choices < 0).any() or (choices >= sizes).any():
                 raise UserError(f"{player.kind} high level chose {choices.shape} options outside heads {list(sizes)}")
             self.choice[g, t] = choices
+            anchor = player.serve_anchor(g * 2 + t)
+            self.anchor[g, t, :2] = SERVE_ANCHOR if anchor is None else anchor
             self.decisions += g.size
             made.append((g, t, choices))
         self.pending[games] = False
@@ -348,7 +435,7 @@ class TeamController:
             server, receiver = self.serving[on], 1 - self.serving[on]
             served = self.served[on]
             skill[on, server, 0] = np.where(served, self.sid["serve_hover"], self.sid["serve"])
-            target[on, server, 0] = SERVE_POST
+            target[on, server, 0] = np.where(served[:, None], SERVE_POST, self.anchor[on, server])
             skill[on, receiver, 0] = np.where(served, self.sid["receive"], self.sid["goto"])
             target[on, receiver, 0] = RECEIVER_READY
         return skill, target, side
