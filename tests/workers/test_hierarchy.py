@@ -13,7 +13,7 @@ from sim.options import DEFAULT_POOL, RECEIVER_READY, SERVE_ANCHOR, skill_obs
 from sim.tasks import Attack, GoTo, Serve
 from workers import checkpoint, highlevel
 from workers.config import SkillTrainConfig
-from workers.hierarchy import Bot, RandomHighLevel, TeamController, load_pool_skills
+from workers.hierarchy import Bot, PaperBot, RandomHighLevel, TeamController, load_pool_skills
 from workers.skills import load_skills
 
 
@@ -248,6 +248,129 @@ def test_the_bots_first_attack_side_is_drawn_per_seat_and_seeded():
     assert set(sides) == {"attack_left", "attack_right"}
     assert 16 < sides.count("attack_left") < 48
     assert _first_attacks(0) == sides and _first_attacks(1) != sides
+
+
+def _team_obs(n, own_half, touched=(False, False, False), serve=False):
+    """(n, 100) team observations with only what the rule-based high levels read set."""
+    obs = np.zeros((n, 100))
+    for r, hit in enumerate(touched):
+        obs[:, 84 + 2 * r:86 + 2 * r] = [1.0, 0.0] if hit else [0.0, 1.0]
+    obs[:, 96 if own_half else 97] = 1.0
+    obs[:, 98 if serve else 99] = 1.0
+    obs[:, 78:81] = [-3.0 if own_half else 3.0, 0.0, 2.0]
+    return obs
+
+
+def _names(choice):
+    return [DEFAULT_POOL.heads[r][int(c)].name for r, c in enumerate(choice)]
+
+
+HOVERING = ["hover", "hover", "hover"]
+
+
+def test_the_paper_bot_plays_one_exchange_then_hovers_for_the_rest_of_the_point():
+    bot, seat = PaperBot(seed=3), np.array([7])
+    # the point starts with the ball in the other half: this team receives, at its posts
+    assert _names(bot.choose(_team_obs(1, False, serve=True), seat)[0]) == ["goto_middle", "goto", "goto"]
+    assert _names(bot.choose(_team_obs(1, True), seat)[0]) == ["goto_middle", "goto", "goto"]
+    # FirstPass received: SecPass sets; SecPass set: Att attacks; Att hit: everyone hovers
+    assert _names(bot.choose(_team_obs(1, True, (True, False, False)), seat)[0]) == ["hover", "set", "goto"]
+    attack = _names(bot.choose(_team_obs(1, True, (True, True, False)), seat)[0])
+    assert attack[:2] == ["hover", "hover"] and attack[2] in ("attack_left", "attack_right")
+    assert _names(bot.choose(_team_obs(1, True, (True, True, True)), seat)[0]) == HOVERING
+    # whatever comes back in this point, it hovers: a new possession (touches cleared) included
+    for obs in (_team_obs(1, False), _team_obs(1, True), _team_obs(1, True, (True, False, False))):
+        assert _names(bot.choose(obs, seat)[0]) == HOVERING
+    # the next point starts its turn again
+    bot.new_points(seat)
+    assert _names(bot.choose(_team_obs(1, False, serve=True), seat)[0]) == ["goto_middle", "goto", "goto"]
+
+
+def test_the_paper_bot_hovers_when_its_exchange_left_its_half_without_an_attack():
+    bot, seat = PaperBot(), np.array([0])
+    bot.choose(_team_obs(1, False, serve=True), seat)
+    bot.choose(_team_obs(1, True, (True, False, False)), seat)  # received
+    assert _names(bot.choose(_team_obs(1, False), seat)[0]) == HOVERING  # the pass went over
+    assert _names(bot.choose(_team_obs(1, True), seat)[0]) == HOVERING
+
+
+def test_the_paper_bots_serving_team_hovers_for_the_whole_point():
+    bot, seat = PaperBot(), np.array([2])
+    for obs in (_team_obs(1, True, serve=True), _team_obs(1, False), _team_obs(1, True),
+                _team_obs(1, True, (True, False, False)), _team_obs(1, True, (True, True, False))):
+        assert _names(bot.choose(obs, seat)[0]) == HOVERING
+
+
+def _paper_attacks(bot, seats):
+    """The side each seat attacks to in one point of a PaperBot (a fresh point for every seat)."""
+    bot.new_points(seats)
+    n = seats.size
+    bot.choose(_team_obs(n, False, serve=True), seats)
+    return [DEFAULT_POOL.heads[2][c].name for c in bot.choose(_team_obs(n, True, (True, True, False)), seats)[:, 2]]
+
+
+def test_the_paper_bots_attack_side_is_fixed_within_a_point_drawn_per_point_and_seeded():
+    seats = np.arange(64)
+    bot = PaperBot(seed=0)
+    first = _paper_attacks(bot, seats)
+    again = [DEFAULT_POOL.heads[2][c].name for c in bot.choose(_team_obs(64, True, (True, True, False)), seats)[:, 2]]
+    assert again == first  # asked again within the point: the same side
+    assert set(first) == {"attack_left", "attack_right"} and 16 < first.count("attack_left") < 48
+    second = _paper_attacks(bot, seats)
+    assert second != first  # drawn again at each point
+    assert _paper_attacks(PaperBot(seed=0), seats) == first and _paper_attacks(PaperBot(seed=1), seats) != first
+
+
+def test_the_paper_bots_serve_anchor_is_drawn_per_point_in_its_box_and_seeded():
+    seats = np.arange(200)
+    bot = PaperBot(seed=5)
+    anchor = bot.serve_anchor(seats)
+    (x0, y0), (x1, y1) = PaperBot.SERVE_BOX
+    assert ((anchor[:, 0] >= x0) & (anchor[:, 0] <= x1) & (anchor[:, 1] >= y0) & (anchor[:, 1] <= y1)).all()
+    assert np.ptp(anchor[:, 0]) > 1.2 and np.ptp(anchor[:, 1]) > 3.0  # spread over the box
+    np.testing.assert_array_equal(bot.serve_anchor(seats), anchor)  # fixed within the point
+    np.testing.assert_array_equal(PaperBot(seed=5).serve_anchor(seats), anchor)
+    bot.new_points(seats[:10])
+    assert not np.isclose(bot.serve_anchor(seats[:10]), anchor[:10]).any()
+    np.testing.assert_array_equal(bot.serve_anchor(seats[10:]), anchor[10:])
+
+
+def test_live_the_paper_bot_hits_at_most_one_exchange_per_point_and_serves_at_its_anchor(skills):
+    """Against the full-rally Bot in live games: the paper's Bot touches the ball at most three
+    times a point (receive, set, attack) and at most once when it serves; the serve aims at its own
+    anchor while the Bot's aims at the live game's SERVE_ANCHOR."""
+    batch = 16
+    game, controller, _ = live_game(skills, batch, seed=11)
+    seats = np.tile([0, 1], (batch, 1))  # team 0 the Bot, team 1 the paper's Bot
+    paper = PaperBot(seed=2)
+    players = [Bot(seed=1), paper]
+    hits = np.zeros(batch, dtype=np.int64)  # the paper Bot's legal hits in each game's point
+    served_by = game.serving.copy()
+    per_point, bot_hits, bot_point = [], 0, np.zeros(batch, dtype=np.int64)
+    view = game._observe()
+    for _ in range(900):
+        actions = controller.act(view, seats, players)
+        on = controller.serve_on & ~controller.served
+        np.testing.assert_allclose(controller.anchor[on, 0, :2], np.broadcast_to(SERVE_ANCHOR, (on.sum(), 2)))
+        np.testing.assert_allclose(controller.anchor[on, 1, :2], paper.anchor[np.flatnonzero(on) * 2 + 1])
+        step = game.step(actions)
+        legal = step.judged.legal_hits.reshape(batch, 2, 3) > 0
+        hits += legal[:, 1].sum(axis=1)
+        bot_point += legal[:, 0].sum(axis=1)
+        controller.observe(step, game.serving)
+        for g in np.flatnonzero(step.reset):
+            per_point.append((int(served_by[g]), int(hits[g])))
+            bot_hits = max(bot_hits, int(bot_point[g]))
+            hits[g] = bot_point[g] = 0
+        served_by = np.where(step.reset, game.serving, served_by)
+        view = step.view
+    game.close()
+    serving = [h for team, h in per_point if team == 1]
+    receiving = [h for team, h in per_point if team == 0]
+    assert len(per_point) >= 16 and serving and receiving
+    assert max(serving) <= 1 and max(receiving) <= 3
+    assert max(receiving) >= 2  # it does play its exchange
+    assert bot_hits > 3  # while the full-rally Bot plays more than one possession in some point
 
 
 def test_matchup_sides_random_and_high_level_checkpoints(tmp_path, capsys):
