@@ -58,6 +58,7 @@ def _cells(matrix: np.ndarray) -> list[list[float | None]]:
 
 def matrix_json(counts: MatchCounts, names: Sequence[str], last_result_id: int) -> bytes:
     low, high = counts.intervals()
+    decisive_low, decisive_high = counts.decisive_intervals()
     body = MatrixOut(
         policy_ids=list(counts.policy_ids),
         policy_names=list(names),
@@ -70,6 +71,9 @@ def matrix_json(counts: MatchCounts, names: Sequence[str], last_result_id: int) 
         episodes=counts.episodes.tolist(),
         ci_low=np.round(low, DECIMALS).tolist(),
         ci_high=np.round(high, DECIMALS).tolist(),
+        decisive_rates=_cells(counts.decisive_rates()),
+        decisive_ci_low=np.round(decisive_low, DECIMALS).tolist(),
+        decisive_ci_high=np.round(decisive_high, DECIMALS).tolist(),
         unplayed=counts.unplayed(),
     )
     return body.model_dump_json().encode()

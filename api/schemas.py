@@ -149,6 +149,29 @@ class SideOut(BaseModel):
     weights: list[float] | None
 
 
+PointEnds = Annotated[dict[str, dict[str, int]], Field(
+    description="how points ended: reason -> {a: points side A lost so, b: side B's, draw: drawn so}")]
+
+
+class MatchupOut(BaseModel):
+    """Every recorded result between two policies, both seatings and all seeds merged, from policy
+    A's point of view: W/D/L, both win-rate conventions with 95% Wilson intervals, and how the
+    points ended."""
+
+    a: SideOut
+    b: SideOut
+    results: int
+    episodes: int
+    wins: int
+    draws: int
+    losses: int
+    win_rate: float | None = Field(description="(W + D/2) / (W + D + L): draws as half")
+    ci95: list[float]
+    decisive_rate: float = Field(description="W / (W + L), 0.5 with no decisive point: the paper's convention")
+    decisive_ci95: list[float]
+    point_ends: PointEnds
+
+
 class MatchResultOut(BaseModel):
     id: int
     run_id: int | None
@@ -161,6 +184,11 @@ class MatchResultOut(BaseModel):
     draws: int
     losses: int
     fault_counts: dict[str, int]
+    win_rate: float | None = Field(description="side A's (W + D/2) / (W + D + L): draws as half")
+    ci95: list[float] = Field(description="its 95% Wilson interval")
+    decisive_rate: float = Field(description="side A's W / (W + L), 0.5 with no decisive point: the paper's")
+    decisive_ci95: list[float] = Field(description="its 95% Wilson interval")
+    point_ends: PointEnds
     created_at: Timestamp
 
 
@@ -178,7 +206,8 @@ class NashEvaluationOut(Row):
 
 class MatrixOut(BaseModel):
     """The win-rate matrix over ``policy_ids`` (row policy's view, both seatings merged, draws
-    as half a win), the counts behind it, a 95% Wilson interval per cell, and the payoff 2w - 1,
+    as half a win), the counts behind it, a 95% Wilson interval per cell, the decisive rate
+    W / (W + L) with its interval, and the payoff 2w - 1,
     rates rounded to 6 decimals. Unplayed cells have null win rate and payoff and the interval
     [0, 1]."""
 
@@ -193,6 +222,10 @@ class MatrixOut(BaseModel):
     episodes: list[list[int]]
     ci_low: list[list[float]]
     ci_high: list[list[float]]
+    decisive_rates: list[list[float | None]] = Field(
+        description="W / (W + L) per cell (0.5 where every episode was a draw): the paper's convention")
+    decisive_ci_low: list[list[float]]
+    decisive_ci_high: list[list[float]]
     unplayed: list[Annotated[list[int], Field(min_length=2, max_length=2)]] = Field(
         description="policy-id pairs [a, b] that have no recorded episode"
     )
@@ -231,7 +264,8 @@ class ReportOut(BaseModel):
     id: int
     runs: list[str]
     path: str
-    headline: list[dict[str, str]] = Field(description="rows of what, ours and the paper's figure")
+    headline: list[dict[str, str]] = Field(
+        description="rows of what, ours (draws as half), decisive and the paper's figure")
     created_at: Timestamp
 
 

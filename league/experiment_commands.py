@@ -105,6 +105,8 @@ def _run(config, args: argparse.Namespace) -> int:
 
 
 def print_summary(report: dict[str, Any]) -> None:
+    from league.outcomes import point_ends_text
+
     c = report["config"]
     print(f"experiment {report['name']!r} ({report['kind']}): {c['episodes']} episodes x {c['seeds']} seeds "
           f"per matchup")
@@ -112,10 +114,15 @@ def print_summary(report: dict[str, Any]) -> None:
         width = max(len(m["b"]) for m in report["matchups"])
         for m in report["matchups"]:
             print(f"  {m['a']} vs {m['b']:<{width}}  {m['wins']}/{m['draws']}/{m['losses']} w/d/l  win rate "
-                  f"{m['win_rate']:.3f} [{m['ci95'][0]:.3f}, {m['ci95'][1]:.3f}]  over seeds "
-                  f"{m['win_rate_mean']:.3f} +- {m['win_rate_std']:.3f}")
+                  f"{m['win_rate']:.3f} [{m['ci95'][0]:.3f}, {m['ci95'][1]:.3f}] draws as half, "
+                  f"{m['decisive_rate']:.3f} [{m['decisive_ci95'][0]:.3f}, {m['decisive_ci95'][1]:.3f}] decisive; "
+                  f"over seeds {m['win_rate_mean']:.3f} +- {m['win_rate_std']:.3f}")
+            ends = point_ends_text(m["point_ends"], m["a"], m["b"])
+            print(f"  {'':<{len(m['a']) + width + 4}}  points ended: {ends}")
         rates = [m["win_rate"] for m in report["matchups"]]
-        print(f"  average win rate over {len(rates)} opponents: {sum(rates) / len(rates):.3f}")
+        decisive = [m["decisive_rate"] for m in report["matchups"]]
+        print(f"  average over {len(rates)} opponents: {sum(rates) / len(rates):.3f} draws as half, "
+              f"{sum(decisive) / len(decisive):.3f} decisive")
         return
     nash = report["nash"]
     width = max(len(x) for x in nash["labels"])

@@ -20,7 +20,7 @@ import numpy as np
 import sqlalchemy as sa
 
 from league import registry
-from league.matrix import wilson_interval
+from league.outcomes import point_ends, side_summary
 from sim.errors import UserError
 from sim.options import grown_pool
 from workers import checkpoint, flat, highlevel
@@ -96,13 +96,6 @@ def resolve(ref: str, engine_factory: Callable[[], sa.Engine]) -> Contender:
         return Contender(f"population {ref} (run {population.run_id}, {len(members)} members)", states, weights)
 
 
-def side_summary(wins: int, draws: int, losses: int) -> dict[str, Any]:
-    n = wins + draws + losses
-    low, high = wilson_interval(np.array(wins + 0.5 * draws), np.array(n))
-    return {"wins": wins, "draws": draws, "losses": losses, "win_rate": (wins + 0.5 * draws) / n if n else None,
-            "ci95": [round(float(low), 4), round(float(high), 4)]}
-
-
 def play_matchup(a: Contender, b: Contender, episodes: int, seeds: int, seed: int, games: int,
                  on_seed: Callable[[dict[str, Any]], None] = lambda _: None,
                  replays: str | Path | None = None, nthread: int = 1) -> dict[str, Any]:
@@ -122,17 +115,22 @@ def play_matchup(a: Contender, b: Contender, episodes: int, seeds: int, seed: in
         faults.update(out["fault_counts"])
         row = {"seed": seed + k, "a": side_summary(w, d, l), "b": side_summary(l, d, w),
                "by_schedule": out["by_schedule"], "a_picks": out["a_picks"], "b_picks": out["b_picks"],
+               "point_ends": point_ends(out["fault_counts"]),
                "rally": rally_summary(out["rally"]), "env_steps": out["env_steps"], "wall_s": round(out["wall_s"], 2)}
         per_seed.append(row)
         on_seed(row)
     rates = [r["a"]["win_rate"] for r in per_seed]
+    decisive = [r["a"]["decisive_rate"] for r in per_seed]
     return {
         "a": a.label, "b": b.label, "episodes_per_seed": episodes, "seeds": per_seed,
         "average": {"a_win_rate_mean": float(np.mean(rates)),
                     "a_win_rate_std": float(np.std(rates, ddof=1)) if seeds > 1 else 0.0,
+                    "a_decisive_rate_mean": float(np.mean(decisive)),
+                    "a_decisive_rate_std": float(np.std(decisive, ddof=1)) if seeds > 1 else 0.0,
                     "a": side_summary(total["w"], total["d"], total["l"]),
                     "b": side_summary(total["l"], total["d"], total["w"])},
         "fault_counts": dict(sorted(faults.items())),
+        "point_ends": point_ends(faults),
         "rally": rally_summary(dict(rally)),
         **({"replays": {"dir": str(replays), "files": len(files)}} if replays is not None else {}),
     }

@@ -3,7 +3,8 @@
 Every matchup is played from both seatings; a result (A vs B: wins, draws, losses) counts for
 cell [A, B] as it is and for cell [B, A] mirrored, so ``wins[i, j] == losses[j, i]`` and the
 win rates satisfy ``w[i, j] + w[j, i] == 1``: the payoff ``2 w - 1`` is antisymmetric by
-construction. A draw counts as half a win. A policy against itself is 0.5 by symmetry.
+construction. A draw counts as half a win; the decisive rate W / (W + L), the paper's convention
+(`league.outcomes`), stands beside it. A policy against itself is 0.5 by symmetry.
 """
 
 from __future__ import annotations
@@ -64,6 +65,20 @@ class MatchCounts:
         rates[episodes == 0] = np.nan
         np.fill_diagonal(rates, 0.5)
         return rates
+
+    def decisive_rates(self) -> np.ndarray:
+        """``(n, n)``: wins / (wins + losses), 0.5 where every episode was a draw; NaN where a pair
+        was never played."""
+        decisive = self.wins + self.losses
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rates = np.where(decisive > 0, self.wins / decisive, 0.5)
+        rates[self.episodes == 0] = np.nan
+        np.fill_diagonal(rates, 0.5)
+        return rates
+
+    def decisive_intervals(self, z: float = Z_95) -> tuple[np.ndarray, np.ndarray]:
+        """Wilson score interval per cell of the decisive rate: ``(low, high)``, each (n, n)."""
+        return wilson_interval(self.wins, self.wins + self.losses, z)
 
     def payoff(self) -> np.ndarray:
         return payoff_from_win_rates(self.win_rates())

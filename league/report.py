@@ -23,6 +23,7 @@ import sqlalchemy as sa
 
 from league.db import read_session, with_retry, write_session
 from league.models import Job, Population, Report, Run
+from league.outcomes import point_ends_text
 from sim.errors import UserError
 
 # The paper's budgets (docs/numbers.md), for the sentences that compare ours with them.
@@ -31,6 +32,9 @@ PAPER_BEST_RESPONSE_MAX_STEPS = 163_840_000
 PAPER_REFINEMENT_STEPS = 4000 * 32_768
 FAR_BELOW = 10.0  # "far below": the paper's budget is at least this many times ours
 TRAIN_KINDS = ("train_flat", "train_high_level", "refine_skill")
+DECISIVE_SENTENCE = ("Two win rates stand beside each other: draws as half, (W + D/2) / (W + D + L), the league's; and "
+                     "decisive, W / (W + L) (0.5 with no decisive point), the paper's, so the paper's column compares "
+                     "with the decisive one.")
 
 
 @dataclass
@@ -84,7 +88,7 @@ def _told_apart(headline: list[dict[str, str]]) -> list[dict[str, str]]:
     """The headline rows; two experiments' rows that read the same are told apart by experiment."""
     seen = Counter(row["what"] for row in headline)
     return [{"what": row["what"] + (f" ({row['run']})" if seen[row["what"]] > 1 else ""),
-             "ours": row["ours"], "paper": row["paper"]} for row in headline]
+             "ours": row["ours"], "decisive": row.get("decisive", "-"), "paper": row["paper"]} for row in headline]
 
 
 def _markdown(runs: list[str], headline: list[dict[str, str]], sections: list[Section], budgets: list[str]) -> str:
@@ -93,8 +97,9 @@ def _markdown(runs: list[str], headline: list[dict[str, str]], sections: list[Se
              f"({datetime.now().date().isoformat()}); every figure is one the league recorded on this "
              "machine, and the command writes this file again from the database.", ""]
     if headline:
-        lines += ["## Headline", "", "| what | ours | the paper |", "|---|---|---|"]
-        lines += [f"| {h['what']} | {h['ours']} | {h['paper']} |" for h in headline]
+        lines += ["## Headline", "", DECISIVE_SENTENCE, "",
+                  "| what | ours, draws as half | ours, decisive | the paper |", "|---|---|---|---|"]
+        lines += [f"| {h['what']} | {h['ours']} | {h['decisive']} | {h['paper']} |" for h in headline]
         lines.append("")
     for section in sections:
         lines += [f"## {section.title}", "", *section.lines, ""]
@@ -152,20 +157,27 @@ def _experiment_section(engine: sa.Engine, run: Run, out: Path, stem: str, files
 def _head_to_head(report: dict[str, Any], paper: dict[str, str], section: Section,
                   headline: list[dict[str, str]]) -> None:
     subject = report["config"]["subject_label"]
-    section.lines += [f"| {subject} against | wins / draws / losses | win rate [95%] | over seeds | the paper |",
-                      "|---|---|---|---|---|"]
+    section.lines += [f"| {subject} against | wins / draws / losses | draws as half [95%] | decisive [95%] | "
+                      "over seeds (draws as half) | the paper |", "|---|---|---|---|---|---|"]
     for m in report["matchups"]:
         section.lines.append(f"| {m['b']} | {m['wins']} / {m['draws']} / {m['losses']} | {_pct(m['win_rate'])} "
-                             f"{_interval(m['ci95'])} | {_pct(m['win_rate_mean'])} +- "
-                             f"{100 * m['win_rate_std']:.1f} | {paper.get(m['b'], '-')} |")
+                             f"{_interval(m['ci95'])} | {_pct(m['decisive_rate'])} {_interval(m['decisive_ci95'])} | "
+                             f"{_pct(m['win_rate_mean'])} +- {100 * m['win_rate_std']:.1f} | "
+                             f"{paper.get(m['b'], '-')} |")
         headline.append({"what": f"{subject} against {m['b']}", "ours": _pct(m["win_rate"]),
-                         "paper": paper.get(m["b"], "-"), "run": report["name"]})
-    rates = [m["win_rate"] for m in report["matchups"] if m["win_rate"] is not None]
-    if len(rates) > 1:
-        average = sum(rates) / len(rates)
-        section.lines.append(f"| average of {len(rates)} | | {_pct(average)} | | {paper.get('average', '-')} |")
-        headline.append({"what": f"{subject}'s average against {len(rates)} opponents", "ours": _pct(average),
-                         "paper": paper.get("average", "-"), "run": report["name"]})
+                         "decisive": _pct(m["decisive_rate"]), "paper": paper.get(m["b"], "-"), "run": report["name"]})
+    played = [m for m in report["matchups"] if m["win_rate"] is not None]
+    if len(played) > 1:
+        average = sum(m["win_rate"] for m in played) / len(played)
+        decisive = sum(m["decisive_rate"] for m in played) / len(played)
+        section.lines.append(f"| average of {len(played)} | | {_pct(average)} | {_pct(decisive)} | | "
+                             f"{paper.get('average', '-')} |")
+        headline.append({"what": f"{subject}'s average against {len(played)} opponents", "ours": _pct(average),
+                         "decisive": _pct(decisive), "paper": paper.get("average", "-"), "run": report["name"]})
+    section.lines += ["", f"How points ended ({subject} or its opponent lost them so; draws by name):", "",
+                      "| against | points ended |", "|---|---|"]
+    section.lines += [f"| {m['b']} | {point_ends_text(m['point_ends'], subject, m['b'])} |"
+                      for m in report["matchups"]]
     rally = [(m["b"], m["rally"]) for m in report["matchups"] if m["rally"]]
     if rally:
         section.lines += ["", "| against | hits per point | net crossings per point | points lost by a drone fault |",

@@ -174,6 +174,7 @@ def _shown(url: str) -> str:
 def matchup_command(args: argparse.Namespace) -> int:
     from league.db import open_database
     from league.matchup import play_matchup, resolve
+    from league.outcomes import point_ends_text
 
     engines = []
 
@@ -189,7 +190,7 @@ def matchup_command(args: argparse.Namespace) -> int:
         r = row["a"]
         progress.show({"stage": f"seed {row['seed']}", **row},
                       f"seed {row['seed']}: A {r['wins']}/{r['draws']}/{r['losses']} (w/d/l), "
-                      f"win rate {r['win_rate']:.3f} [{r['ci95'][0]:.3f}, {r['ci95'][1]:.3f}]", force=True)
+                      f"{_rates(r)}", force=True)
 
     try:
         report = play_matchup(a, b, args.episodes, args.seeds, args.seed, args.games, on_seed,
@@ -204,19 +205,22 @@ def matchup_command(args: argparse.Namespace) -> int:
         print(f"  seed {row['seed']}:  A {_counts(row['a'])}   B {_counts(row['b'])}")
     avg = report["average"]
     print(f"  all:     A {_counts(avg['a'])}   B {_counts(avg['b'])}")
-    print(f"  A's win rate over seeds {avg['a_win_rate_mean']:.3f} +- {avg['a_win_rate_std']:.3f}")
+    print(f"  A's win rate over seeds {avg['a_win_rate_mean']:.3f} +- {avg['a_win_rate_std']:.3f} (draws as half), "
+          f"{avg['a_decisive_rate_mean']:.3f} +- {avg['a_decisive_rate_std']:.3f} (decisive: W / (W + L))")
     r = report["rally"]
     print(f"rallies: {r['hits_per_point']:.2f} hits and {r['net_crossings_per_point']:.2f} net crossings per point, "
           f"{r['drone_fault_share']:.3f} of points lost by a drone fault, {r['second_attack_share']:.3f} with an "
           f"attack over the net by both teams")
     if args.replays:
         print(f"replays: {report['replays']['files']} MCAP files in {args.replays}")
-    print("fault reasons (a: side A at fault, b: side B, bare: a draw):")
-    for reason, count in report["fault_counts"].items():
-        print(f"  {reason}: {count}")
+    print(f"how points ended (A or B lost them so): {point_ends_text(report['point_ends'], 'A', 'B')}")
     return 0
 
 
+def _rates(side: dict[str, Any]) -> str:
+    return (f"win rate {side['win_rate']:.3f} [{side['ci95'][0]:.3f}, {side['ci95'][1]:.3f}] draws as half, "
+            f"{side['decisive_rate']:.3f} [{side['decisive_ci95'][0]:.3f}, {side['decisive_ci95'][1]:.3f}] decisive")
+
+
 def _counts(side: dict[str, Any]) -> str:
-    return (f"{side['wins']}/{side['draws']}/{side['losses']} w/d/l, win rate {side['win_rate']:.3f} "
-            f"[{side['ci95'][0]:.3f}, {side['ci95'][1]:.3f}]")
+    return f"{side['wins']}/{side['draws']}/{side['losses']} w/d/l, {_rates(side)}"

@@ -3,6 +3,7 @@ evaluations, and the token-guarded requests that queue new evaluations."""
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Sequence
 from typing import Annotated
 
@@ -19,6 +20,7 @@ from api.schemas import (
     JobOut,
     JobState,
     MatchResultOut,
+    MatchupOut,
     MatchupRequest,
     NashEvaluationOut,
     NashEvaluationRequest,
@@ -27,8 +29,10 @@ from api.schemas import (
 )
 from league.db import read_session, with_retry, write_session
 from league.models import Job, MatchResult, NashEvaluation, Policy, Population
+from league.outcomes import flip, point_ends, side_summary
 from league.registry import get_row
 from league.requests import request_matchup, request_nash_average
+from sim.errors import UserError
 
 router = APIRouter()
 writes = APIRouter(route_class=TokenRoute)  # the token is checked before the body is read
@@ -86,10 +90,17 @@ def _results_out(session: sa.orm.Session, rows: Sequence[MatchResult]) -> list[M
             draws=r.draws,
             losses=r.losses,
             fault_counts=r.fault_counts,
+            **_scored(r.wins, r.draws, r.losses, r.fault_counts),
             created_at=r.created_at,
         )
         for r in rows
     ]
+
+
+def _scored(wins: int, draws: int, losses: int, fault_counts: dict[str, int]) -> dict:
+    rates = side_summary(wins, draws, losses)
+    return {**{k: rates[k] for k in ("win_rate", "ci95", "decisive_rate", "decisive_ci95")},
+            "point_ends": point_ends(fault_counts)}
 
 
 @router.get("/results", response_model=Page[MatchResultOut], tags=["jobs"])
@@ -112,6 +123,36 @@ def list_results(
         )
     with read_session(engine) as session:
         return fetch_page(session, statement, MatchResult.id, limit, cursor, lambda rows: _results_out(session, rows))
+
+
+@router.get("/matchup", response_model=MatchupOut, tags=["jobs"])
+def show_matchup(
+    engine: EngineDep,
+    a: Annotated[int, Query(ge=1, le=ID_MAX, description="policy A's id")],
+    b: Annotated[int, Query(ge=1, le=ID_MAX, description="policy B's id")],
+) -> MatchupOut:
+    """Every result recorded between policies A and B (either seating, every seed), from A's point
+    of view: W/D/L, draws as half and decisive with their 95% intervals, how the points ended."""
+    if a == b:
+        raise UserError(f"a matchup takes two policies; a = b = {a}")
+    with read_session(engine) as session:
+        sides = {pid: get_row(session, Policy, pid, "policy") for pid in (a, b)}
+        rows = session.scalars(sa.select(MatchResult).where(
+            sa.or_(sa.and_(MatchResult.side_a_policy_id == a, MatchResult.side_b_policy_id == b),
+                   sa.and_(MatchResult.side_a_policy_id == b, MatchResult.side_b_policy_id == a)))).all()
+        wins = draws = losses = 0
+        faults: Counter[str] = Counter()
+        for r in rows:
+            as_a = r.side_a_policy_id == a
+            wins += r.wins if as_a else r.losses
+            losses += r.losses if as_a else r.wins
+            draws += r.draws
+            faults.update(r.fault_counts if as_a else flip(r.fault_counts))
+        return MatchupOut(
+            a=SideOut(policy_id=a, population_id=None, name=sides[a].name, weights=None),
+            b=SideOut(policy_id=b, population_id=None, name=sides[b].name, weights=None),
+            results=len(rows), episodes=wins + draws + losses, wins=wins, draws=draws, losses=losses,
+            **_scored(wins, draws, losses, faults))
 
 
 @router.get("/nash-evaluations", response_model=Page[NashEvaluationOut], tags=["nash averaging"])

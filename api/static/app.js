@@ -33,6 +33,21 @@ function when(iso) {
   return today ? moment.toLocaleTimeString() : moment.toLocaleString();
 }
 
+function rate(value, ci) {
+  if (value === null || value === undefined) return "–";
+  return `${(100 * value).toFixed(1)}% [${(100 * ci[0]).toFixed(1)}, ${(100 * ci[1]).toFixed(1)}]`;
+}
+
+// "time limit 3; landed in court: A 4, B 9; ..." from /results' point_ends
+function pointEnds(ends) {
+  return Object.entries(ends || {}).map(([reason, counts]) => {
+    const name = reason.replaceAll("_", " ");
+    if (Object.keys(counts).length === 1 && "draw" in counts) return `${name} ${counts.draw}`;
+    const sides = [["a", "A"], ["b", "B"], ["draw", "draw"]].filter(([k]) => counts[k]).map(([k, label]) => `${label} ${counts[k]}`);
+    return `${name}: ${sides.join(", ")}`;
+  }).join("; ");
+}
+
 function weightCell(weight) {
   const td = document.createElement("td");
   if (weight === null) {
@@ -135,7 +150,8 @@ async function refresh() {
     drawNash(nash.items[0], populations.items);
     fillTable("jobs", jobs.items.map((j) => [j.id, j.kind, j.state, progressCell(j.progress), j.worker || ""]));
     fillTable("results", results.items.map((r) => [
-      r.id, r.side_a.name, r.side_b.name, `${r.wins} / ${r.draws} / ${r.losses}`, when(r.created_at),
+      r.id, r.side_a.name, r.side_b.name, `${r.wins} / ${r.draws} / ${r.losses}`, rate(r.win_rate, r.ci95),
+      rate(r.decisive_rate, r.decisive_ci95), pointEnds(r.point_ends), when(r.created_at),
     ]));
     status.textContent = `updated ${new Date().toLocaleTimeString()} (every ${REFRESH_MS / 1000} s)`;
   } catch (error) {
@@ -155,7 +171,7 @@ async function drawReport() {
   if (!response.ok) throw new Error(`/reports/latest: HTTP ${response.status}`);
   const report = await response.json();
   title.textContent = `report ${report.id} (${report.path}), ${when(report.created_at)}: runs ${report.runs.join(", ")}`;
-  fillTable("report", report.headline.map((row) => [row.what, row.ours, row.paper]));
+  fillTable("report", report.headline.map((row) => [row.what, row.ours, row.decisive || "–", row.paper]));
 }
 
 // ----------------------------------------------------------------------- the replay viewer

@@ -83,7 +83,7 @@ def reports(engine) -> list[int]:
     with write_session(engine) as session:
         for k, rate in enumerate(("12.0%", "93.4%")):
             report = Report(runs=["hcsp-vs-baselines"], path=f"docs/results-{k}.md", markdown="# Results\n",
-                            headline=[{"what": "hcsp against bot", "ours": rate, "paper": "71%"},
+                            headline=[{"what": "hcsp against bot", "ours": rate, "decisive": "95.0%", "paper": "71%"},
                                       {"what": "hcsp's average against 5 opponents", "ours": "88.1%",
                                        "paper": "82.9%"}])
             session.add(report)
@@ -168,6 +168,9 @@ def test_dashboard_shows_the_league(page, league, tmp_path):
     assert "matchup" in jobs and "40%" in jobs and "worker-1" in jobs and "train_best_response" in jobs
     results = page.locator("#results tbody").inner_text()
     assert "7 / 1 / 2" in results and "FSP baseline" in results
+    row = next(r.split("\t") for r in results.splitlines() if "2 / 2 / 6" in r)
+    assert row[4].startswith("30.0% [") and row[5].startswith("25.0% [")  # draws as half, decisive
+    assert row[6] == "ball out: B 1"
     heatmap = page.wait_for_function(
         """() => {
             const img = document.getElementById("heatmap");
@@ -182,7 +185,9 @@ def test_dashboard_shows_the_league(page, league, tmp_path):
 def test_the_dashboard_shows_the_latest_reports_headline_table(page, reports):
     page.wait_for_selector(f"#report-title >> text=report {reports[-1]}")
     rows = [r.split("\t") for r in page.locator("#report tbody").inner_text().splitlines()]
-    assert rows == [["hcsp against bot", "93.4%", "71%"], ["hcsp's average against 5 opponents", "88.1%", "82.9%"]]
+    # a row written before the decisive column existed shows a dash there
+    assert rows == [["hcsp against bot", "93.4%", "95.0%", "71%"],
+                    ["hcsp's average against 5 opponents", "88.1%", "–", "82.9%"]]
 
 
 def test_the_replay_viewer_animates_a_point_from_its_mcap_file(page, replay_id):

@@ -65,6 +65,10 @@ def test_cells_carry_a_95_percent_wilson_interval(client, league):
     assert (m["ci_low"][0][1], m["ci_high"][0][1]) == pytest.approx((low, high), abs=1e-6)
     assert m["ci_low"][0][1] < m["win_rates"][0][1] < m["ci_high"][0][1]
     assert (m["ci_low"][1][2], m["ci_high"][1][2]) == (0.0, 1.0)  # never played: no information
+    # beside it the decisive rate, draws left out: 14 wins, 5 losses, 1 draw
+    assert m["decisive_rates"][0][1] == pytest.approx(14 / 19, abs=1e-6)
+    assert (m["decisive_ci_low"][0][1], m["decisive_ci_high"][0][1]) == pytest.approx(wilson(14, 19), abs=1e-6)
+    assert m["decisive_rates"][1][2] is None
 
 
 def test_an_explicit_policy_list_is_answered_in_ascending_id_order(client, league):

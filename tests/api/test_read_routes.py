@@ -84,6 +84,27 @@ def test_results_newest_first_with_side_names(client, league):
     ]
     assert items[0]["side_a"]["weights"] == [0.5, 0.5]
     assert items[1]["fault_counts"] == {"b:ball_out": 1}
+    assert items[1]["point_ends"] == {"ball_out": {"b": 1}}
+    assert items[1]["win_rate"] == pytest.approx(0.3) and items[1]["decisive_rate"] == pytest.approx(0.25)
+    low, high = items[1]["decisive_ci95"]
+    assert low < 0.25 < high and items[1]["ci95"][0] < 0.3 < items[1]["ci95"][1]
+
+
+def test_a_matchup_merges_both_seatings_from_policy_as_point_of_view(client, league):
+    both = client.get("/matchup", params={"a": league.hl[0], "b": league.hl[1]}).json()
+    # hl-0 vs hl-1: 7 / 1 / 2, and hl-1 vs hl-0: 3 / 0 / 7, seen from hl-0: 14 / 1 / 5
+    assert (both["results"], both["wins"], both["draws"], both["losses"]) == (2, 14, 1, 5)
+    assert both["a"]["name"] == "hl-0" and both["b"]["name"] == "hl-1"
+    assert both["point_ends"] == {"ball_out": {"a": 1, "b": 1}}  # each seating's side B lost one point out
+    assert both["win_rate"] == pytest.approx(14.5 / 20) and both["decisive_rate"] == pytest.approx(14 / 19)
+    mirrored = client.get("/matchup", params={"a": league.hl[1], "b": league.hl[0]}).json()
+    assert (mirrored["wins"], mirrored["losses"]) == (5, 14)
+    unplayed = client.get("/matchup", params={"a": league.hl[1], "b": league.hl[2]}).json()
+    assert unplayed["episodes"] == 0 and unplayed["win_rate"] is None and unplayed["decisive_rate"] == 0.5
+    same = client.get("/matchup", params={"a": league.hl[1], "b": league.hl[1]})
+    assert same.status_code == 422 and "a = b" in same.text, same.text
+    missing = client.get("/matchup", params={"a": league.hl[1], "b": 99999})
+    assert missing.status_code == 404 and "99999" in missing.text
     with_hl1 = client.get("/results", params={"policy_id": league.hl[1]}).json()["items"]
     assert len(with_hl1) == 2
 

@@ -89,6 +89,9 @@ def test_a_head_to_head_records_every_matchup_seed_once_and_resumes_after_a_kill
     assert (beta["b"], bot["b"]) == ("beta", "bot") and beta["episodes"] == bot["episodes"] == 2 * EPISODES
     assert beta["wins"] + beta["draws"] + beta["losses"] == 2 * EPISODES
     assert 0.0 <= beta["win_rate"] <= 1.0 and beta["ci95"][0] <= beta["win_rate"] <= beta["ci95"][1]
+    decisive = beta["wins"] + beta["losses"]
+    assert beta["decisive_rate"] == (beta["wins"] / decisive if decisive else 0.5)
+    assert sum(sum(c.values()) for c in bot["point_ends"].values()) == bot["episodes"]  # every point, by how it ended
     # a mixture side is recorded as its population with the file's weights
     assert {tuple(r.side_a_weights) for r in results} == {(0.25, 0.75)}
     # a third run plays nothing more
@@ -170,7 +173,11 @@ def test_the_report_is_written_from_the_database_and_served_to_the_dashboard(eng
     with TestClient(create_app(engine, token="")) as client:
         latest = client.get("/reports/latest").json()
     assert latest["id"] == written.report_id and latest["headline"] == written.headline
-    assert {"what": "alpha against bot", "ours": f"{100 * bot['win_rate']:.1f}%", "paper": "71%"} in latest["headline"]
+    assert {"what": "alpha against bot", "ours": f"{100 * bot['win_rate']:.1f}%",
+            "decisive": f"{100 * bot['decisive_rate']:.1f}%", "paper": "71%"} in latest["headline"]
+    assert "the paper's column compares with the decisive one" in text
+    assert f"| bot | {bot['wins']} / {bot['draws']} / {bot['losses']} | {100 * bot['win_rate']:.1f}% [" in text
+    assert "How points ended" in text
 
 
 def test_a_report_of_an_unknown_run_names_the_runs_there(engine, files, tmp_path):
@@ -197,9 +204,9 @@ def test_every_league_preset_loads(path):
     config = load_config(path)
     if path.parent.name == "baselines":
         t, w = config.train, config.workers
-        # each baseline gets the same environment steps
+        # each baseline gets the headline HCSP policy's environment steps: Stage II 7,628,800 + Stage III 4,556,800
         assert config.population.size * t.iterations * t.rollout_steps * w.rollout_workers * w.games_per_worker \
-            == 2_304_000
+            == 7_628_800 + 4_556_800
 
 
 @pytest.mark.parametrize("path", sorted(REPO.glob("presets/experiments/*.toml")), ids=lambda p: p.name)

@@ -26,6 +26,16 @@ def test_both_seatings_merge_into_one_cell_and_its_mirror():
     np.testing.assert_allclose(payoff, -payoff.T)
 
 
+def test_the_decisive_rate_leaves_draws_out_and_is_even_when_every_episode_drew():
+    counts = MatchCounts.from_results([10, 20, 30], [(10, 20, 6, 2, 2), (20, 10, 3, 0, 1), (10, 30, 0, 4, 0)])
+    decisive = counts.decisive_rates()
+    assert decisive[0, 1] == pytest.approx(7 / 12) and decisive[1, 0] == pytest.approx(5 / 12)
+    assert decisive[0, 2] == decisive[2, 0] == 0.5  # four draws, nothing decisive
+    assert np.isnan(decisive[1, 2])
+    low, high = counts.decisive_intervals()
+    assert low[0, 1] < decisive[0, 1] < high[0, 1] and (low[0, 2], high[0, 2]) == (0.0, 1.0)
+
+
 def test_unplayed_pairs_are_nan_and_listed_and_the_diagonal_is_even():
     counts = MatchCounts.from_results([1, 2, 3], [(1, 2, 1, 0, 0)])
     rates = counts.win_rates()

@@ -198,6 +198,9 @@ def test_bot_against_bot_plays_legal_points(tmp_path, capsys):
     report = json.loads(capsys.readouterr().out)
     rally = report["rally"]
     assert rally["points"] == 16 and sum(report["fault_counts"].values()) == 16
+    assert sum(sum(c.values()) for c in report["point_ends"].values()) == 16
+    a = report["average"]["a"]
+    assert a["decisive_rate"] == (a["wins"] / (a["wins"] + a["losses"]) if a["wins"] + a["losses"] else 0.5)
     assert rally["hits_per_point"] >= 2.0  # serves are received and set, not just served
     assert rally["net_crossings_per_point"] >= 1.0
     assert rally["drone_fault_share"] <= 0.5
