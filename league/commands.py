@@ -160,6 +160,10 @@ def _league_state(session: Session, run_id: int | None) -> dict[str, Any]:
                     for p in members
                 ],
                 "win_rates": _nan_to_none(counts.win_rates()),
+                "decisive_rates": _nan_to_none(counts.decisive_rates()),
+                "wins": counts.wins.tolist(),
+                "draws": counts.draws.tolist(),
+                "losses": counts.losses.tolist(),
                 "episodes": counts.episodes.tolist(),
                 "meta_strategy": None
                 if strategy is None
@@ -196,8 +200,12 @@ def _print_state(report: dict[str, Any]) -> None:
             print(f"meta-strategy at iteration {strategy['iteration']} ({strategy['solver']})")
         width = max([4, *(len(m["name"]) for m in members)])  # names in full: they tell members apart
         header = "".join(f"{m['id']:>8}" for m in members)
-        print(f"  {'id':>6} {'name':<{width}} {'kind':<10} {'weight':>7} | win rate against {header}")
-        for member, rates in zip(members, population["win_rates"], strict=True):
-            weight = f"{weights[member['id']]:.3f}" if member["id"] in weights else "-"
-            cells = "".join(f"{'-' if r is None else f'{r:.3f}':>8}" for r in rates)
-            print(f"  {member['id']:>6} {member['name']:<{width}} {member['kind']:<10} {weight:>7} | {' ' * 17}{cells}")
+        for key, what in (("win_rates", "win rate against"), ("decisive_rates", "decisive against")):
+            if key == "decisive_rates":
+                print("  decisive rate: W / (W + L), draws left out; above, draws count as half")
+            print(f"  {'id':>6} {'name':<{width}} {'kind':<10} {'weight':>7} | {what:<16} {header}")
+            for member, rates in zip(members, population[key], strict=True):
+                weight = f"{weights[member['id']]:.3f}" if member["id"] in weights else "-"
+                cells = "".join(f"{'-' if r is None else f'{r:.3f}':>8}" for r in rates)
+                print(f"  {member['id']:>6} {member['name']:<{width}} {member['kind']:<10} {weight:>7} | "
+                      f"{' ' * 17}{cells}")

@@ -22,6 +22,7 @@ import sqlalchemy as sa
 from league import registry
 from league.config import LeagueConfig
 from league.models import Job, Run, SkillPoolVersion
+from league.outcomes import point_ends_text
 
 SUMMARY = "summary.json"
 
@@ -92,8 +93,9 @@ def finish_run(config: LeagueConfig, url: str, db_arg: str | None, config_path: 
             b = Contender(*load_population_side(populations[stage2]["population_file"]))
             play_matchup(a, b, f.replay_points, 1, config.run.seed + 1000, f.games, replays=replays)
         head_to_head = {"a": stage3, "b": stage2, "episodes": f.episodes, "seeds": f.seeds,
-                        "experiment": experiment.name, "win_rate": matchup["win_rate"], "ci95": matchup["ci95"],
-                        **{k: matchup[k] for k in ("wins", "draws", "losses", "rally")},
+                        "experiment": experiment.name,
+                        **{k: matchup[k] for k in ("wins", "draws", "losses", "win_rate", "ci95", "decisive_rate",
+                                                   "decisive_ci95", "point_ends", "rally")},
                         "replays": str(replays) if f.replay_points else None}
         (artifacts / "head_to_head.json").write_text(json.dumps(report, indent=1) + "\n")
     db = f" --db {db_arg}" if db_arg else ""
@@ -135,8 +137,10 @@ def print_summary(summary: dict[str, Any], wall_s: float | None = None) -> None:
     h = summary["head_to_head"]
     if h:
         print(f"\n{h['a']} vs {h['b']}: win rate {h['win_rate']:.3f} [{h['ci95'][0]:.3f}, {h['ci95'][1]:.3f}] "
-              f"({h['wins']}/{h['draws']}/{h['losses']} w/d/l over {h['episodes']} episodes x {h['seeds']} seeds; "
-              f"experiment {h['experiment']!r} in the database)")
+              f"draws as half, {h['decisive_rate']:.3f} [{h['decisive_ci95'][0]:.3f}, {h['decisive_ci95'][1]:.3f}] "
+              f"decisive ({h['wins']}/{h['draws']}/{h['losses']} w/d/l over {h['episodes']} episodes x {h['seeds']} "
+              f"seeds; experiment {h['experiment']!r} in the database)")
+        print(f"  points ended: {point_ends_text(h['point_ends'], h['a'], h['b'])}")
         if h["replays"]:
             print(f"  replays    {h['replays']}")
     print("\nnext (in a shell with the virtual environment active: `source .venv/bin/activate`, or call "

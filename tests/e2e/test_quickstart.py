@@ -65,6 +65,8 @@ def test_the_quickstart_runs_end_to_end_and_a_second_run_says_it_is_complete(tmp
     summary = json.loads((artifacts / "summary.json").read_text())
     h = summary["head_to_head"]
     assert h["wins"] + h["draws"] + h["losses"] == 4 and 0.0 <= h["win_rate"] <= 1.0
+    assert 0.0 <= h["decisive_rate"] <= 1.0 and sum(sum(c.values()) for c in h["point_ends"].values()) == 4
+    assert "points ended:" in text
     assert h["experiment"] == "quickstart-stage3-vs-stage2"
     assert any("hcsp report quickstart" in c for c in summary["next"])
     for name in ("stage2", "stage3"):

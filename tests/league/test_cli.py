@@ -71,6 +71,7 @@ def test_league_show_prints_long_names_in_full(tmp_path, capsys):
     rows = [line for line in capsys.readouterr().out.splitlines() if "generation-" in line]
     assert [name for name in names if any(name in row for row in rows)] == names
     assert len({row.index("high_level") for row in rows}) == 1  # the columns still line up
+    assert len(rows) == 4  # the matrix twice: draws as half, then decisive
 
 
 def test_train_ppo_rollout_steps_in_a_league_config_points_to_train_rollout_steps(tmp_path):
