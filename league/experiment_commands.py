@@ -8,6 +8,7 @@ from typing import Any
 
 from league.run_commands import Progress, _positive_int
 from sim.errors import UserError
+from workers.sides import BUILT_IN_HELP
 
 DB_HELP = "database URL (default: $HCSP_DATABASE_URL, else runs/league.db)"
 
@@ -26,7 +27,7 @@ def register(add) -> None:
                "population against it; stored in the database (the API's /nash-evaluations)")
     nash.add_argument("--policies", nargs="+", required=True, metavar="[LABEL=]POLICY",
                       help="two or more: a population.json (its member of the largest weight), FILE#NAME (that "
-                           "member), a checkpoint path, 'bot' or 'random'; LABEL= names it in the tables")
+                           "member), a checkpoint path, or " + BUILT_IN_HELP + "; LABEL= names it in the tables")
     nash.add_argument("--episodes", type=_positive_int, default=500, help="episodes per pair and seed (default 500)")
     nash.add_argument("--seeds", type=_positive_int, default=3, help="seeds (default 3)")
     nash.add_argument("--seed", type=int, default=0, help="first seed (default 0)")

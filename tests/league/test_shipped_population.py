@@ -44,6 +44,17 @@ def test_the_shipped_flat_baselines_load_with_one_budget_and_play():
 
 
 COPY_AVERAGE = checkpoint.REPO / "checkpoints" / "league" / "stage3_copy_average" / "population.json"
+HEADLINE = checkpoint.REPO / "checkpoints" / "league" / "hcsp"
+
+
+def test_the_headline_hcsp_policy_loads_and_its_manifest_says_how_to_remeasure_each_figure():
+    _, members, weights = load_population_side(HEADLINE / "population.json")  # checks every checkpoint's sha256
+    assert members and abs(sum(weights) - 1.0) < 1e-9
+    manifest = (HEADLINE / "README.md").read_text()
+    for command in ("hcsp eval experiment presets/experiments/hcsp_headline.toml",
+                    "hcsp eval matchup checkpoints/league/hcsp/population.json paper_bot"):
+        assert command in manifest
+    assert "decisive" in manifest and "draws as half" in manifest
 
 
 def test_the_shipped_copy_average_stage3_plays_its_grown_pool_against_stage2(capsys):
