@@ -14,6 +14,16 @@ DB_HELP = "database URL (default: $HCSP_DATABASE_URL, else runs/league.db)"
 
 
 def register(add) -> None:
+    reproduce = add(None, "reproduce",
+                    "the paper's tables from nothing: print the plan (each run, its steps and estimated CPU hours), "
+                    "then run what the database does not hold yet, and write the report; resumes after a kill")
+    reproduce.add_argument("--plan", default="presets/reproduce.toml",
+                           help="plan TOML (default presets/reproduce.toml)")
+    reproduce.add_argument("--stage1", action="store_true",
+                           help="also train the skills (Stage I) into runs/skills/; default: the shipped skills")
+    reproduce.add_argument("--dry-run", action="store_true", help="print the plan and stop")
+    reproduce.set_defaults(func=reproduce_command)
+
     experiment = add("eval", "experiment",
                      "run an experiment preset (presets/experiments/): head-to-head matchups or a Nash averaging, "
                      "kept in the database and resumed where it stopped")
@@ -134,6 +144,12 @@ def print_summary(report: dict[str, Any]) -> None:
     for group, r in nash["groups"].items():
         print(f"  population {group}: {r['win_rate']:.3f} +- {r['spread']:.3f} against the mixture "
               f"({len(r['member_ids'])} members)")
+
+
+def reproduce_command(args: argparse.Namespace) -> int:
+    from league.reproduce import load_plan, run_plan
+
+    return run_plan(load_plan(args.plan), stage1=args.stage1, dry_run=args.dry_run)
 
 
 def report_command(args: argparse.Namespace) -> int:

@@ -1,0 +1,119 @@
+"""`hcsp reproduce`: the plan printed up front, steps run once, the snapshot written and used."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import pytest
+import sqlalchemy as sa
+
+from league.cli import main
+from league.db import open_database, read_session, write_session
+from league.models import Run
+from league.registry import create_run
+from league.reproduce import Step, commands, load_plan, run_plan, snapshot
+from tests.league.test_experiments import flat_population
+
+HCSP = [sys.executable, "-m", "league.cli"]
+
+
+@pytest.fixture
+def plan_file(tmp_path):
+    a = flat_population(tmp_path / "a", "alpha", [1], [1.0])
+    b = flat_population(tmp_path / "b", "beta", [2], [1.0])
+    experiment = tmp_path / "h2h.toml"
+    experiment.write_text(f'name = "tiny"\nkind = "head_to_head"\nepisodes = 4\nseeds = 1\ngames = 4\n'
+                          f'subject = "{a}"\nsubject_label = "alpha"\n[opponents]\nbeta = "{b}"\n')
+    plan = tmp_path / "plan.toml"
+    plan.write_text(f'db = "sqlite:///{tmp_path}/live/results.db"\nsnapshot = "{tmp_path}/snapshot.db"\n'
+                    f'report_out = "{tmp_path}/results.md"\nreport_runs = ["tiny"]\n'
+                    f'[[steps]]\nkind = "skill"\nskill = "goto"\nsteps = 1000\n'
+                    f'[[steps]]\nkind = "experiment"\npreset = "{experiment}"\n')
+    return plan
+
+
+def test_the_plan_is_printed_up_front_and_a_dry_run_creates_nothing(plan_file, tmp_path, capsys):
+    assert main(["reproduce", "--plan", str(plan_file), "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("plan: 2 steps; to run: ")
+    assert "skill-goto" in out and "skipped (the shipped skills; --stage1 trains them)" in out
+    assert "tiny" in out and "4 points" in out and "CPU h  to do" in out
+    assert not (tmp_path / "live").exists() and not (tmp_path / "snapshot.db").exists()
+
+
+def test_a_plan_runs_what_is_missing_once_writes_the_snapshot_and_resumes_from_it(plan_file, tmp_path, capsys):
+    plan = load_plan(plan_file)
+    assert run_plan(plan, hcsp=HCSP) == 0
+    out = capsys.readouterr().out
+    assert "hcsp eval experiment" in out and "tiny done in" in out and "hcsp report tiny" in out
+    assert (tmp_path / "results.md").read_text().startswith("# Results")
+    # the snapshot is one self-contained file holding what the live database holds
+    engine = open_database(f"sqlite:///{tmp_path}/snapshot.db", create=False)
+    with read_session(engine) as s:
+        assert s.scalars(sa.select(Run.status).where(Run.name == "tiny")).one() == "done"
+    engine.dispose()
+    # again: nothing is played
+    assert run_plan(plan, hcsp=HCSP) == 0
+    again = capsys.readouterr().out
+    assert "hcsp eval experiment" not in again and "CPU h  done" in again
+    # on another machine: only the snapshot is there, and the plan goes on from it
+    for f in (tmp_path / "live").iterdir():
+        f.unlink()
+    assert run_plan(plan, hcsp=HCSP) == 0
+    moved = capsys.readouterr().out
+    assert moved.startswith(f"started {tmp_path}/live/results.db from the snapshot")
+    assert "hcsp eval experiment" not in moved
+
+
+def test_a_league_step_runs_then_exports_each_population_and_is_done_only_when_exported(tmp_path):
+    step = Step(kind="league", preset="presets/smoke.toml", artifacts="runs/x",
+                exports=[{"population": "flat", "out": str(tmp_path / "flat")}])
+    assert commands(step, "smoke", "sqlite:///db") == [
+        ["league", "run", "presets/smoke.toml", "--db", "sqlite:///db", "--artifacts", "runs/x"],
+        ["league", "export", "flat", "--run", "smoke", "--db", "sqlite:///db", "--out", str(tmp_path / "flat")]]
+    from league.config import load_config
+    from league.reproduce import describe
+
+    name = load_config("presets/smoke.toml").run.name
+    engine = open_database(f"sqlite:///{tmp_path}/league.db")
+    with write_session(engine) as s:
+        create_run(s, name).status = "done"
+    plan = load_plan_text(tmp_path, step)
+    assert describe(plan, engine)[0]["state"] == "started"  # done in the database, not yet exported
+    (tmp_path / "flat").mkdir()
+    (tmp_path / "flat" / "population.json").write_text(json.dumps({}))
+    assert describe(plan, engine)[0]["state"] == "done"
+    engine.dispose()
+
+
+def load_plan_text(tmp_path, step):
+    from league.reproduce import Plan
+
+    return Plan(db=f"sqlite:///{tmp_path}/league.db", snapshot=None, steps=[step])
+
+
+@pytest.mark.parametrize("text, message", [
+    ('[[steps]]\nkind = "league"\npreset = "presets/smoke.toml"\ncolour = 1\n', "steps.0.colour: unknown key"),
+    ('[[steps]]\nkind = "league"\npreset = "presets/none.toml"\n', "preset files not found: presets/none.toml"),
+    ('[[steps]]\nkind = "skill"\n', "names its skill"),
+    ('[[steps]]\nkind = "race"\npreset = "presets/smoke.toml"\n', "steps.0.kind"),
+])
+def test_a_bad_plan_is_refused_naming_what_is_wrong(tmp_path, capsys, text, message):
+    plan = tmp_path / "plan.toml"
+    plan.write_text(text)
+    assert main(["reproduce", "--plan", str(plan), "--dry-run"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err, err
+
+
+def test_the_snapshot_of_a_live_wal_database_holds_its_newest_rows(tmp_path):
+    engine = open_database(f"sqlite:///{tmp_path}/live.db")
+    with write_session(engine) as s:
+        create_run(s, "newest")
+    snapshot(tmp_path / "live.db", tmp_path / "copy.db")  # while the engine still holds the WAL open
+    copy = open_database(f"sqlite:///{tmp_path}/copy.db", create=False)
+    with read_session(copy) as s:
+        assert s.scalars(sa.select(Run.name)).all() == ["newest"]
+    copy.dispose()
+    engine.dispose()
