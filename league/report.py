@@ -12,7 +12,6 @@ table the dashboard shows.
 
 from __future__ import annotations
 
-from collections import Counter
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
@@ -85,10 +84,9 @@ def write_report(engine: sa.Engine, runs: list[str], out: str | Path) -> Written
 
 
 def _told_apart(headline: list[dict[str, str]]) -> list[dict[str, str]]:
-    """The headline rows; two experiments' rows that read the same are told apart by experiment."""
-    seen = Counter(row["what"] for row in headline)
-    return [{"what": row["what"] + (f" ({row['run']})" if seen[row["what"]] > 1 else ""),
-             "ours": row["ours"], "decisive": row.get("decisive", "-"), "paper": row["paper"]} for row in headline]
+    """The headline rows, each naming the experiment or run it comes from."""
+    return [{"what": f"{row['what']} ({row['run']})", "ours": row["ours"], "decisive": row.get("decisive", "-"),
+             "paper": row["paper"]} for row in headline]
 
 
 def _markdown(runs: list[str], headline: list[dict[str, str]], sections: list[Section], budgets: list[str]) -> str:
@@ -167,7 +165,7 @@ def _head_to_head(report: dict[str, Any], paper: dict[str, str], section: Sectio
         headline.append({"what": f"{subject} against {m['b']}", "ours": _pct(m["win_rate"]),
                          "decisive": _pct(m["decisive_rate"]), "paper": paper.get(m["b"], "-"), "run": report["name"]})
     played = [m for m in report["matchups"] if m["win_rate"] is not None]
-    if len(played) > 1:
+    if len(played) > 1 and "average" in paper:  # an average over opponents the paper averages too
         average = sum(m["win_rate"] for m in played) / len(played)
         decisive = sum(m["decisive_rate"] for m in played) / len(played)
         section.lines.append(f"| average of {len(played)} | | {_pct(average)} | {_pct(decisive)} | | "

@@ -159,7 +159,7 @@ def test_the_report_is_written_from_the_database_and_served_to_the_dashboard(eng
     out = tmp_path / "docs" / "results.md"
     written = write_report(engine, ["h2h", "nash"], out)
     text = out.read_text()
-    assert "| alpha against bot |" in text and "| 71% |" in text and "82.9%" in text
+    assert "| alpha against bot (h2h) |" in text and "| 71% |" in text and "82.9%" in text
     assert "## Nash averaging: nash" in text and "31.4 +- 9.3%" in text
     assert "4 episodes x 1 seeds per matchup, where the paper plays 500 x 3" in text
     assert [p.name for p in written.files] == ["results-nash-heatmap.png"]
@@ -173,7 +173,7 @@ def test_the_report_is_written_from_the_database_and_served_to_the_dashboard(eng
     with TestClient(create_app(engine, token="")) as client:
         latest = client.get("/reports/latest").json()
     assert latest["id"] == written.report_id and latest["headline"] == written.headline
-    assert {"what": "alpha against bot", "ours": f"{100 * bot['win_rate']:.1f}%",
+    assert {"what": "alpha against bot (h2h)", "ours": f"{100 * bot['win_rate']:.1f}%",
             "decisive": f"{100 * bot['decisive_rate']:.1f}%", "paper": "71%"} in latest["headline"]
     assert "the paper's column compares with the decisive one" in text
     assert f"| bot | {bot['wins']} / {bot['draws']} / {bot['losses']} | {100 * bot['win_rate']:.1f}% [" in text
