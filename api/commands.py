@@ -5,8 +5,10 @@ from __future__ import annotations
 import argparse
 import ipaddress
 import json
+import os
 from pathlib import Path
 
+from api.auth import TOKEN_ENV
 from api.body_limit import DEFAULT_MAX_BODY_BYTES
 from league.errors import UserError
 
@@ -18,6 +20,13 @@ LOG_LEVELS = ("critical", "error", "warning", "info", "debug")
 def register(add) -> None:
     serve = add(None, "api", "serve the league database over HTTP: JSON API, OpenAPI docs at /docs, dashboard at /")
     serve.add_argument("--db", metavar="URL", help="database URL (default: $HCSP_DATABASE_URL, else runs/league.db)")
+    serve.add_argument(
+        "--create",
+        action="store_true",
+        help="create the database when it does not exist or holds no league, and upgrade an older schema to "
+        "this hcsp's (without it, only an existing league database at this hcsp's schema is served, and "
+        "without a token it is opened read-only)",
+    )
     serve.add_argument("--host", default=DEFAULT_HOST, help=f"address to bind (default {DEFAULT_HOST}, loopback only)")
     serve.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"TCP port (default {DEFAULT_PORT}; 0 picks one)")
     serve.add_argument(
@@ -65,17 +74,31 @@ def check_bind(host: str, port: int) -> None:
         raise UserError(f"--port {port} is outside 0..65535")
 
 
+def _open(url: str | None, create: bool, read_only: bool):
+    """The database ``hcsp api`` serves: created or upgraded only with ``--create``; read-only
+    (a SQLite file opened ``mode=ro``, its journal mode left as it is) when no write route is on."""
+    from league.db import database_url, open_database
+
+    if create:
+        return open_database(url)
+    shown = database_url(url, create=False)
+    hint = f"pass --create to let `hcsp api` create or upgrade it (hcsp api --db {shown} --create)"
+    return open_database(url, create=False, upgrade_schema=False, read_only=read_only, create_hint=hint)
+
+
 def run_serve(args: argparse.Namespace) -> int:
     import uvicorn
+    from sqlalchemy.engine import make_url
 
     from api.app import create_app
     from api.browser_safety import allowed_hosts_for
-    from league.db import open_database
+    from league.db import database_url
 
     check_bind(args.host, args.port)
     if args.max_body_bytes < 1:
         raise UserError(f"--max-body-bytes must be at least 1, got {args.max_body_bytes}")
-    engine = open_database(args.db)
+    writable = args.create or bool(os.environ.get(TOKEN_ENV))
+    engine = _open(args.db, args.create, read_only=not writable)
     for root in args.artifacts or []:
         if not root.is_dir():
             raise UserError(f"--artifacts {str(root)!r} is not a directory")
@@ -86,7 +109,9 @@ def run_serve(args: argparse.Namespace) -> int:
         allowed_hosts=allowed_hosts_for(args.host),
     )
     writes = "enabled" if app.state.token else "disabled (set HCSP_API_TOKEN to enable them)"
-    print(f"hcsp api: serving {engine.url.render_as_string(hide_password=True)}; write routes {writes}", flush=True)
+    shown = make_url(database_url(args.db, create=False)).render_as_string(hide_password=True)
+    opened = " read-only" if not writable else ""
+    print(f"hcsp api: serving {shown}{opened}; write routes {writes}", flush=True)
     uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level)
     return 0
 

@@ -3,7 +3,8 @@
 SQLite (a file in the run directory, the default) runs in WAL mode with a busy timeout, and its
 write transactions start with ``BEGIN IMMEDIATE`` so that two writers queue on the lock instead
 of failing when a read snapshot goes stale. PostgreSQL is for clusters. The schema is created or
-upgraded through Alembic every time the database is opened.
+upgraded through Alembic when the database is opened, unless the opener asks for it as it is (a
+reader that must not change the file: ``read_only``, or ``upgrade_schema`` false).
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import os
 import random
 import time
+import urllib.parse
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -81,24 +83,38 @@ def database_url(url: str | None = None, run_dir: str | Path = "runs", create: b
     return chosen
 
 
-def make_engine(url: str, busy_timeout_ms: int = SQLITE_BUSY_TIMEOUT_MS) -> Engine:
+def make_engine(url: str, busy_timeout_ms: int = SQLITE_BUSY_TIMEOUT_MS, read_only: bool = False) -> Engine:
     """An engine for ``url`` with the SQLite pragmas and transaction handling set (no schema
-    work). ``busy_timeout_ms``: how long a SQLite statement waits for another writer's lock."""
+    work). ``busy_timeout_ms``: how long a SQLite statement waits for another writer's lock.
+    ``read_only`` opens a SQLite file with ``mode=ro`` and leaves its journal mode as it is, so
+    that nothing this engine does can change the file."""
     parsed = sa.engine.make_url(url)
     if parsed.get_backend_name() == "sqlite":
+        file_backed = parsed.database not in (None, "", ":memory:")
+        if read_only and file_backed:
+            url = _read_only_sqlite_url(parsed)
         engine = sa.create_engine(url, connect_args={"timeout": busy_timeout_ms / 1000})
-        _configure_sqlite(engine, busy_timeout_ms)
+        _configure_sqlite(engine, busy_timeout_ms, wal=file_backed and not read_only)
         return engine
     return sa.create_engine(url, pool_pre_ping=True)
 
 
-def _configure_sqlite(engine: Engine, busy_timeout_ms: int) -> None:
+def _read_only_sqlite_url(parsed: sa.URL) -> sa.URL:
+    """The SQLite URI form of a file URL with ``mode=ro`` (pysqlite passes it on with ``uri=true``)."""
+    if parsed.database.startswith("file:"):
+        raise UserError(f"database URL {parsed.render_as_string()!r} is already a SQLite URI: name the file "
+                        "(sqlite:///PATH) for a read-only opening")
+    location = urllib.parse.quote(parsed.database)
+    return parsed.set(database=f"file:{location}", query={**parsed.query, "mode": "ro", "uri": "true"})
+
+
+def _configure_sqlite(engine: Engine, busy_timeout_ms: int, wal: bool) -> None:
     @event.listens_for(engine, "connect")
     def on_connect(dbapi_connection, _record) -> None:
         # Let SQLAlchemy emit BEGIN itself (pysqlite's implicit BEGIN would defeat IMMEDIATE).
         dbapi_connection.isolation_level = None
         cursor = dbapi_connection.cursor()
-        if engine.url.database not in (None, "", ":memory:"):
+        if wal:  # the journal mode is stored in the file: setting it writes the file
             cursor.execute("PRAGMA journal_mode=WAL")
         cursor.execute(f"PRAGMA busy_timeout={busy_timeout_ms}")
         cursor.execute("PRAGMA foreign_keys=ON")
@@ -140,27 +156,44 @@ def head_version() -> str:
     return script.get_current_head()
 
 
-def open_database(url: str | None = None, run_dir: str | Path = "runs", create: bool = True) -> Engine:
+def open_database(
+    url: str | None = None,
+    run_dir: str | Path = "runs",
+    create: bool = True,
+    *,
+    upgrade_schema: bool = True,
+    read_only: bool = False,
+    create_hint: str = CREATE_HINT,
+) -> Engine:
     """Resolve the URL, connect, and bring the schema to the newest migration. With ``create``
     false (the commands that only read) a database that does not exist yet, or holds no league
-    tables, is a ``UserError`` naming it and how to create one: a read never creates a database."""
+    tables, is a ``UserError`` naming it and ``create_hint`` (how to create one): a read never
+    creates a database. With ``upgrade_schema`` false an older schema is such an error too, and
+    nothing is migrated. ``read_only`` (no creating, no upgrading) opens a SQLite file read-only
+    (``make_engine``)."""
+    if read_only:
+        create = upgrade_schema = False
     resolved = database_url(url, run_dir, create=create)
     if not create and (missing := _missing_sqlite_file(resolved)) is not None:
-        raise UserError(f"database {str(missing)!r} does not exist ({missing.resolve()}); {CREATE_HINT}")
+        raise UserError(f"database {str(missing)!r} does not exist ({missing.resolve()}); {create_hint}")
     if create and (missing := _missing_sqlite_file(resolved)) is not None and not missing.parent.is_dir():
         raise UserError(f"database {str(missing)!r} cannot be created: its folder {str(missing.parent)!r} does not "
                         "exist (create it, or name another database with --db URL or $HCSP_DATABASE_URL)")
-    engine = make_engine(resolved)
-    shown = engine.url.render_as_string(hide_password=True)
+    engine = make_engine(resolved, read_only=read_only)
+    shown = sa.engine.make_url(resolved).render_as_string(hide_password=True)
     try:
         version = with_retry(lambda: schema_version(engine))
         if not create and version is None:
-            raise UserError(f"database {shown!r} holds no league (no tables yet); {CREATE_HINT}")
+            raise UserError(f"database {shown!r} holds no league (no tables yet); {create_hint}")
         if version is not None and version not in known_versions():
             raise UserError(f"database {shown!r} is at schema revision {version!r}, which this hcsp does not know "
                             f"(its newest is {head_version()!r}): a newer hcsp made it; open it with that one, "
                             "or name another database")
-        with_retry(lambda: upgrade(engine))
+        if not upgrade_schema and version != head_version():
+            raise UserError(f"database {shown!r} is at schema revision {version!r}, older than this hcsp's "
+                            f"{head_version()!r}; {create_hint}")
+        if upgrade_schema:
+            with_retry(lambda: upgrade(engine))
     except UserError:
         engine.dispose()
         raise

@@ -1,22 +1,33 @@
 """`hcsp api` and `hcsp bench api`: bad arguments are clear errors before anything starts, the
-server binds loopback by default and answers, and the bench prints its figures as JSON."""
+server binds loopback by default and answers, it creates or upgrades a database only with
+--create, without a token it reads the file without changing a byte, and the bench prints its
+figures as JSON."""
 
 from __future__ import annotations
 
 import json
 import os
 import socket
+import sqlite3
 import subprocess
 import sys
 import time
 import urllib.error
 import urllib.request
+from collections.abc import Iterator
+from contextlib import closing, contextmanager
+from pathlib import Path
 
 import pytest
+from sqlalchemy.exc import OperationalError
 
 from api.auth import TOKEN_ENV
 from api.browser_safety import LOOPBACK_HOSTS, allowed_hosts_for
 from league.cli import build_parser, main
+from league.db import head_version, make_engine, open_database, schema_version, upgrade
+from tests.api.seed import seed_league
+
+OLDER_REVISION = "0002"
 
 
 def test_the_default_bind_is_loopback_port_8000():
@@ -63,35 +74,116 @@ def _free_port() -> int:
         return probe.getsockname()[1]
 
 
-def test_hcsp_api_serves_the_database(tmp_path):
+@contextmanager
+def _hcsp_api(*argv: str) -> Iterator[tuple[str, subprocess.Popen]]:
+    """`hcsp api ARGV` without a token, on a free port: yields its base URL once /health answers."""
     port = _free_port()
     env = {k: v for k, v in os.environ.items() if k != TOKEN_ENV}
     server = subprocess.Popen(
-        [sys.executable, "-m", "league.cli", "api", "--db", f"sqlite:///{tmp_path / 'league.db'}", "--port", str(port)],
+        [sys.executable, "-m", "league.cli", "api", *argv, "--port", str(port)],
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
     )
+    url = f"http://127.0.0.1:{port}"
     try:
         deadline = time.monotonic() + 60
         while True:
             try:
-                with urllib.request.urlopen(f"http://127.0.0.1:{port}/health", timeout=1) as response:
-                    health = json.load(response)
+                urllib.request.urlopen(f"{url}/health", timeout=1).close()
                 break
             except OSError:
                 assert server.poll() is None and time.monotonic() < deadline, "hcsp api did not come up"
                 time.sleep(0.2)
+        yield url, server
+    finally:
+        server.terminate()
+        server.communicate(timeout=30)
+
+
+def _get(url: str) -> bytes:
+    with urllib.request.urlopen(url, timeout=30) as response:
+        return response.read()
+
+
+def test_hcsp_api_serves_the_database(tmp_path):
+    with _hcsp_api("--db", f"sqlite:///{tmp_path / 'league.db'}", "--create") as (url, server):
+        health = json.loads(_get(f"{url}/health"))
         assert health["status"] == "ok" and health["schema_version"] == health["schema_head"]
-        rebound = urllib.request.Request(f"http://127.0.0.1:{port}/health", headers={"Host": "rebound.example"})
+        rebound = urllib.request.Request(f"{url}/health", headers={"Host": "rebound.example"})
         with pytest.raises(urllib.error.HTTPError) as refused:
             urllib.request.urlopen(rebound, timeout=10)
         assert refused.value.code == 400
-    finally:
         server.terminate()
         output, _ = server.communicate(timeout=30)
     assert "write routes disabled (set HCSP_API_TOKEN to enable them)" in output
+
+
+@pytest.mark.parametrize("present", ["missing", "empty"])
+def test_hcsp_api_creates_no_database_unless_told_to(capsys, tmp_path, present):
+    path = tmp_path / "league.db"
+    if present == "empty":
+        path.touch()
+    url = f"sqlite:///{path}"
+    assert main(["api", "--db", url]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    assert f"--db {url} --create" in err and ("does not exist" if present == "missing" else "holds no league") in err
+    assert (path.exists(), path.stat().st_size if path.exists() else None) == (
+        (False, None) if present == "missing" else (True, 0)
+    )
+    assert sorted(p.name for p in tmp_path.iterdir()) == ([] if present == "missing" else ["league.db"])
+
+
+def test_hcsp_api_upgrades_an_older_schema_only_when_told_to(capsys, tmp_path):
+    url = f"sqlite:///{tmp_path / 'league.db'}"
+    engine = make_engine(url)
+    upgrade(engine, OLDER_REVISION)
+    assert main(["api", "--db", url]) == 2
+    err = capsys.readouterr().err
+    assert f"schema revision '{OLDER_REVISION}', older than this hcsp's '{head_version()}'" in err and "--create" in err
+    assert schema_version(engine) == OLDER_REVISION
+    engine.dispose()
+
+
+def _rollback_journal_league(path: Path) -> tuple[str, list[int]]:
+    """A seeded league in a SQLite file in rollback-journal mode, as the shipped snapshot is."""
+    url = f"sqlite:///{path}"
+    engine = open_database(url)
+    league = seed_league(engine)
+    engine.dispose()
+    with closing(sqlite3.connect(path)) as conn:
+        conn.execute("PRAGMA journal_mode=DELETE")
+    return url, [league.stage2, *league.hl]
+
+
+def test_hcsp_api_without_a_token_reads_the_file_and_changes_nothing(tmp_path):
+    path = tmp_path / "shipped" / "results.db"
+    path.parent.mkdir()
+    url, (stage2, *policies) = _rollback_journal_league(path)
+    before = (path.read_bytes(), path.stat().st_mtime_ns)
+    matrix = "&".join(f"policy_ids={p}" for p in policies)
+    with _hcsp_api("--db", url) as (base, server):
+        assert b"hcsp league" in _get(f"{base}/")
+        assert json.loads(_get(f"{base}/runs"))["items"][0]["name"] == "hcsp-demo"
+        assert json.loads(_get(f"{base}/matrix?{matrix}"))["policy_ids"] == sorted(policies)
+        assert _get(f"{base}/populations/{stage2}/matrix.png").startswith(b"\x89PNG")
+        server.terminate()
+        output, _ = server.communicate(timeout=30)
+    assert f"serving {url} read-only" in output
+    assert (path.read_bytes(), path.stat().st_mtime_ns) == before  # no WAL switch, no migration
+    assert [p.name for p in path.parent.iterdir()] == ["results.db"]  # no journal left beside it
+
+
+def test_a_read_only_engine_refuses_to_write(tmp_path):
+    url, _ = _rollback_journal_league(tmp_path / "league.db")
+    engine = open_database(url, create=False, read_only=True)
+    with engine.connect() as conn:
+        assert conn.exec_driver_sql("PRAGMA journal_mode").scalar() == "delete"
+        with pytest.raises(OperationalError, match="readonly"):
+            conn.exec_driver_sql("DELETE FROM runs")
+    engine.dispose()
 
 
 def test_bench_api_prints_figures_per_route(capsys):
