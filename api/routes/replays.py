@@ -1,19 +1,27 @@
-"""Replays: the MCAP files the league registered, listed, and downloaded by id."""
+"""Replays: the MCAP files the league registered, listed, downloaded by id, and decoded for the
+dashboard's viewer. Each reason a replay cannot be shown is its own answer with a one-line
+message that names the replay and its file (never the file's absolute path): an unknown id or a
+missing file (404), a file outside the directories served (404), a file that changed since the
+league recorded it or does not decode (422)."""
 
 from __future__ import annotations
 
-from pathlib import PurePath
+import hashlib
+from pathlib import Path, PurePath
 from typing import Annotated
 
 import sqlalchemy as sa
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import FileResponse
+from google.protobuf.message import DecodeError
+from zstandard import ZstdError
 
 from api.deps import EngineDep
 from api.pagination import Cursor, Limit, fetch_page
 from api.params import IdPath, RunFilter
 from api.schemas import ID_MAX, Page, ReplayFrames, ReplayOut
 from league.db import read_session
+from league.errors import UserError
 from league.models import Replay
 from league.registry import get_row
 from league.replay_files import replay_file, replay_frames
@@ -24,6 +32,16 @@ MCAP = {
     200: {"content": {"application/octet-stream": {}}, "description": "the MCAP file"},
     404: {"description": "no such replay, or its file is not where the league recorded it"},
 }
+FRAMES = {
+    404: {"description": "no such replay, its file is missing, or it lies outside the directories served"},
+    422: {"description": "the file changed since the league recorded it, or it does not decode"},
+}
+# What decoding a damaged MCAP file raises beside the reader's own UserError: a seek past a
+# truncated end (OSError), a corrupt message (protobuf), a corrupt chunk (zstd), a length field
+# too large for an index (OverflowError) or for one read's buffer (MemoryError: the allocation
+# failed, nothing was held). A file that changed after it was recorded never gets this far.
+UNREADABLE = (UserError, OSError, DecodeError, ZstdError, OverflowError, MemoryError)
+DETAIL_CHARS = 200
 
 
 def _out(replay: Replay) -> ReplayOut:
@@ -78,7 +96,38 @@ def download_replay(engine: EngineDep, request: Request, replay_id: IdPath) -> F
         )
 
 
-@router.get("/replays/{replay_id}/frames", response_model=ReplayFrames)
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _decoded(replay: Replay, path: Path, every: int) -> dict:
+    """The file's frames, once its content is the one the league recorded and it decodes; every
+    other case is a ``UserError`` (a 422) naming the replay, the file's name and what failed."""
+    name = f"replay {replay.id}'s file {path.name}"
+    try:
+        found = _sha256(path)
+        if found != replay.sha256:
+            raise UserError(f"{name} changed since the league recorded it (sha256 {found[:12]}…, recorded "
+                            f"{replay.sha256[:12]}…): it was truncated, corrupted or replaced")
+        return replay_frames(path, every)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"replay {replay.id}'s file is missing from its artifact directory") from None
+    except UserError as exc:
+        if exc.__context__ is None:  # the check above, or a reader's message with nothing under it
+            raise UserError(str(exc).replace(str(path), path.name)) from None
+        failure = exc.__context__  # the reader's UserError is raised from None over the decode error
+    except UNREADABLE as exc:
+        failure = exc
+    detail = " ".join(str(failure).replace(str(path), path.name).split())[:DETAIL_CHARS]
+    raise UserError(f"{name} is not a readable hcsp MCAP replay (truncated or corrupted): "
+                    f"{type(failure).__name__}: {detail}") from None
+
+
+@router.get("/replays/{replay_id}/frames", response_model=ReplayFrames, responses=FRAMES)
 def show_replay_frames(
     engine: EngineDep,
     request: Request,
@@ -86,7 +135,8 @@ def show_replay_frames(
     every: Annotated[int, Query(ge=1, le=100, description="keep every n-th control step")] = 1,
 ) -> ReplayFrames:
     """The replay's ball and drone positions per control step and its events, decoded from the
-    MCAP file for the dashboard's viewer (a file that does not decode is a 422 naming it)."""
+    MCAP file for the dashboard's viewer. A file that changed since the league recorded it (its
+    sha256), or that does not decode, is a 422 naming it."""
     with read_session(engine) as session:
-        _, path = replay_file(session, replay_id, request.app.state.workdir, request.app.state.artifact_roots)
-    return ReplayFrames(id=replay_id, **replay_frames(path, every))
+        replay, path = replay_file(session, replay_id, request.app.state.workdir, request.app.state.artifact_roots)
+    return ReplayFrames(id=replay_id, **_decoded(replay, path, every))

@@ -1,6 +1,7 @@
 """Replays: listed from the league's table, downloaded by id from the run's artifact directory,
 and only from inside the artifact roots the API was started with: never from anywhere a recorded
-path, a run's stored config (or a client) would lead outside them."""
+path, a run's stored config (or a client) would lead outside them. Decoded for the viewer, a
+file that is truncated, bit-flipped or changed since it was recorded is a 422 naming it."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import hashlib
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from api.app import create_app
@@ -15,7 +17,10 @@ from league.db import write_session
 from league.models import Replay
 from league.registry import create_run
 from league.replays import register_replay
+from sim.game import VolleyballGame
+from sim.spec import HOVER_ACTION
 from tests.api.conftest import TestClient
+from workers.replay import EpisodeRecorder
 
 MCAP_BYTES = b"\x89MCAP0\r\n" + bytes(range(256)) * 4
 
@@ -180,3 +185,89 @@ def test_frames_of_a_file_that_is_not_an_mcap_replay_are_refused_naming_it(repla
     assert "ep-0.mcap is not a readable hcsp MCAP replay" in response.json()["message"]
     assert replay_client.get(f"/replays/{replay_ids['missing']}/frames").status_code == 404
     assert replay_client.get(f"/replays/{replay_ids['default']}/frames?every=0").status_code == 422
+
+
+@pytest.fixture(scope="module")
+def point_mcap(tmp_path_factory) -> bytes:
+    """The bytes of one real point recorded as MCAP (hovering drones until the ball lands)."""
+    game = VolleyballGame(1, seed=0, nthread=1)
+    game.reset()
+    recorder = EpisodeRecorder(game, tmp_path_factory.mktemp("point"), rate=1.0, metadata={"run": "hcsp-demo"})
+    files = []
+    while not files:
+        files = recorder.step(game.step(np.full((1, 6, 4), HOVER_ACTION)))
+    game.close()
+    return Path(files[0][0]).read_bytes()
+
+
+def _served_replay(engine, league, workdir: Path, name: str, content: bytes) -> int:
+    """``content`` as a registered replay of the seeded run, in its artifact directory under the
+    served root (registered as it is: its sha256 is the recorded one)."""
+    artifacts = workdir / "runs" / "hcsp-demo" / "artifacts"
+    (artifacts / "replays").mkdir(parents=True, exist_ok=True)
+    path = artifacts / "replays" / name
+    path.write_bytes(content)
+    return register_replay(engine, path, artifacts, metadata={}, duration_s=1.0, run_id=league.run_id)
+
+
+def _refusal(response, replay_id: int, name: str, workdir: Path) -> str:
+    message = response.json()["message"]
+    assert f"replay {replay_id}'s file {name} " in message and "\n" not in message
+    assert str(workdir) not in response.text and "/runs/" not in response.text  # no path, only the name
+    return message
+
+
+def test_the_frames_of_a_whole_recording_decode(replay_client, engine, league, workdir, point_mcap):
+    replay_id = _served_replay(engine, league, workdir, "whole.mcap", point_mcap)
+    frames = replay_client.get(f"/replays/{replay_id}/frames").json()
+    assert len(frames["times_s"]) > 10 and len(frames["positions"][0]) == 7
+
+
+@pytest.mark.parametrize("kept", [0.999, 0.75, 0.5, 0.1, 0.01])
+def test_a_truncated_replay_is_a_422_naming_it(replay_client, engine, league, workdir, point_mcap, kept):
+    name = f"truncated-{kept}.mcap"
+    replay_id = _served_replay(engine, league, workdir, name, point_mcap[: int(len(point_mcap) * kept)])
+    response = replay_client.get(f"/replays/{replay_id}/frames")
+    assert response.status_code == 422
+    assert "is not a readable hcsp MCAP replay (truncated or corrupted)" in _refusal(response, replay_id, name, workdir)
+
+
+@pytest.mark.parametrize("where", [0.02, 0.3, 0.6, 0.9])
+def test_a_replay_that_changed_since_it_was_recorded_is_a_422(replay_client, engine, league, workdir, point_mcap,
+                                                              where):
+    replay_id = _served_replay(engine, league, workdir, "flipped.mcap", point_mcap)
+    path = workdir / "runs" / "hcsp-demo" / "artifacts" / "replays" / "flipped.mcap"
+    flipped = bytearray(point_mcap)
+    flipped[int(len(flipped) * where)] ^= 0x10
+    path.write_bytes(bytes(flipped))
+    response = replay_client.get(f"/replays/{replay_id}/frames")
+    assert response.status_code == 422
+    assert "changed since the league recorded it" in _refusal(response, replay_id, "flipped.mcap", workdir)
+
+
+def test_a_bit_flipped_recording_is_a_422_or_decodes_never_a_500(replay_client, engine, league, workdir, point_mcap):
+    """Files damaged before they were registered (their sha256 is the recorded one): each one
+    decodes or is a 422; one that raised (OSError, protobuf, zstd, OverflowError) would be a 500."""
+    rng = np.random.default_rng(0)
+    statuses, failures = [], set()
+    for k, offset in enumerate(rng.integers(0, len(point_mcap), 120)):
+        flipped = bytearray(point_mcap)
+        flipped[offset] ^= 1 << int(rng.integers(8))
+        replay_id = _served_replay(engine, league, workdir, f"flip-{k}.mcap", bytes(flipped))
+        response = replay_client.get(f"/replays/{replay_id}/frames")
+        statuses.append(response.status_code)
+        if response.status_code == 422:
+            message = _refusal(response, replay_id, f"flip-{k}.mcap", workdir)
+            failures.add(message.split("(truncated or corrupted): ")[1].split(":")[0])
+    assert set(statuses) <= {200, 422} and statuses.count(422) >= 10
+    assert len(failures) >= 2, failures  # several kinds of decode failure were met
+
+
+def test_frames_say_which_replay_is_missing_or_outside(replay_client, replay_ids, engine, league):
+    missing = replay_client.get(f"/replays/{replay_ids['missing']}/frames")
+    assert missing.status_code == 404
+    assert missing.json()["message"] == f"replay {replay_ids['missing']}'s file is missing from its artifact directory"
+    outside = _replay_of_a_run(engine, {"run": {"artifacts": "/etc"}}, "passwd")
+    refused = replay_client.get(f"/replays/{outside}/frames")
+    assert refused.status_code == 404
+    assert refused.json()["message"] == f"replay {outside}'s file lies outside the directories this API serves"
