@@ -4,24 +4,63 @@
 // ?refresh_ms below the floor is raised to it: a shared link cannot make every open page poll hard.
 const MIN_REFRESH_MS = 1000;
 const REFRESH_MS = Math.max(MIN_REFRESH_MS, Number(new URLSearchParams(location.search).get("refresh_ms")) || 5000);
+// Lists the page reads whole (runs, populations, Nash evaluations), a page of 200 at a time, up to this.
+const MAX_LISTED = 1000;
+
+// The API's own one-line reason when it refuses (its `message`), else the status.
+async function refusal(path, response) {
+  let reason = `HTTP ${response.status}`;
+  try {
+    const body = await response.json();
+    if (body && body.message) reason = `HTTP ${response.status}: ${body.message}`;
+  } catch (_) { /* not JSON: the status says it */ }
+  return new Error(`${path}: ${reason}`);
+}
 
 async function getJson(path) {
   const response = await fetch(path, { headers: { Accept: "application/json" } });
-  if (!response.ok) throw new Error(`${path}: HTTP ${response.status}`);
+  if (!response.ok) throw await refusal(path, response);
   return response.json();
 }
 
-function cell(text) {
+// Every item of a paged list, newest first, following next_cursor.
+async function getAll(path) {
+  const items = [];
+  let cursor = null;
+  do {
+    const separator = path.includes("?") ? "&" : "?";
+    const page = await getJson(`${path}${separator}limit=200${cursor === null ? "" : `&cursor=${cursor}`}`);
+    items.push(...page.items);
+    cursor = page.next_cursor;
+  } while (cursor !== null && items.length < MAX_LISTED);
+  return items;
+}
+
+function cell(text, className) {
   const td = document.createElement("td");
   td.textContent = text;
+  if (className) td.className = className;
   return td;
 }
 
+// A policy's or side's name, which may break after a ":" or "_" ("psro_uniform:psro-uniform-0-job151").
+function nameCell(text) {
+  const td = document.createElement("td");
+  td.className = "name";
+  String(text).split(/(?<=[:_])/).forEach((part, k) => {
+    if (k) td.append(document.createElement("wbr"));
+    td.append(part);
+  });
+  return td;
+}
+
+// Cells under a header marked "num" (short figures) are marked so too: they never wrap.
 function fillTable(id, rows) {
-  const body = document.querySelector(`#${id} tbody`);
-  body.replaceChildren(...rows.map((cells) => {
+  const table = document.getElementById(id);
+  const numeric = [...table.tHead.rows[0].cells].map((th) => th.classList.contains("num"));
+  table.tBodies[0].replaceChildren(...rows.map((cells) => {
     const tr = document.createElement("tr");
-    tr.append(...cells.map((c) => (c instanceof Node ? c : cell(c))));
+    tr.append(...cells.map((c, k) => (c instanceof Node ? c : cell(c, numeric[k] ? "num" : ""))));
     return tr;
   }));
 }
@@ -50,56 +89,178 @@ function pointEnds(ends) {
 
 function weightCell(weight) {
   const td = document.createElement("td");
+  td.className = "weight";
   if (weight === null) {
     td.textContent = "–";
     return td;
   }
   const bar = document.createElement("span");
   bar.className = "bar";
-  bar.style.width = `${Math.round(weight * 120)}px`;
+  bar.style.width = `${Math.round(weight * 60)}px`;
   td.append(bar, ` ${weight.toFixed(3)}`);
   return td;
 }
 
-function drawPopulations(populations) {
-  const box = document.getElementById("populations");
-  box.replaceChildren(...populations.map((p) => {
-    const div = document.createElement("div");
-    div.className = "population";
-    div.dataset.populationId = p.id;
-    const title = document.createElement("h3");
-    const strategy = p.meta_strategy ? `${p.meta_strategy.solver}, iteration ${p.meta_strategy.iteration}` : "no meta-strategy yet";
-    title.textContent = `${p.name} (${strategy})`;
-    const table = document.createElement("table");
-    table.innerHTML = "<thead><tr><th>#</th><th>policy</th><th>weight</th></tr></thead><tbody></tbody>";
-    table.tBodies[0].append(...p.members.map((m) => {
-      const tr = document.createElement("tr");
-      tr.append(cell(m.position), cell(m.policy_name), weightCell(m.weight));
-      return tr;
-    }));
-    div.append(title, table);
-    return div;
+// ------------------------------------------------------------ the league: runs and populations
+// What one refresh read, for the panels that name things: runs by id, populations by id.
+const league = { runs: new Map(), populations: new Map() };
+
+function runName(runId) {
+  const run = league.runs.get(runId);
+  return run ? run.name : `run ${runId}`;
+}
+
+// A population's name with its run's: several runs have a "stage2".
+function populationLabel(p) {
+  return `${runName(p.run_id)} / ${p.name}`;
+}
+
+// The runs that have populations, newest first, each with its populations in the order they were made.
+function byRun(populations) {
+  const groups = new Map();
+  for (const p of [...populations].sort((a, b) => a.id - b.id)) {
+    if (!groups.has(p.run_id)) groups.set(p.run_id, []);
+    groups.get(p.run_id).push(p);
+  }
+  return [...groups.entries()].sort(([a], [b]) => b - a);
+}
+
+function populationCard(p) {
+  const div = document.createElement("div");
+  div.className = "population";
+  div.dataset.populationId = p.id;
+  const title = document.createElement("h3");
+  const strategy = p.meta_strategy ? `${p.meta_strategy.solver}, iteration ${p.meta_strategy.iteration}` : "no meta-strategy yet";
+  title.textContent = `${populationLabel(p)} (${strategy})`;
+  const table = document.createElement("table");
+  table.innerHTML = "<thead><tr><th>#</th><th>policy</th><th>weight</th></tr></thead><tbody></tbody>";
+  table.tBodies[0].append(...p.members.map((m) => {
+    const tr = document.createElement("tr");
+    tr.append(cell(m.position, "num"), nameCell(m.policy_name), weightCell(m.weight));
+    return tr;
   }));
+  div.append(title, table);
+  return div;
+}
+
+// One folding group per run, the newest open; a group a person opened or closed stays so.
+function drawPopulations(groups) {
+  const box = document.getElementById("populations");
+  const open = new Map([...box.querySelectorAll(".run-group")].map((d) => [d.dataset.runId, d.open]));
+  box.replaceChildren(...groups.map(([runId, populations], k) => {
+    const group = document.createElement("details");
+    group.className = "run-group";
+    group.dataset.runId = runId;
+    group.open = open.has(String(runId)) ? open.get(String(runId)) : k === 0;
+    const summary = document.createElement("summary");
+    const run = league.runs.get(runId);
+    const detail = document.createElement("span");
+    detail.className = "note";
+    detail.textContent = ` ${run ? `${run.status}, ` : ""}${populations.length} population${populations.length === 1 ? "" : "s"}`;
+    summary.append(`run ${runId}: ${runName(runId)}`, detail);
+    const grid = document.createElement("div");
+    grid.className = "population-grid";
+    grid.append(...populations.map(populationCard));
+    group.append(summary, grid);
+    return group;
+  }));
+}
+
+// ---------------------------------------------------------------------- the win-rate matrix
+// It opens on the largest population of the newest run that has one (the first made, of equals).
+function defaultPopulation(groups) {
+  if (!groups.length) return null;
+  const [, populations] = groups[0];
+  return populations.reduce((best, p) => (p.members.length > best.members.length ? p : best));
+}
+
+function drawMatrixChoice(groups) {
   const select = document.getElementById("matrix-population");
   const chosen = select.value;
-  select.replaceChildren(...populations.map((p) => new Option(p.name, p.id)));
-  if (populations.some((p) => String(p.id) === chosen)) select.value = chosen;
+  select.replaceChildren(...groups.map(([runId, populations]) => {
+    const group = document.createElement("optgroup");
+    group.label = `run ${runId}: ${runName(runId)}`;
+    group.append(...populations.map((p) => new Option(`${populationLabel(p)} (${p.members.length})`, p.id)));
+    return group;
+  }));
+  const fallback = defaultPopulation(groups);
+  if (league.populations.has(Number(chosen))) select.value = chosen;
+  else if (fallback) select.value = String(fallback.id);
 }
 
 function drawHeatmap() {
   const id = document.getElementById("matrix-population").value;
   const shown = document.getElementById("heatmap");
+  const note = document.getElementById("matrix-note");
   if (!id) {
     shown.removeAttribute("src");
+    note.textContent = "no population yet";
     return;
   }
+  const population = league.populations.get(Number(id));
+  const size = population ? population.members.length : 0;
+  note.textContent = population ? `${populationLabel(population)}: ${size} polic${size === 1 ? "y" : "ies"}, row against column` : "";
   // Swap in the new image only once it has loaded, so the old one stays up meanwhile. The
   // server caches it until a new result arrives; the stamp defeats the browser's cache.
   const next = new Image();
   next.id = shown.id;
   next.alt = shown.alt;
+  const url = `/populations/${id}/matrix.png?t=${Date.now()}`;
   next.onload = () => document.getElementById("heatmap").replaceWith(next);
-  next.src = `/populations/${id}/matrix.png?t=${Date.now()}`;
+  next.onerror = async () => {
+    try {
+      const response = await fetch(url);
+      note.textContent = response.ok ? "the heatmap did not load" : (await refusal(url, response)).message;
+    } catch (error) {
+      note.textContent = `the heatmap did not load: ${error.message}`;
+    }
+  };
+  next.src = url;
+}
+
+// ------------------------------------------------------------------------- Nash averaging
+// It opens on the newest evaluation of the most policies; the picker lists every one.
+function defaultEvaluation(evaluations) {
+  return evaluations.reduce((best, e) => (best === null || e.policy_ids.length > best.policy_ids.length ? e : best), null);
+}
+
+const nash = { evaluations: new Map() };
+
+function drawNashChoice(evaluations) {
+  nash.evaluations = new Map(evaluations.map((e) => [String(e.id), e]));
+  const select = document.getElementById("nash-evaluation");
+  const chosen = select.value;
+  select.replaceChildren(...evaluations.map((e) => new Option(
+    `${e.id}: ${e.policy_ids.length} policies, ${e.run_id ? runName(e.run_id) : "no run"}, ${when(e.created_at)}`, e.id,
+  )));
+  const fallback = defaultEvaluation(evaluations);
+  if (nash.evaluations.has(chosen)) select.value = chosen;
+  else if (fallback) select.value = String(fallback.id);
+}
+
+function drawNash() {
+  const evaluation = nash.evaluations.get(document.getElementById("nash-evaluation").value);
+  const title = document.getElementById("nash-title");
+  if (!evaluation) {
+    title.textContent = "no evaluation yet";
+    fillTable("nash-weights", []);
+    fillTable("nash-results", []);
+    return;
+  }
+  const populations = [...league.populations.values()];
+  const policyNames = new Map(populations.flatMap((p) => p.members.map((m) => [m.policy_id, m.policy_name])));
+  const of = evaluation.run_id ? ` of run ${evaluation.run_id}: ${runName(evaluation.run_id)}` : "";
+  title.textContent = `evaluation ${evaluation.id} (${evaluation.solver})${of}, ${evaluation.policy_ids.length} policies, ${when(evaluation.created_at)}`;
+  fillTable("nash-weights", evaluation.policy_ids.map((id, k) => [
+    nameCell(policyNames.get(id) || `policy ${id}`), weightCell(evaluation.weights[k]),
+  ]));
+  fillTable("nash-results", Object.entries(evaluation.results).map(([id, result]) => {
+    const population = league.populations.get(Number(id));
+    return [
+      population ? populationLabel(population) : `population ${id}`,
+      typeof result.win_rate === "number" ? result.win_rate.toFixed(3) : "",
+    ];
+  }));
 }
 
 function progressCell(progress) {
@@ -111,46 +272,32 @@ function progressCell(progress) {
   return td;
 }
 
-function drawNash(evaluation, populations) {
-  const title = document.getElementById("nash-title");
-  if (!evaluation) {
-    title.textContent = "no evaluation yet";
-    fillTable("nash-weights", []);
-    fillTable("nash-results", []);
-    return;
-  }
-  const policyNames = new Map(populations.flatMap((p) => p.members.map((m) => [m.policy_id, m.policy_name])));
-  const populationNames = new Map(populations.map((p) => [String(p.id), p.name]));
-  title.textContent = `evaluation ${evaluation.id} (${evaluation.solver}), ${when(evaluation.created_at)}`;
-  fillTable("nash-weights", evaluation.policy_ids.map((id, k) => [
-    policyNames.get(id) || `policy ${id}`, weightCell(evaluation.weights[k]),
-  ]));
-  fillTable("nash-results", Object.entries(evaluation.results).map(([id, result]) => [
-    populationNames.get(id) || `population ${id}`,
-    typeof result.win_rate === "number" ? result.win_rate.toFixed(3) : "",
-  ]));
-}
-
 async function refresh() {
   const status = document.getElementById("status");
   try {
-    const [runs, populations, jobs, results, nash, replays] = await Promise.all([
-      getJson("/runs?limit=10"),
-      getJson("/populations?limit=20"),
+    const [runs, populations, jobs, results, evaluations, replays] = await Promise.all([
+      getAll("/runs"),
+      getAll("/populations"),
       getJson("/jobs?state=running&state=queued&limit=20"),
       getJson("/results?limit=10"),
-      getJson("/nash-evaluations?limit=1"),
+      getAll("/nash-evaluations"),
       getJson("/replays?limit=20"),
     ]);
+    league.runs = new Map(runs.map((r) => [r.id, r]));
+    league.populations = new Map(populations.map((p) => [p.id, p]));
+    const groups = byRun(populations);
+    const counts = new Map(groups.map(([runId, ps]) => [runId, ps.length]));
     await drawReport();
     drawReplayList(replays.items);
-    fillTable("runs", runs.items.map((r) => [r.id, r.name, r.status, when(r.created_at)]));
-    drawPopulations(populations.items);
+    fillTable("runs", runs.map((r) => [r.id, r.name, r.status, counts.get(r.id) || 0, when(r.created_at)]));
+    drawPopulations(groups);
+    drawMatrixChoice(groups);
     drawHeatmap();
-    drawNash(nash.items[0], populations.items);
+    drawNashChoice(evaluations);
+    drawNash();
     fillTable("jobs", jobs.items.map((j) => [j.id, j.kind, j.state, progressCell(j.progress), j.worker || ""]));
     fillTable("results", results.items.map((r) => [
-      r.id, r.side_a.name, r.side_b.name, `${r.wins} / ${r.draws} / ${r.losses}`, rate(r.win_rate, r.ci95),
+      r.id, nameCell(r.side_a.name), nameCell(r.side_b.name), `${r.wins} / ${r.draws} / ${r.losses}`, rate(r.win_rate, r.ci95),
       rate(r.decisive_rate, r.decisive_ci95), pointEnds(r.point_ends), when(r.created_at),
     ]));
     status.textContent = `updated ${new Date().toLocaleTimeString()} (every ${REFRESH_MS / 1000} s)`;
@@ -168,7 +315,7 @@ async function drawReport() {
     fillTable("report", []);
     return;
   }
-  if (!response.ok) throw new Error(`/reports/latest: HTTP ${response.status}`);
+  if (!response.ok) throw await refusal("/reports/latest", response);
   const report = await response.json();
   title.textContent = `report ${report.id} (${report.path}), ${when(report.created_at)}: runs ${report.runs.join(", ")}`;
   fillTable("report", report.headline.map((row) => [row.what, row.ours, row.decisive || "–", row.paper]));
@@ -176,7 +323,9 @@ async function drawReport() {
 
 // ----------------------------------------------------------------------- the replay viewer
 // Draws a replay's frames (decoded from its MCAP file by /replays/{id}/frames) on two canvases,
-// the court from above (x, y) and from the side (x, z), at real time, looping.
+// the court from above (x, y) and from the side (x, z), at real time, looping. A replay that
+// cannot be shown (its file missing, outside the folders the API serves, or corrupt) leaves the
+// canvases empty and says why, in the API's words.
 const TEAM_COLORS = ["#d9402f", "#3366d9"];
 const BALL_COLOR = "#ff8c00";
 const TRAIL_STEPS = 40;
@@ -185,7 +334,8 @@ const viewer = { replay: null, loadedId: null, start: 0, playing: true, pausedAt
 function replayLabel(r) {
   const meta = r.meta || {};
   const outcome = meta.outcome ? `, ${meta.outcome}${meta.reason ? ` (${meta.reason})` : ""}` : "";
-  return `${r.id}: ${r.name}, ${r.duration_s.toFixed(1)} s${outcome}`;
+  const run = r.run_id ? ` (${runName(r.run_id)})` : "";
+  return `${r.id}: ${r.name}${run}, ${r.duration_s.toFixed(1)} s${outcome}`;
 }
 
 function drawReplayList(replays) {
@@ -193,14 +343,56 @@ function drawReplayList(replays) {
   const chosen = select.value;
   select.replaceChildren(...replays.map((r) => new Option(replayLabel(r), r.id)));
   if (replays.some((r) => String(r.id) === chosen)) select.value = chosen;
+  if (!replays.length) document.getElementById("replay-time").textContent = "no replays yet";
   if (select.value && select.value !== viewer.loadedId) loadReplay(select.value);
+}
+
+function showReplayProblem(text) {
+  const reason = document.getElementById("replay-reason");
+  reason.hidden = !text;
+  reason.textContent = text ? `replay cannot be shown: ${text}` : "";
+}
+
+function clearViews() {
+  document.querySelector(".views").hidden = true;
+  for (const id of ["replay-top", "replay-side"]) {
+    const canvas = document.getElementById(id);
+    canvas.getContext("2d").clearRect(0, 0, canvas.width, canvas.height);
+    delete canvas.dataset.step;
+  }
 }
 
 async function loadReplay(id) {
   viewer.loadedId = id;
-  const replay = await getJson(`/replays/${id}/frames`);
+  viewer.replay = null;
+  clearViews();
+  showReplayProblem("");
+  document.getElementById("replay-events").textContent = "";
+  document.getElementById("replay-time").textContent = `loading replay ${id}…`;
+  const path = `/replays/${id}/frames`;
+  let replay;
+  try {
+    const response = await fetch(path, { headers: { Accept: "application/json" } });
+    if (!response.ok) {
+      let reason = `HTTP ${response.status}`;
+      try {
+        reason = (await response.json()).message || reason;
+      } catch (_) { /* not JSON: the status says it */ }
+      if (viewer.loadedId !== id) return;
+      document.getElementById("replay-time").textContent = `replay ${id}: HTTP ${response.status}`;
+      showReplayProblem(reason);
+      return;
+    }
+    replay = await response.json();
+  } catch (error) {
+    if (viewer.loadedId !== id) return;
+    document.getElementById("replay-time").textContent = `replay ${id}`;
+    showReplayProblem(`the API did not answer (${error.message})`);
+    return;
+  }
   if (viewer.loadedId !== id) return; // another was chosen meanwhile
   viewer.replay = replay;
+  document.querySelector(".views").hidden = false;
   viewer.start = performance.now();
   viewer.pausedAt = 0;
   const events = replay.events.filter((e) => e.type !== "net_crossing").map((e) => {
@@ -304,6 +496,7 @@ document.getElementById("replay-play").addEventListener("click", (event) => {
 });
 document.getElementById("replay-select").addEventListener("change", (event) => loadReplay(event.target.value));
 document.getElementById("matrix-population").addEventListener("change", drawHeatmap);
+document.getElementById("nash-evaluation").addEventListener("change", drawNash);
 requestAnimationFrame(animate);
 refresh();
 setInterval(refresh, REFRESH_MS);

@@ -1,7 +1,10 @@
-"""The dashboard in a real headless Chromium against uvicorn on loopback and a seeded league:
-what a person sees (runs, populations with Nash weights, the heatmap, jobs, results), that it
-refreshes by itself while the run goes on, and that it and the API docs (/docs, /redoc) work
-offline under the API's Content-Security-Policy: the browser may reach nothing but the server."""
+"""The dashboard in a real headless Chromium against uvicorn on loopback and a seeded league of
+two runs: what a person sees (runs, populations grouped by run with Nash weights, the heatmap of
+the latest run's largest population, the Nash evaluation of the most policies and its picker,
+jobs, results, a replay playing or the reason it cannot), that no table is cut off at 1280 and
+1920 px (the screenshots in docs/ come from here), that it refreshes by itself while the run goes
+on, and that it and the API docs (/docs, /redoc) work offline under the API's
+Content-Security-Policy: the browser may reach nothing but the server."""
 
 from __future__ import annotations
 
@@ -18,7 +21,8 @@ import sqlalchemy as sa
 from api.app import create_app
 from league.db import open_database, write_session
 from league.jobs import enqueue
-from league.models import Report
+from league.models import NashEvaluation, Report
+from league.registry import add_member, create_population, create_run, record_meta_strategy, register_policy
 from league.replays import register_replay
 from league.results import Side, record_result
 from sim.game import VolleyballGame
@@ -39,6 +43,13 @@ CHROMIUM_ARGS = [
 ]
 TIMEOUT_MS = 30_000
 REFRESH_MS = 1000  # the dashboard's floor
+SCREENSHOTS_ENV = "HCSP_WRITE_SCREENSHOTS"  # set: the screenshot test writes docs/dashboard-WIDTH.png
+DOCS = Path(__file__).resolve().parents[2] / "docs"
+LATER_RUN = "stage3-copy-average-vs-baselines"  # a long name, as the shipped runs have
+# how points of a long match ended, as a results row of the shipped league shows them (long cells)
+MANY_REASONS = {"time_limit": 225, "a:ball_landed": 154, "b:ball_landed": 14, "a:ball_out": 33, "b:ball_out": 2,
+                "a:ball_in_net": 6, "a:drone_low": 6, "b:drone_low": 2, "a:drone_crossed_net": 33,
+                "a:out_of_turn": 14, "a:wrong_hit": 10, "b:wrong_hit": 1}
 
 
 def chromium_or_skip() -> str:
@@ -59,21 +70,100 @@ def engine(sqlite_url) -> Iterator[sa.Engine]:
     engine.dispose()
 
 
-@pytest.fixture
-def replay_id(engine, league, tmp_path) -> int:
-    """One real point, recorded as MCAP in the seeded run's artifact folder under the server's
-    working directory (hovering drones until the ball lands)."""
-    artifacts = tmp_path / "workdir" / "runs" / "hcsp-demo" / "artifacts"
+@pytest.fixture(scope="module")
+def point(tmp_path_factory) -> tuple[bytes, dict]:
+    """One real point recorded as MCAP (hovering drones until the ball lands): its bytes and metadata."""
     game = VolleyballGame(1, seed=0, nthread=1)
     game.reset()
-    recorder = EpisodeRecorder(game, artifacts / "replays", rate=1.0, metadata={"run": "hcsp-demo"})
+    recorder = EpisodeRecorder(game, tmp_path_factory.mktemp("point"), rate=1.0, metadata={"run": "hcsp-demo"})
     files = []
     while not files:
         files = recorder.step(game.step(np.full((1, 6, 4), HOVER_ACTION)))
     game.close()
     path, meta = files[0]
+    return Path(path).read_bytes(), meta
+
+
+def _demo_replay(engine, league, tmp_path, name: str, content: bytes, meta: dict) -> int:
+    """``content`` registered as a replay of the seeded run, in its artifact folder under the
+    server's working directory."""
+    artifacts = tmp_path / "workdir" / "runs" / "hcsp-demo" / "artifacts"
+    (artifacts / "replays").mkdir(parents=True, exist_ok=True)
+    path = artifacts / "replays" / name
+    path.write_bytes(content)
     return register_replay(engine, path, artifacts, metadata=meta, duration_s=float(meta["time_s"]),
                            run_id=league.run_id)
+
+
+@pytest.fixture
+def broken_replays(engine, league, tmp_path, point) -> dict[str, int]:
+    """Three replays the viewer cannot play: a file gone, a file outside the folders served, and
+    a truncated recording; each older than the replay that plays."""
+    content, meta = point
+    ids = {"missing": _demo_replay(engine, league, tmp_path, "gone.mcap", content, meta)}
+    (tmp_path / "workdir" / "runs" / "hcsp-demo" / "artifacts" / "replays" / "gone.mcap").unlink()
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "away.mcap").write_bytes(content)
+    with write_session(engine) as session:
+        other = create_run(session, "elsewhere", {"run": {"artifacts": str(elsewhere)}}).id
+    ids["outside"] = register_replay(engine, elsewhere / "away.mcap", elsewhere, metadata=meta, duration_s=1.0,
+                                     run_id=other)
+    ids["truncated"] = _demo_replay(engine, league, tmp_path, "cut.mcap", content[: len(content) // 2], meta)
+    return ids
+
+
+@pytest.fixture
+def replay_id(engine, league, tmp_path, point, broken_replays) -> int:
+    """The newest replay: one that plays."""
+    content, meta = point
+    return _demo_replay(engine, league, tmp_path, "episode-000000.mcap", content, meta)
+
+
+@dataclass(frozen=True)
+class LaterRun:
+    run_id: int
+    largest: int  # the population of two members
+    bot: int  # its newest population, of one member
+    evaluations: tuple[int, int]  # of three policies, then a newer one of two
+
+
+@pytest.fixture
+def later_run(engine, league, broken_replays) -> LaterRun:
+    """A second, newer run with long names: a population of two, then a newer one of one (the
+    newest population of the league); results between them; and two Nash evaluations after the
+    seeded one, of three policies and then (the newest) of two."""
+    with write_session(engine) as session:
+        run = create_run(session, LATER_RUN, {"seed": 2})
+        run.status = "running"
+        ours = register_policy(session, run.id, "hcsp_copy_average:stage3-0-job8", "high_level", stage=3)
+        theirs = register_policy(session, run.id, "psro_uniform:psro-uniform-0-job151", "high_level", stage=2)
+        bot = register_policy(session, run.id, "bot", "high_level", stage=0)
+        largest = create_population(session, run.id, "hcsp_and_psro_uniform", "psro_nash")
+        add_member(session, largest.id, ours.id)
+        add_member(session, largest.id, theirs.id)
+        record_meta_strategy(session, largest.id, 0, "psro_nash", [0.75, 0.25])
+        newest = create_population(session, run.id, "bot", "fsp")
+        add_member(session, newest.id, bot.id)
+        evaluations = []
+        for policies in ([*league.hl], list(league.hl[:2])):
+            evaluation = NashEvaluation(
+                run_id=run.id,
+                policy_ids=policies,
+                payoff=[[0.0] * len(policies) for _ in policies],
+                weights=[1.0 / len(policies)] * len(policies),
+                results={str(league.stage2): {"win_rate": 0.4 + 0.1 * len(policies)}},
+            )
+            session.add(evaluation)
+            session.flush()
+            evaluations.append(evaluation.id)
+        ids = LaterRun(run.id, largest.id, newest.id, tuple(evaluations))
+    games = [(ours.id, bot.id, (19, 225, 256)), (bot.id, ours.id, (256, 225, 19)),
+             (ours.id, theirs.id, (447, 0, 53)), (theirs.id, ours.id, (60, 0, 440))]
+    for seed, (a, b, (w, d, l)) in enumerate(games):
+        record_result(engine, Side(a), Side(b), seed=seed, wins=w, draws=d, losses=l, run_id=ids.run_id,
+                      key=f"later-{seed}", fault_counts=MANY_REASONS)
+    return ids
 
 
 @pytest.fixture
@@ -82,7 +172,9 @@ def reports(engine) -> list[int]:
     ids = []
     with write_session(engine) as session:
         for k, rate in enumerate(("12.0%", "93.4%")):
-            report = Report(runs=["hcsp-vs-baselines"], path=f"docs/results-{k}.md", markdown="# Results\n",
+            report = Report(runs=["hcsp-vs-baselines", "stage3-vs-stage2", "stage3-copy-average-vs-stage2",
+                                  "stage3-copy-average-vs-baselines", "nash-averaging", "ablation-reallocation"],
+                            path=f"docs/results-{k}.md", markdown="# Results\n",
                             headline=[{"what": "hcsp against bot", "ours": rate, "decisive": "95.0%", "paper": "71%"},
                                       {"what": "hcsp's average against 5 opponents", "ours": "88.1%",
                                        "paper": "82.9%"}])
@@ -93,7 +185,7 @@ def reports(engine) -> list[int]:
 
 
 @pytest.fixture
-def server_url(engine, league, replay_id, reports, tmp_path) -> Iterator[str]:
+def server_url(engine, league, replay_id, later_run, reports, tmp_path) -> Iterator[str]:
     with serving(create_app(engine, token="", workdir=tmp_path / "workdir")) as url:
         yield url
 
@@ -106,7 +198,7 @@ class Visit:
 
 
 @pytest.fixture
-def visit(server_url) -> Iterator[Callable[[str], Visit]]:
+def visit(server_url) -> Iterator[Callable[..., Visit]]:
     """Opens a path of the server in a fresh page that can reach nothing else (as offline)."""
     from playwright.sync_api import sync_playwright
 
@@ -114,8 +206,8 @@ def visit(server_url) -> Iterator[Callable[[str], Visit]]:
     with sync_playwright() as playwright:
         browser = playwright.chromium.launch(executable_path=executable, args=CHROMIUM_ARGS, headless=True)
 
-        def open_path(path: str) -> Visit:
-            page = browser.new_page(viewport={"width": 1400, "height": 1000})
+        def open_path(path: str, width: int = 1400) -> Visit:
+            page = browser.new_page(viewport={"width": width, "height": 1000})
             page.set_default_timeout(TIMEOUT_MS)
             seen = Visit(page)
 
@@ -147,23 +239,33 @@ def page(dashboard):
     return dashboard.page
 
 
-def test_dashboard_shows_the_league(page, league, tmp_path):
+def _heatmap(page) -> tuple[int, str]:
+    """The heatmap on screen once loaded: its natural width and its source."""
+    return tuple(page.wait_for_function(
+        """() => {
+            const img = document.getElementById("heatmap");
+            return img.complete && img.naturalWidth > 0 && [img.naturalWidth, img.getAttribute("src")];
+        }"""
+    ).json_value())
+
+
+def _rows(page, selector: str) -> list[list[str]]:
+    return [r.split("\t") for r in page.locator(selector).inner_text().splitlines()]
+
+
+def test_dashboard_shows_the_league(page, league, later_run, tmp_path):
     runs = page.locator("#runs tbody").inner_text()
-    assert "hcsp-demo" in runs and "running" in runs
+    assert "hcsp-demo" in runs and "running" in runs and LATER_RUN in runs
+    page.click(f".run-group[data-run-id='{league.run_id}'] > summary")  # an older run's group starts folded
     stage2 = page.locator(".population", has_text="Stage II PSRO")
-    assert "psro_nash, iteration 2" in stage2.locator("h3").inner_text()
-    rows = [r.split("\t") for r in stage2.locator("tbody").inner_text().splitlines()]
+    assert stage2.locator("h3").inner_text() == "hcsp-demo / Stage II PSRO (psro_nash, iteration 2)"
+    rows = _rows(stage2, "tbody")
     assert [(name, weight.strip()) for _, name, weight in rows] == [
         ("hl-0", "0.200"),
         ("hl-1", "0.300"),
         ("hl-2", "0.500"),
     ]
-    assert page.locator(".population", has_text="FSP baseline").count() == 1
-    assert f"evaluation {league.nash_evaluation} (maxent_nash)" in page.locator("#nash-title").inner_text()
-    nash = [r.split("\t") for r in page.locator("#nash-weights tbody").inner_text().splitlines()]
-    assert [(name, weight.strip()) for name, weight in nash] == [("hl-0", "1.000"), ("hl-1", "0.000")]
-    against = page.locator("#nash-results tbody").inner_text()
-    assert "Stage II PSRO\t0.610" in against and "FSP baseline\t0.520" in against
+    assert page.locator(".population", has_text="hcsp-demo / FSP baseline").count() == 1
     jobs = page.locator("#jobs tbody").inner_text()
     assert "matchup" in jobs and "40%" in jobs and "worker-1" in jobs and "train_best_response" in jobs
     results = page.locator("#results tbody").inner_text()
@@ -171,15 +273,118 @@ def test_dashboard_shows_the_league(page, league, tmp_path):
     row = next(r.split("\t") for r in results.splitlines() if "2 / 2 / 6" in r)
     assert row[4].startswith("30.0% [") and row[5].startswith("25.0% [")  # draws as half, decisive
     assert row[6] == "ball out: B 1"
-    heatmap = page.wait_for_function(
-        """() => {
-            const img = document.getElementById("heatmap");
-            return img.complete && img.naturalWidth > 0 && [img.naturalWidth, img.getAttribute("src")];
-        }"""
-    ).json_value()
-    width, src = heatmap
-    assert width > 200 and src.startswith(f"/populations/{league.fsp}/matrix.png")
+    width, _ = _heatmap(page)
+    assert width > 200
     page.screenshot(path=str(tmp_path / "dashboard.png"), full_page=True)
+
+
+def test_populations_are_grouped_by_run_newest_first_each_named_with_its_run(page, league, later_run):
+    groups = page.locator(".run-group")
+    assert [groups.nth(k).get_attribute("data-run-id") for k in range(groups.count())] == [
+        str(later_run.run_id), str(league.run_id)  # the run "elsewhere" has no population: no group
+    ]
+    summary = groups.nth(0).locator("summary").inner_text()
+    assert summary == f"run {later_run.run_id}: {LATER_RUN} running, 2 populations"
+    assert page.evaluate("() => [...document.querySelectorAll('.run-group')].map((g) => g.open)") == [True, False]
+    titles = page.locator(f".run-group[data-run-id='{later_run.run_id}'] .population h3").all_inner_texts()
+    assert titles == [f"{LATER_RUN} / hcsp_and_psro_uniform (psro_nash, iteration 0)",
+                      f"{LATER_RUN} / bot (no meta-strategy yet)"]
+    # the matrix's picker names each population with its run, under one heading per run
+    options = page.evaluate("""() => [...document.querySelectorAll('#matrix-population optgroup')].map(
+        (g) => [g.label, [...g.querySelectorAll('option')].map((o) => o.textContent)])""")
+    assert options == [
+        [f"run {later_run.run_id}: {LATER_RUN}", [f"{LATER_RUN} / hcsp_and_psro_uniform (2)",
+                                                   f"{LATER_RUN} / bot (1)"]],
+        [f"run {league.run_id}: hcsp-demo", ["hcsp-demo / Stage II PSRO (3)", "hcsp-demo / FSP baseline (2)"]],
+    ]
+    # a group a person opens stays open through the refreshes
+    page.click(f".run-group[data-run-id='{league.run_id}'] > summary")
+    page.wait_for_timeout(2.5 * REFRESH_MS)
+    assert page.evaluate("() => [...document.querySelectorAll('.run-group')].map((g) => g.open)") == [True, True]
+
+
+def test_the_matrix_opens_on_the_largest_population_of_the_latest_run(page, later_run, league):
+    # not the newest population (the one-member "bot"), nor the largest of all (Stage II, of an older run)
+    assert page.locator("#matrix-population").input_value() == str(later_run.largest)
+    width, src = _heatmap(page)
+    assert width > 200 and src.startswith(f"/populations/{later_run.largest}/matrix.png")
+    assert page.locator("#matrix-note").inner_text().startswith(f"{LATER_RUN} / hcsp_and_psro_uniform: 2")
+    page.select_option("#matrix-population", str(league.stage2))
+    page.wait_for_function(f"""() => (document.getElementById("heatmap").getAttribute("src") || "")
+        .startsWith("/populations/{league.stage2}/matrix.png")""")
+    page.wait_for_timeout(2.5 * REFRESH_MS)  # a choice stays through the refreshes
+    assert page.locator("#matrix-population").input_value() == str(league.stage2)
+
+
+def test_nash_shows_the_newest_evaluation_of_the_most_policies_and_picks_any(page, league, later_run):
+    three, newest = later_run.evaluations
+    options = page.evaluate("() => [...document.querySelectorAll('#nash-evaluation option')].map((o) => o.value)")
+    assert options == [str(newest), str(three), str(league.nash_evaluation)]  # every one, newest first
+    assert page.locator("#nash-evaluation").input_value() == str(three)
+    assert page.locator("#nash-title").inner_text().startswith(
+        f"evaluation {three} (maxent_nash) of run {later_run.run_id}: {LATER_RUN}, 3 policies")
+    assert [(n, w.strip()) for n, w in _rows(page, "#nash-weights tbody")] == [
+        ("hl-0", "0.333"), ("hl-1", "0.333"), ("hl-2", "0.333")]
+    assert _rows(page, "#nash-results tbody") == [["hcsp-demo / Stage II PSRO", "0.700"]]
+    page.select_option("#nash-evaluation", str(league.nash_evaluation))
+    page.wait_for_selector(f"#nash-title >> text=evaluation {league.nash_evaluation} (maxent_nash)")
+    assert [(n, w.strip()) for n, w in _rows(page, "#nash-weights tbody")] == [("hl-0", "1.000"), ("hl-1", "0.000")]
+    against = page.locator("#nash-results tbody").inner_text()
+    assert "hcsp-demo / Stage II PSRO\t0.610" in against and "hcsp-demo / FSP baseline\t0.520" in against
+    page.wait_for_timeout(2.5 * REFRESH_MS)
+    assert page.locator("#nash-evaluation").input_value() == str(league.nash_evaluation)
+
+
+@pytest.mark.parametrize(
+    ("which", "status", "reason"),
+    [
+        ("missing", 404, "replay {id}'s file is missing from its artifact directory"),
+        ("outside", 404, "replay {id}'s file lies outside the directories this API serves"),
+        ("truncated", 422, "replay {id}'s file cut.mcap is not a readable hcsp MCAP replay (truncated or corrupted): "),
+    ],
+)
+def test_the_replay_viewer_says_why_a_replay_cannot_be_shown(page, broken_replays, replay_id, tmp_path, which,
+                                                             status, reason):
+    page.wait_for_function("() => Number(document.getElementById('replay-top').dataset.step) >= 0")
+    replay = broken_replays[which]
+    page.select_option("#replay-select", str(replay))
+    shown = page.wait_for_selector("#replay-reason:not([hidden])").inner_text()
+    assert shown.startswith(f"replay cannot be shown: {reason.format(id=replay)}")
+    assert str(tmp_path) not in shown
+    assert page.locator("#replay-time").inner_text() == f"replay {replay}: HTTP {status}"
+    assert page.locator(".views").is_hidden() and page.locator("#replay-top").get_attribute("data-step") is None
+    page.select_option("#replay-select", str(replay_id))  # the one that plays plays again
+    page.wait_for_function("() => Number(document.getElementById('replay-top').dataset.step) >= 0")
+    assert page.locator("#replay-reason").is_hidden() and page.locator(".views").is_visible()
+
+
+OVERFLOWS = """() => {
+    const cut = (e) => e.scrollWidth > e.clientWidth;
+    const wrappers = [...document.querySelectorAll("table")].map((t) => t.parentElement);
+    return [...new Set([document.documentElement, ...document.querySelectorAll("section"), ...wrappers])]
+        .filter(cut).map((e) => `${e.tagName}#${e.id}.${e.className}: ${e.scrollWidth} > ${e.clientWidth}`);
+}"""
+
+
+@pytest.mark.parametrize("width", [1280, 1920])
+def test_no_table_is_cut_off_and_a_screenshot_shows_it(visit, later_run, width, tmp_path):
+    page = visit(f"/?refresh_ms={REFRESH_MS}", width=width).page
+    page.wait_for_selector("text=updated")
+    page.wait_for_function("() => Number(document.getElementById('replay-top').dataset.step) > 10")
+    _heatmap(page)
+    page.click("#replay-play")  # hold one frame for the picture
+    assert page.evaluate(OVERFLOWS) == []
+    # the long cells wrap inside their table rather than widen it
+    text, lines = page.evaluate("""() => {
+        const row = [...document.querySelectorAll("#results tbody tr")]
+            .find((r) => r.textContent.includes("19 / 225 / 256"));
+        const range = document.createRange();
+        range.selectNodeContents(row.cells[6]);
+        return [row.cells[6].textContent, range.getClientRects().length];
+    }""")  # in one go: a refresh replaces the rows
+    assert text.startswith("time limit 225; ball landed: A 154, B 14;") and lines >= 2
+    out = DOCS if os.environ.get(SCREENSHOTS_ENV) else tmp_path
+    page.screenshot(path=str(out / f"dashboard-{width}.png"), full_page=True)
 
 
 def test_the_dashboard_shows_the_latest_reports_headline_table(page, reports):
