@@ -28,11 +28,11 @@ from api.schemas import (
     SideOut,
 )
 from league.db import read_session, with_retry, write_session
+from league.errors import UserError
 from league.models import Job, MatchResult, NashEvaluation, Policy, Population
 from league.outcomes import flip, point_ends, side_summary
 from league.registry import get_row
 from league.requests import request_matchup, request_nash_average
-from sim.errors import UserError
 
 router = APIRouter()
 writes = APIRouter(route_class=TokenRoute)  # the token is checked before the body is read
