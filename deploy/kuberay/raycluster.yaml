@@ -66,7 +66,7 @@ spec:
             image: hcsp:cpu  # EDIT: as above
             # The image's entry point is hcsp. --artifacts /shared: replays are served only from
             # inside the folders named here (default /app/runs), and runs write theirs under /shared.
-            args: ["api", "--host", "0.0.0.0", "--port", "8000", "--artifacts", "/shared"]
+            args: ["api", "--create", "--host", "0.0.0.0", "--port", "8000", "--artifacts", "/shared"]
             env:
               - name: HCSP_DATABASE_URL
                 valueFrom: {secretKeyRef: {name: hcsp-db, key: url}}

@@ -46,7 +46,7 @@ head_start_ray_commands:
     ulimit -n 65536; ray start --head --port=6379 --num-cpus=0 --dashboard-host=0.0.0.0
     --redis-password="$REDIS_PASSWORD" --autoscaling-config=~/ray_bootstrap_config.yaml
   # --artifacts /shared: the API serves replays only from inside it, and runs write under /shared.
-  - nohup hcsp api --host 0.0.0.0 --port 8000 --artifacts /shared > /tmp/hcsp-api.log 2>&1 &
+  - nohup hcsp api --create --host 0.0.0.0 --port 8000 --artifacts /shared > /tmp/hcsp-api.log 2>&1 &
 
 # One RolloutWorker per CPU ([workers] cpus_per_worker = 1); Ray counts the VM's cores.
 worker_start_ray_commands:

@@ -181,6 +181,8 @@ def test_the_api_serves_the_folder_the_runs_write_to():
     ):
         roots = served_roots(argv)
         assert roots, f"{where}: hcsp api names no --artifacts, so it serves only its own runs folder"
+        # the API starts before any league run has made the database
+        assert build_parser().parse_args(argv).create, f"{where}: hcsp api without --create refuses a new database"
         for root in roots:
             assert any(root.is_relative_to(mount) for mount in mounts), f"{where}: {root} is not on a mount"
         for folder in folders:

@@ -193,8 +193,9 @@ def test_no_report_yet_is_a_404_that_says_how_to_write_one(engine):
 
 
 REPO = Path(__file__).resolve().parents[2]
-LEAGUE_PRESETS = sorted([*REPO.glob("presets/*.toml"), *REPO.glob("presets/baselines/*.toml"),
-                         *REPO.glob("presets/ablations/*.toml")])
+PLAN = REPO / "presets" / "reproduce.toml"  # `hcsp reproduce`'s plan, not a league preset
+LEAGUE_PRESETS = sorted([*(p for p in REPO.glob("presets/*.toml") if p != PLAN), *REPO.glob("presets/baselines/*.toml"),
+                         *REPO.glob("presets/ablations/*.toml"), *REPO.glob("presets/independent/*.toml")])
 
 
 @pytest.mark.parametrize("path", LEAGUE_PRESETS, ids=lambda p: str(p.relative_to(REPO)))

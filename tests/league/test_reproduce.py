@@ -117,3 +117,18 @@ def test_the_snapshot_of_a_live_wal_database_holds_its_newest_rows(tmp_path):
         assert s.scalars(sa.select(Run.name)).all() == ["newest"]
     copy.dispose()
     engine.dispose()
+
+
+def test_the_shipped_plan_loads_and_every_step_it_names_parses(capsys, monkeypatch):
+    from pathlib import Path
+
+    from league.reproduce import describe
+
+    repo = Path(__file__).resolve().parents[2]
+    monkeypatch.chdir(repo)
+    plan = load_plan("presets/reproduce.toml")
+    rows = describe(plan, None)  # every league and experiment preset parses
+    names = [r["name"] for r in rows]
+    assert {"baseline-sp-equal", "hcsp-headline", "hcsp-equal-budget", "stage2-seed3", "stage3-seed3"} <= set(names)
+    assert len(set(names)) == len(names)
+    assert all(r["cpu_hours"] > 0 for r in rows)
