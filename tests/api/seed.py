@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import sqlalchemy as sa
 
@@ -117,3 +118,23 @@ def seed_league(engine: sa.Engine) -> League:
         key="fsp-vs-hl2",
     )
     return ids
+
+
+def record_point(folder) -> tuple[bytes, dict]:
+    """One real point recorded as MCAP into `folder` (hovering drones until the ball lands): its
+    bytes and the recorder's metadata."""
+    import numpy as np
+
+    from sim.game import VolleyballGame
+    from sim.spec import HOVER_ACTION
+    from workers.replay import EpisodeRecorder
+
+    game = VolleyballGame(1, seed=0, nthread=1)
+    game.reset()
+    recorder = EpisodeRecorder(game, folder, rate=1.0, metadata={"run": "hcsp-demo"})
+    files = []
+    while not files:
+        files = recorder.step(game.step(np.full((1, 6, 4), HOVER_ACTION)))
+    game.close()
+    path, meta = files[0]
+    return Path(path).read_bytes(), meta

@@ -14,7 +14,6 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 import pytest
 import sqlalchemy as sa
 
@@ -25,10 +24,8 @@ from league.models import NashEvaluation, Report
 from league.registry import add_member, create_population, create_run, record_meta_strategy, register_policy
 from league.replays import register_replay
 from league.results import Side, record_result
-from sim.game import VolleyballGame
-from sim.spec import HOVER_ACTION
 from tests.api.conftest import serving
-from workers.replay import EpisodeRecorder
+from tests.api.seed import record_point
 
 CHROMIUM_ENV = "HCSP_CHROMIUM"
 REQUIRE_ENV = "HCSP_REQUIRE_BROWSER"
@@ -73,15 +70,7 @@ def engine(sqlite_url) -> Iterator[sa.Engine]:
 @pytest.fixture(scope="module")
 def point(tmp_path_factory) -> tuple[bytes, dict]:
     """One real point recorded as MCAP (hovering drones until the ball lands): its bytes and metadata."""
-    game = VolleyballGame(1, seed=0, nthread=1)
-    game.reset()
-    recorder = EpisodeRecorder(game, tmp_path_factory.mktemp("point"), rate=1.0, metadata={"run": "hcsp-demo"})
-    files = []
-    while not files:
-        files = recorder.step(game.step(np.full((1, 6, 4), HOVER_ACTION)))
-    game.close()
-    path, meta = files[0]
-    return Path(path).read_bytes(), meta
+    return record_point(tmp_path_factory.mktemp("point"))
 
 
 def _demo_replay(engine, league, tmp_path, name: str, content: bytes, meta: dict) -> int:

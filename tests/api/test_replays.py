@@ -17,10 +17,8 @@ from league.db import write_session
 from league.models import Replay
 from league.registry import create_run
 from league.replays import register_replay
-from sim.game import VolleyballGame
-from sim.spec import HOVER_ACTION
 from tests.api.conftest import TestClient
-from workers.replay import EpisodeRecorder
+from tests.api.seed import record_point
 
 MCAP_BYTES = b"\x89MCAP0\r\n" + bytes(range(256)) * 4
 
@@ -190,14 +188,7 @@ def test_frames_of_a_file_that_is_not_an_mcap_replay_are_refused_naming_it(repla
 @pytest.fixture(scope="module")
 def point_mcap(tmp_path_factory) -> bytes:
     """The bytes of one real point recorded as MCAP (hovering drones until the ball lands)."""
-    game = VolleyballGame(1, seed=0, nthread=1)
-    game.reset()
-    recorder = EpisodeRecorder(game, tmp_path_factory.mktemp("point"), rate=1.0, metadata={"run": "hcsp-demo"})
-    files = []
-    while not files:
-        files = recorder.step(game.step(np.full((1, 6, 4), HOVER_ACTION)))
-    game.close()
-    return Path(files[0][0]).read_bytes()
+    return record_point(tmp_path_factory.mktemp("point"))[0]
 
 
 def _served_replay(engine, league, workdir: Path, name: str, content: bytes) -> int:
