@@ -21,9 +21,10 @@ import sqlalchemy as sa
 
 from league import registry
 from league.matrix import wilson_interval
+from league.population_files import load_population_side
+from league.sides import member
 from sim.errors import UserError
-from sim.options import grown_pool
-from workers import checkpoint, flat, highlevel
+from workers import checkpoint
 from workers.rollout import Rollouts, rally_summary
 from workers.sides import BUILT_IN, SIDE_HELP
 
@@ -33,29 +34,6 @@ class Contender:
     label: str
     states: list[dict]  # flat PolicyStates, or high-level specs (workers.hierarchy)
     weights: list[float]
-
-
-def member(kind: str, path: str | None, sha256: str | None = None, meta: dict | None = None) -> dict:
-    """The playable form of a stored policy: a flat PolicyState or a high-level spec (a built-in
-    high level, the random one, has no checkpoint)."""
-    builtin = (meta or {}).get("builtin")
-    if kind == "high_level" and builtin in BUILT_IN:
-        return {"kind": builtin}
-    if path is None:
-        raise UserError(f"a {kind} policy without a checkpoint cannot play a matchup")
-    if kind == "flat":
-        return flat.load(path, sha256)
-    if kind == "high_level":
-        policy, _ = highlevel.load(path)  # refuses a bad file now, not on a worker
-        refined = list((meta or {}).get("refined", []))
-        pool = grown_pool([(r["skill"], r["key"]) for r in refined])
-        if not pool.fits(policy.head_sizes):
-            raise UserError(f"{path}: heads {list(policy.head_sizes)} do not fit its skill pool "
-                            f"{list(pool.head_sizes)} (a Stage III high level plays from its population.json)")
-        skills = dict((meta or {}).get("skills", {}))  # networks its own drones run instead (a Stage III candidate)
-        return {"kind": "high_level", "path": str(Path(path).resolve()), **({"refined": refined} if refined else {}),
-                **({"skills": skills} if skills else {})}
-    raise UserError(f"{path}: a {kind} policy cannot play a matchup; sides are flat or high-level policies")
 
 
 def checkpoint_side(ref: str) -> Contender:
@@ -71,8 +49,6 @@ def resolve(ref: str, engine_factory: Callable[[], sa.Engine]) -> Contender:
     if ref in BUILT_IN:
         return Contender(BUILT_IN[ref], [{"kind": ref}], [1.0])
     if Path(ref).is_file() and ref.endswith(".json"):
-        from league.population_files import load_population_side
-
         return Contender(*load_population_side(ref))
     if Path(ref).is_file():
         return checkpoint_side(ref)

@@ -18,6 +18,7 @@ import sqlalchemy as sa
 
 from league import registry
 from league.models import Policy
+from league.sides import member
 from sim.errors import UserError
 from workers.checkpoint import file_sha256
 
@@ -104,8 +105,6 @@ def read_population_file(path: str | Path) -> tuple[dict[str, Any], list[dict[st
 
 def load_population_side(path: str | Path) -> tuple[str, list[dict], list[float]]:
     """(label, members as playable sides, weights) of a shipped population.json."""
-    from league.matchup import member
-
     document, members = read_population_file(path)
     sides = []
     for m in members:
