@@ -1,8 +1,8 @@
 """Stage I skill tasks, the world side: batched single-drone environments (docs/numbers.md, Skills).
 
-Split by job: `base` (the task base: stepping, auto-reset, held drones, weighted rewards),
-`banks` (states recorded at a frozen skill's hit, recorded ball banks), `position` (Hover, GoTo),
-`ball` (Serve, Receive, Pass, Set, Attack); ballistics and racket bounces are pure functions in
+Split by job: `base` (the task base: stepping, auto-reset, held drones, weighted rewards, states
+recorded at a frozen skill's hit), `banks` (recorded ball banks), `position` (Hover, GoTo), `ball`
+(the ball tasks' base, Serve), `rally` (Receive, Pass, Set, Attack); ballistics and racket bounces are pure functions in
 `sim.ballistics`. A chained task starts its episodes from a bank of states recorded at the
 moment the preceding frozen skill hit the ball (docs/numbers.md).
 """
@@ -11,10 +11,21 @@ from __future__ import annotations
 
 from sim.ballistics import GRAVITY, RESTITUTION, predicted_crossing, predicted_landing
 from sim.errors import UserError
-from sim.tasks.ball import REPO, Attack, BallTask, FirstTouch, Pass, Receive, SendBall, Serve, Set
-from sim.tasks.banks import ball_rows, load_ball_bank, record_hit_bank
-from sim.tasks.base import ALL, PARK_BALL, UPRIGHT, Policy, SkillTask, TaskStep, Worlds, hover_reward
+from sim.tasks.ball import REPO, BallTask, Serve
+from sim.tasks.banks import ball_rows, load_ball_bank
+from sim.tasks.base import (
+    ALL,
+    PARK_BALL,
+    UPRIGHT,
+    Policy,
+    SkillTask,
+    TaskStep,
+    Worlds,
+    hover_reward,
+    record_hit_bank,
+)
 from sim.tasks.position import ChainedHover, GoTo, HoverAfter, PositionTask, hover_task
+from sim.tasks.rally import Attack, FirstTouch, Pass, Receive, SendBall, Set
 
 # Hover posts (docs/numbers.md), one declaration each: the post and the skill whose hit it follows.
 ServeHover = hover_task(HoverAfter("serve_hover", "serve", (4.5, 0.0, 2.0)), Serve)

@@ -1,4 +1,5 @@
-"""The task base: B worlds of one Stage I task, stepping, auto-reset, held drones, rewards.
+"""The task base: B worlds of one Stage I task, stepping, auto-reset, held drones, rewards, and
+the banks of states recorded at a frozen skill's hit (`record_hit_bank`, policy chaining).
 
 A task declares only what differs from the others: the drones its world holds, how an episode
 starts, which frozen skills play inside it (policy chaining), its reward terms, when it ends and
@@ -25,7 +26,6 @@ from sim.game import ANGLE_NOISE, VELOCITY_NOISE
 from sim.observations import drone_states
 from sim.referee import MIN_ALTITUDE
 from sim.spec import WorldSpec
-from sim.tasks.banks import record_hit_bank
 
 Policy = Callable[[np.ndarray], np.ndarray]
 Worlds = np.ndarray | slice  # indices of some of a task's worlds
@@ -238,3 +238,44 @@ class SkillTask:
         team = self.teams[drone]
         across = (q[..., 0] < 0).any(axis=1) if team == 0 else (q[..., 0] > 0).any(axis=1)
         return low | across
+
+
+def record_hit_bank(task_cls: type[SkillTask], policy: Policy, size: int, seed: int = 0,
+                    batch: int = 256, max_episodes: int = 20, clear_of_racket: bool = False,
+                    partners: Mapping[str, Policy] | None = None, with_context: bool = False):
+    """Full-physics states (size, nstate) at the moment `policy` (frozen, deterministic) hits the
+    ball in `task_cls`'s episodes: the starts of the hover (or next skill) trained after it.
+    With `with_context`, also each state's `task.context` row: (states, context).
+
+    With `clear_of_racket` a state is taken at the first step after the hit in which the ball no
+    longer touches the racket (for a skill played against the ball in flight: otherwise the
+    ongoing contact would count as a second touch)."""
+    task = task_cls(batch, seed=seed, nthread=None, partners=partners, bank_size=size)  # its own bank, if chained
+    rows: list[np.ndarray] = []
+    contexts: list[np.ndarray] = []
+    obs = task.reset()
+    steps = 0
+    waiting = np.zeros(batch, dtype=bool)  # hit, still on the racket
+    racket = task.sim.layout.ball_racket.start + task.trained
+    limit = max_episodes * task.max_steps  # each world gets this many episodes to hit
+    while sum(len(r) for r in rows) < size and steps < limit:
+        before = task.hit.copy()
+        out = task.step(policy(obs))
+        obs = out.obs
+        steps += 1
+        hit_now = task.hit & ~before & ~out.done
+        if clear_of_racket:
+            waiting = (waiting | hit_now) & ~out.done
+            clear = waiting & (task.sim.last_sensors[:, :, racket] == 0).all(axis=1)
+            waiting &= ~clear
+            new = np.flatnonzero(clear & ~hit_now)
+        else:
+            new = np.flatnonzero(hit_now)
+        if new.size:
+            rows.append(task.sim.state[new].copy())
+            contexts.append(task.context(new))
+    task.close()
+    if not rows:
+        raise UserError(f"the frozen {task_cls.name} policy never hit the ball in {steps} steps: cannot chain")
+    states = np.concatenate(rows)[:size]
+    return (states, np.concatenate(contexts)[:size]) if with_context else states
