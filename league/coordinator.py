@@ -36,13 +36,13 @@ from ray.exceptions import RayError
 from league import jobs, registry
 from league.config import COORDINATOR_PREFIX, LeagueConfig
 from league.db import database_url, make_engine, read_session, upgrade, with_retry, write_session
-from league.matchup import member
 from league.matrix import load_counts
 from league.models import Job, MatchResult, NashEvaluation, Policy, Run
 from league.nash_averaging import evaluate
 from league.planner import Snapshot, plan
 from league.replays import matchup_replay, register_replay
 from league.results import Side, record_result
+from league.sides import member
 from sim.errors import UserError
 from sim.options import DEFAULT_POOL, SkillPool, grown_pool
 from sim.spec import ROLES
@@ -51,7 +51,7 @@ from workers.highlevel import HighLevelPolicy
 from workers.highlevel import save_content_addressed as save_high_level
 from workers.learner import HighLevelLearner, remote_learner
 from workers.ppo import Rollout
-from workers.rollout import LIVENESS, remote_worker
+from workers.rollout_worker import LIVENESS, remote_worker
 from workers.stage2 import pool_identity
 
 NAMESPACE = "hcsp"

@@ -126,7 +126,8 @@ def bench_stage3(batch: int = 256, nthread: int | None = None, rollout_steps: in
     from workers.mappo import HighLevelPPO
     from workers.ppo import PPO
     from workers.rollout import Rollouts
-    from workers.stage3 import REFINE_DEFAULTS, start_trainee, trainee_state, update_from_events
+    from workers.stage3 import REFINE_DEFAULTS, start_trainee, update_from_events
+    from workers.trainee import trainee_state
 
     nthread = nthread or os.cpu_count() or 1
     torch.set_num_threads(1)

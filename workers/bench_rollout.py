@@ -29,7 +29,7 @@ def bench_rollout(games: int = 16, steps: int = 64, rounds: int = 8, counts: tup
     from workers.config import PPOConfig
     from workers.flat import new_policy, state_of
     from workers.highlevel import HighLevelPolicy
-    from workers.rollout import remote_worker
+    from workers.rollout_worker import remote_worker
 
     if high_level:
         policy = HighLevelPolicy()

@@ -1,7 +1,7 @@
 """Playing the 3v3 game with flat policies: matchups (outcome counts) and PPO trajectories.
 
-`Rollouts` owns one `VolleyballGame` batch and is usable on its own; `RolloutWorker` is the same
-class as a Ray actor whose MuJoCo threads are its CPU share. Policies arrive as `PolicyState`s
+`Rollouts` owns one `VolleyballGame` batch and is usable on its own; as a Ray actor whose MuJoCo
+threads are its CPU share it is a `workers.rollout_worker.RolloutWorker`. Policies arrive as `PolicyState`s
 (through the object store when remote); each side of a matchup is a list of policies with a
 sampling distribution, and every episode draws one policy per side.
 
@@ -14,7 +14,6 @@ job's seed, so a redone job gives the same counts.
 from __future__ import annotations
 
 import copy
-import os
 import time
 from collections import Counter
 from typing import Any
@@ -23,6 +22,7 @@ import numpy as np
 import torch
 
 from sim.game import GameStep, VolleyballGame
+from sim.observations import high_level_obs
 from sim.referee import EpisodeRecord, Reason
 from sim.spec import HOVER_ACTION
 from workers.flat import ACT_DIM, OBS_DIM, TEAM, PolicyState, drone_obs, from_state
@@ -35,9 +35,12 @@ from workers.hierarchy import (
     load_pool_skills,
     pool_of,
 )
+from workers.highlevel import HighLevelPolicy
+from workers.mappo import PendingTransitions
 from workers.policy import SkillPolicy
 from workers.ppo import Rollout
 from workers.replay import EpisodeRecorder
+from workers.trainee import SkillTrainee
 
 # Points that a drone lost (docs/rules.md), for the rally statistics of a matchup
 DRONE_FAULTS = frozenset({Reason.DRONE_LOW, Reason.DRONE_CROSSED_NET, Reason.WRONG_HIT, Reason.OUT_OF_TURN})
@@ -257,15 +260,10 @@ class Rollouts:
         when ``opponents`` change), they keep what they hold per seat (the Bot's attack side
         alternates across calls as it does in a matchup).
 
-        With ``refine`` ({"kl_coef", "trainees": {pool key: `workers.stage3.trainee_state`}}) the
+        With ``refine`` ({"kl_coef", "trainees": {pool key: `workers.trainee.trainee_state`}}) the
         learner's drones run those skills under training (Stage III): "skill_events" then holds
-        each one's transitions (`workers.stage3.SkillTrainee`) and "mean_kl" their mean KL to
+        each one's transitions (`workers.trainee.SkillTrainee`) and "mean_kl" their mean KL to
         their references."""
-        from sim.observations import high_level_obs
-        from workers.highlevel import HighLevelPolicy
-        from workers.mappo import PendingTransitions
-        from workers.stage3 import SkillTrainee
-
         start = time.perf_counter()
         game, batch = self.game, self.batch
         policy = HighLevelPolicy(tuple(learner["head_sizes"]))
@@ -390,38 +388,3 @@ class Rollouts:
         return Rollout(obs=feats, actions=actions, logp=logp, values=values, rewards=rewards, dones=dones,
                        last_value=policy.values(last), raw_obs=raw, env_steps=steps * batch,
                        episodes=int(dones.sum() // TEAM), wall_s=busy)
-
-    def refine(self, games: int, job: dict[str, Any]) -> dict[str, Any]:
-        """A Stage III refinement job (`workers.stage3.refine_skill`'s arguments, picklable) in this
-        worker's process, on a batch of `games` games; it resumes from its folder's last.pt."""
-        from pathlib import Path
-
-        from workers.config import PPOConfig
-        from workers.mappo import HighLevelPPOConfig
-        from workers.stage3 import REFINE_DEFAULTS, refine_skill
-
-        args = {**job, "out": Path(job["out"]), "ppo": PPOConfig(**{**REFINE_DEFAULTS, **job.get("ppo", {})}),
-                "high_level_ppo": HighLevelPPOConfig(**job.get("high_level_ppo", {}))}
-        rollouts = self if games == self.batch else Rollouts(games, nthread=self.nthread)
-        return refine_skill(**args, rollouts=rollouts, log=lambda line: print(line, flush=True))
-
-    def node(self) -> dict[str, Any]:
-        """Where this worker runs (node id and process id), for tests and diagnostics."""
-        import ray
-
-        return {"node_id": ray.get_runtime_context().get_node_id(), "pid": os.getpid()}
-
-
-LIVENESS = "liveness"  # the worker's concurrency group for liveness checks
-
-
-def remote_worker(num_cpus: int = 1):
-    """`Rollouts` as a Ray actor class with ``num_cpus`` CPUs (its MuJoCo threads). It restarts
-    when its process dies; a task it was running fails (no task retries) so that the
-    Coordinator re-queues that job through the database, where the attempt is counted. `load`
-    called in the "liveness" group answers while a game task runs (a stopped or hung process
-    does not)."""
-    import ray
-
-    return ray.remote(num_cpus=num_cpus, max_restarts=-1, max_task_retries=0,
-                      concurrency_groups={LIVENESS: 1})(Rollouts)

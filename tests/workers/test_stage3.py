@@ -15,7 +15,8 @@ from workers import checkpoint, highlevel
 from workers.hierarchy import TeamController, high_level_from_spec, load_pool_skills, pool_of
 from workers.highlevel import HighLevelPolicy
 from workers.rollout import Rollouts
-from workers.stage3 import SkillTrainee, gaussian_kl, refine_skill, start_trainee, trainee_state
+from workers.stage3 import refine_skill, start_trainee
+from workers.trainee import SkillTrainee, gaussian_kl, trainee_state
 
 SHIPPED_STAGE2 = checkpoint.REPO / "checkpoints" / "league" / "stage2"
 
