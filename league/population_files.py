@@ -4,7 +4,8 @@
 checkpoint (copied as `<sha256>.pt`, or the built-in it is), its sha256, its weight in the
 latest meta-strategy, its training steps and wall time, and the skill pool's skills by sha256.
 `hcsp eval matchup` takes such a `population.json` as a side, drawing one member per episode by
-its weight; every checkpoint is checked against its sha256 first.
+its weight, and a run's `population.start_from` imports its members; every checkpoint is
+checked against its sha256 first.
 """
 
 from __future__ import annotations
@@ -117,3 +118,21 @@ def load_population_side(path: str | Path) -> tuple[str, list[dict], list[float]
     total = sum(weights)
     label = f"population file {path} ({document.get('population')}, {len(members)} members)"
     return label, sides, [w / total for w in weights]
+
+
+def import_members(s: Any, population: Any, path: str, size: int) -> None:
+    """The members of a shipped population.json, registered (kind high_level, stage 2, by their
+    checkpoint and sha256 there) and added to `population` in their order."""
+    _, members = read_population_file(path)
+    if len(members) > size:
+        raise UserError(f"population.start_from {path} has {len(members)} members, more than population.size {size}")
+    for m in members:
+        meta = {k: m[k] for k in ("steps", "wall_time_s") if k in m}
+        meta.update({"env_steps": m.get("steps", 0), "win_rate": m.get("win_rate_when_joining"), "imported_from": path})
+        if "builtin" in m:
+            row = registry.register_policy(s, population.run_id, m["name"], "high_level", stage=2,
+                                           meta={**meta, "builtin": m["builtin"]})
+        else:
+            row = registry.register_policy(s, population.run_id, m["name"], "high_level", stage=2,
+                                           checkpoint_path=m["path"], checkpoint_sha256=m["sha256"], meta=meta)
+        registry.add_member(s, population.id, row.id)

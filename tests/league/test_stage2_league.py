@@ -11,7 +11,6 @@ import pytest
 import sqlalchemy as sa
 
 from league.config import LeagueConfig
-from league.coordinator import head_sizes
 from league.db import open_database, read_session
 from league.models import Job, MatchResult, NashEvaluation, Policy
 from league.population_files import export_population, load_population_side
@@ -24,6 +23,7 @@ from league.registry import (
     member_ids,
 )
 from league.sides import member
+from league.skill_pool import head_sizes
 from sim.errors import UserError
 from tests.league.test_coordinator import kill_while, start, stop
 from workers import checkpoint, highlevel

@@ -106,9 +106,8 @@ def test_the_planner_refines_in_order_then_trains_over_the_grown_pool():
 
 
 def test_a_run_starts_from_a_shipped_population(sqlite_url, tmp_path):
-    from league.coordinator import import_members
     from league.db import write_session
-    from league.population_files import read_population_file
+    from league.population_files import import_members, read_population_file
     from league.registry import create_population, create_run
     from sim.errors import UserError
     from workers import checkpoint

@@ -1,0 +1,253 @@
+"""Training jobs: a flat policy trained by PPO (`train_flat`), a high level trained by MAPPO as a
+best response (`train_high_level`: Stage II into the population, Stage III over the grown skill
+pool), and the random high level that seeds a population (`seed_random`). A training takes every
+worker: each iteration collects on all of them, then the one learner updates; its learning curve
+goes to TensorBoard and the job's result, and the trained policy joins its population once.
+Each function takes the Coordinator `c` and changes its state.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import ray
+import sqlalchemy as sa
+
+from league import jobs, registry
+from league.db import read_session, with_retry, write_session
+from league.models import Job, Policy
+from league.refinement import stage2_leader
+from league.skill_pool import head_sizes, refined_networks
+from sim.errors import UserError
+from workers import flat
+from workers.highlevel import HighLevelPolicy
+from workers.highlevel import save_content_addressed as save_high_level
+from workers.learner import HighLevelLearner, remote_learner
+from workers.ppo import Rollout
+from workers.progress import ProgressLog
+from workers.stage2 import pool_identity
+
+
+@dataclass
+class Training:
+    """A training job in flight (`train_flat`, or a high-level best response): the learner and
+    the iteration's collect tasks."""
+
+    job_id: int
+    generation: int
+    learner: Any
+    opponents: Any  # ObjectRef of the opponents' PolicyStates, or the high-level specs
+    weights: list[float]
+    kind: str = "train_flat"
+    stage: int = 2  # a high level's stage: 2 (a best response in the population) or 3 (over the grown pool)
+    parent: int | None = None  # the policy it starts from or descends from
+    started: float = field(default_factory=time.monotonic)
+    last: dict[str, Any] = field(default_factory=dict)  # the last update's statistics
+    writer: Any = None  # its TensorBoard writer (high-level best responses)
+    iteration: int = 0
+    collecting: set[Any] = field(default_factory=set)
+    collected: list[Any] = field(default_factory=list)
+    curve: list[list[Any]] = field(default_factory=list)  # [environment steps, win rate] per update
+
+
+def start_flat(c: Any, job: Job) -> None:
+    generation = int(job.payload["generation"])
+    with read_session(c.engine) as s:
+        members = registry.member_ids(s, c.population_id)
+        strategy = registry.latest_meta_strategy(s, c.population_id)
+    weights = list(strategy.weights) if strategy and strategy.policy_ids == members else []
+    sides = [ray.get(c.side(pid))[0] for pid in members]
+    opponents = ray.put(sides if weights else [])
+    if c.learner is None:  # one learner process for every training job: starting one costs seconds
+        c.learner = remote_learner().remote()
+    start = sides[-1] if c.config.train.warm_start and sides else None
+    c.learner.reset.remote(c.config.train.ppo.model_dump(), seed=c.config.run.seed + generation,
+                              start=start)
+    c.training = Training(job.id, generation, c.learner, opponents, weights)
+    collect(c, reset=True)
+
+
+def collect(c: Any, reset: bool) -> None:
+    t = c.training
+    state = t.learner.state.remote()
+    c.idle.clear()
+    h = c.config.high_level
+    for k, worker in enumerate(c.workers):
+        seed = c.config.run.seed + 1000 * t.generation + k
+        if t.kind == "train_high_level":
+            ref = worker.collect_high_level.remote(state, t.opponents, t.weights, h.rollout_steps,
+                                                   seed + 100 * t.iteration, reset, h.reallocation,
+                                                   h.win_reward, h.hit_reward, h.gamma)
+        else:
+            ref = worker.collect.remote(state, t.opponents, t.weights, c.config.train.rollout_steps, seed,
+                                        reset)
+        c.pending[ref] = ("collect", k, t.job_id)
+        t.collecting.add(ref)
+    t.collected = []
+
+
+def training_step(c: Any, what: str, ref: Any, value: dict[str, Any]) -> None:
+    t = c.training
+    if what == "collect":
+        t.collecting.discard(ref)
+        t.collected.append(ref)
+        c.env_steps += value.env_steps if isinstance(value, Rollout) else value["env_steps"]
+        if not t.collecting:
+            c.pending[t.learner.update.remote(*t.collected)] = ("update", None, t.job_id)
+        return
+    t.iteration += 1
+    t.last = value
+    curve(c, t, value)
+    if t.kind == "train_high_level":
+        h = c.config.high_level
+        steps, rate = value["env_steps"], value["win_rate"]
+        joins = steps >= h.max_steps or (steps >= h.min_steps and rate is not None and rate >= h.threshold)
+        if not joins:
+            collect(c, reset=False)
+            return
+        finish_high_level(c, t, value)
+        return
+    if t.iteration < c.config.train.iterations:
+        collect(c, reset=False)
+        return
+    finish_flat(c, t, value)
+
+
+def finish_flat(c: Any, t: Training, stats: dict[str, Any]) -> None:
+    state = ray.get(t.learner.state.remote())
+    path, sha = flat.save(state, c.artifacts, {"run": c.config.run.name, "generation": t.generation,
+                                                  "env_steps": stats["env_steps"]})
+    name = f"{c.config.population.name}-{t.generation}-job{t.job_id}"
+    policy_id = register_member(c, name, kind="flat", stage=0, checkpoint_path=str(path), checkpoint_sha256=sha,
+                                      meta={"generation": t.generation, "env_steps": stats["env_steps"],
+                                            "job_id": t.job_id, "updates": stats["updates"],
+                                            "wall_time_s": round(time.monotonic() - t.started, 1)})
+    training_done(c, t, {"policy_id": policy_id, "checkpoint": str(path), "env_steps": stats["env_steps"]})
+
+
+def training_done(c: Any, t: Training, result: dict[str, Any]) -> None:
+    """The training job is finished: its writer closed, the workers free again."""
+    if t.writer is not None:
+        t.writer.close()
+    jobs.finish(c.engine, t.job_id, c.name, {**result, "curve": t.curve})
+    c.training = None
+    c.idle = set(range(len(c.workers)))
+    c.completed += 1
+
+
+def start_high_level(c: Any, job: Job) -> None:
+    """A best response against the population's current meta-strategy (opponents drawn per point)."""
+    generation = int(job.payload["generation"])
+    stage = int(job.payload.get("stage", 2))
+    with read_session(c.engine) as s:
+        members = registry.member_ids(s, c.population_id)
+        strategy = registry.latest_meta_strategy(s, c.population_id)
+        pool = registry.latest_skill_pool(s, c.run_id)
+        heads, refined = head_sizes(pool), refined_networks(s, pool)
+    if not members or strategy is None or strategy.policy_ids != members:
+        jobs.fail(c.engine, job.id, c.name, "a best response needs the population's meta-strategy")
+        return
+    opponents = [ray.get(c.side(pid))[0] for pid in members]
+    parent, init = None, None
+    if stage == 3:  # over the grown pool, against the Stage II population
+        parent = stage2_leader(c, members, strategy.weights)
+        if c.config.stage3.high_level_init == "copy_average":
+            init = opponents[members.index(parent)]["path"]
+    if c.learner is None:
+        c.learner = remote_learner(cls=HighLevelLearner).remote()
+    h = c.config.high_level
+    c.learner.reset.remote(list(heads), {"lr": h.lr, "epochs": h.epochs, "minibatches": h.minibatches,
+                                            "gamma": h.gamma}, seed=c.config.run.seed + generation + 100 * stage,
+                              refined=refined, init=init)
+    c.training = Training(job.id, generation, c.learner, opponents, list(strategy.weights),
+                             kind="train_high_level", stage=stage, parent=parent)
+    collect(c, reset=True)
+
+
+def curve(c: Any, t: Training, stats: dict[str, Any]) -> None:
+    """The trained policy's learning curve: TensorBoard scalars in ARTIFACTS/tb/generationN
+    (win rate against the mixture it trains against, per update, and the losses), through the
+    one progress logger (`workers.progress.ProgressLog`; the progress line is the Coordinator's),
+    and (environment steps, win rate) per update in the job's result, kept in the database."""
+    if t.writer is None:
+        w = c.config.workers
+        total = (c.config.high_level.max_steps if t.kind == "train_high_level"
+                 else c.config.train.iterations * c.config.train.rollout_steps * w.rollout_workers * w.games_per_worker)
+        t.writer = ProgressLog(None, "best_response", total, log=None, bar=False,
+                               tb=c.artifacts / "tb" / f"generation{t.generation}-job{t.job_id}", every=1)
+    keys = ("win_rate", "mean_return", "policy_loss", "value_loss", "entropy", "approx_kl", "transitions")
+    t.writer.record({k: stats[k] for k in keys if stats.get(k) is not None}, stats["env_steps"])
+    t.curve.append([int(stats["env_steps"]), None if stats.get("win_rate") is None else
+                    round(float(stats["win_rate"]), 4)])
+
+
+def finish_high_level(c: Any, t: Training, stats: dict[str, Any]) -> None:
+    state = ray.get(t.learner.state.remote())
+    policy = HighLevelPolicy(tuple(state["head_sizes"]))
+    policy.load_state_dict(state["weights"])
+    with read_session(c.engine) as s:
+        pool = registry.latest_skill_pool(s, c.run_id)
+        pool_version = None if pool is None else pool.version
+        parent = (registry.member_ids(s, c.population_id) or [None])[-1]
+    meta = {"run": c.config.run.name, "generation": t.generation, "env_steps": stats["env_steps"],
+            "transitions": stats["transitions"], "updates": stats["updates"], "win_rate": stats["win_rate"],
+            "wall_time_s": round(time.monotonic() - t.started, 1), "skill_pool_version": pool_version,
+            "reallocation": c.config.high_level.reallocation}
+    population_id, population_name = c.population_id, c.config.population.name
+    if t.stage == 3:
+        population_id, population_name = stage3_population_id(c), c.config.stage3.population
+        parent = t.parent
+        meta["refined"] = state["refined"]
+        meta["high_level_init"] = c.config.stage3.high_level_init
+    path, sha = save_high_level(policy, c.artifacts, pool_identity(state["refined"]), meta)
+    name = f"{population_name}-{t.generation}-job{t.job_id}"
+    policy_id = register_member(c, name, kind="high_level", stage=t.stage, parent_id=parent,
+                                      checkpoint_path=str(path), checkpoint_sha256=sha,
+                                      meta={**meta, "job_id": t.job_id}, population_id=population_id)
+    training_done(c, t, {"policy_id": policy_id, "checkpoint": str(path), "env_steps": stats["env_steps"],
+                            "win_rate": stats["win_rate"]})
+
+
+def seed_random(c: Any, job: Job) -> None:
+    """The population's first member: a uniformly random legal high level (no training)."""
+    with read_session(c.engine) as s:
+        pool = registry.latest_skill_pool(s, c.run_id)
+    name = f"{c.config.population.name}-0-random"
+    policy_id = register_member(c, name, kind="high_level", stage=2, meta={
+        "builtin": "random", "generation": 0, "skill_pool_version": None if pool is None else pool.version})
+    jobs.finish(c.engine, job.id, c.name, {"policy_id": policy_id})
+    c.completed += 1
+
+
+def register_member(c: Any, name: str, population_id: int | None = None, **policy: Any) -> int:
+    """Registers a policy (once: a redone job finds the policy its first attempt registered) and
+    makes it a member of the population (the run's main one by default)."""
+    population_id = population_id or c.population_id
+
+    def attempt() -> int:
+        with write_session(c.engine) as s:
+            row = s.scalars(sa.select(Policy).where(Policy.run_id == c.run_id, Policy.name == name)).first()
+            if row is None:
+                row = registry.register_policy(s, c.run_id, name, **policy)
+            if row.id not in registry.member_ids(s, population_id):
+                registry.add_member(s, population_id, row.id)
+            return row.id
+
+    return with_retry(attempt)
+
+
+def stage3_population_id(c: Any) -> int:
+    with read_session(c.engine) as s:
+        population = registry.find_population(s, c.config.stage3.population, run=c.config.run.name)
+        if population is None:
+            raise UserError(f"run {c.config.run.name!r} has no population {c.config.stage3.population!r}")
+        return population.id
+
+
+def progress(t: Training) -> dict[str, Any]:
+    """A training's generation, updates, steps and (best responses) its win rate against the
+    mixture over the last update."""
+    return {"job_id": t.job_id, "kind": t.kind, "stage": t.stage, "generation": t.generation,
+            "updates": t.iteration, "env_steps": t.last.get("env_steps", 0), "win_rate": t.last.get("win_rate")}
