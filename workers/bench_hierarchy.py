@@ -13,7 +13,8 @@ from sim.batch import prt_to_ctrl
 from sim.bench import BareRollout, compare
 from sim.game import VolleyballGame
 from sim.spec import HOVER_ACTION
-from workers.hierarchy import Bot, TeamController, load_pool_skills
+from workers.hierarchy import Bot, load_pool_skills
+from workers.team_controller import TeamController
 
 
 def bench_hierarchy(batch: int = 256, nthread: int | None = None, seconds: float = 6.0, seed: int = 0) -> dict:

@@ -29,7 +29,6 @@ from workers.flat import ACT_DIM, OBS_DIM, TEAM, PolicyState, drone_obs, from_st
 from workers.hierarchy import (
     HighLevel,
     LearningHighLevel,
-    TeamController,
     high_level_from_spec,
     is_high_level,
     load_pool_skills,
@@ -40,6 +39,7 @@ from workers.mappo import PendingTransitions
 from workers.policy import SkillPolicy
 from workers.ppo import Rollout
 from workers.replay import EpisodeRecorder
+from workers.team_controller import TeamController
 from workers.trainee import SkillTrainee
 
 # Points that a drone lost (docs/rules.md), for the rally statistics of a matchup

@@ -13,8 +13,9 @@ from sim.options import DEFAULT_POOL, RECEIVER_READY, SERVE_ANCHOR, skill_obs
 from sim.tasks import Attack, GoTo, Serve
 from workers import checkpoint, highlevel
 from workers.config import SkillTrainConfig
-from workers.hierarchy import Bot, RandomHighLevel, TeamController, load_pool_skills
+from workers.hierarchy import Bot, RandomHighLevel, load_pool_skills
 from workers.skills import load_skills
+from workers.team_controller import TeamController
 
 
 @pytest.fixture(scope="module")

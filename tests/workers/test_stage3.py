@@ -12,10 +12,11 @@ import torch
 from sim.errors import UserError
 from sim.options import DEFAULT_POOL, grown_pool
 from workers import checkpoint, highlevel
-from workers.hierarchy import TeamController, high_level_from_spec, load_pool_skills, pool_of
+from workers.hierarchy import high_level_from_spec, load_pool_skills, pool_of
 from workers.highlevel import HighLevelPolicy
 from workers.rollout import Rollouts
 from workers.stage3 import refine_skill, start_trainee
+from workers.team_controller import TeamController
 from workers.trainee import SkillTrainee, gaussian_kl, trainee_state
 
 SHIPPED_STAGE2 = checkpoint.REPO / "checkpoints" / "league" / "stage2"
