@@ -64,7 +64,7 @@ def start_flat(c: Any, job: Job) -> None:
         c.learner = remote_learner().remote()
     start = sides[-1] if c.config.train.warm_start and sides else None
     c.learner.reset.remote(c.config.train.ppo.model_dump(), seed=c.config.run.seed + generation,
-                              start=start)
+                           start=start)
     c.training = Training(job.id, generation, c.learner, opponents, weights)
     collect(c, reset=True)
 
@@ -118,12 +118,12 @@ def training_step(c: Any, what: str, ref: Any, value: dict[str, Any]) -> None:
 def finish_flat(c: Any, t: Training, stats: dict[str, Any]) -> None:
     state = ray.get(t.learner.state.remote())
     path, sha = flat.save(state, c.artifacts, {"run": c.config.run.name, "generation": t.generation,
-                                                  "env_steps": stats["env_steps"]})
+                                               "env_steps": stats["env_steps"]})
     name = f"{c.config.population.name}-{t.generation}-job{t.job_id}"
     policy_id = register_member(c, name, kind="flat", stage=0, checkpoint_path=str(path), checkpoint_sha256=sha,
-                                      meta={"generation": t.generation, "env_steps": stats["env_steps"],
-                                            "job_id": t.job_id, "updates": stats["updates"],
-                                            "wall_time_s": round(time.monotonic() - t.started, 1)})
+                                meta={"generation": t.generation, "env_steps": stats["env_steps"],
+                                      "job_id": t.job_id, "updates": stats["updates"],
+                                      "wall_time_s": round(time.monotonic() - t.started, 1)})
     training_done(c, t, {"policy_id": policy_id, "checkpoint": str(path), "env_steps": stats["env_steps"]})
 
 
@@ -159,10 +159,10 @@ def start_high_level(c: Any, job: Job) -> None:
         c.learner = remote_learner(cls=HighLevelLearner).remote()
     h = c.config.high_level
     c.learner.reset.remote(list(heads), {"lr": h.lr, "epochs": h.epochs, "minibatches": h.minibatches,
-                                            "gamma": h.gamma}, seed=c.config.run.seed + generation + 100 * stage,
-                              refined=refined, init=init)
+                                         "gamma": h.gamma}, seed=c.config.run.seed + generation + 100 * stage,
+                           refined=refined, init=init)
     c.training = Training(job.id, generation, c.learner, opponents, list(strategy.weights),
-                             kind="train_high_level", stage=stage, parent=parent)
+                          kind="train_high_level", stage=stage, parent=parent)
     collect(c, reset=True)
 
 
@@ -204,10 +204,10 @@ def finish_high_level(c: Any, t: Training, stats: dict[str, Any]) -> None:
     path, sha = save_high_level(policy, c.artifacts, pool_identity(state["refined"]), meta)
     name = f"{population_name}-{t.generation}-job{t.job_id}"
     policy_id = register_member(c, name, kind="high_level", stage=t.stage, parent_id=parent,
-                                      checkpoint_path=str(path), checkpoint_sha256=sha,
-                                      meta={**meta, "job_id": t.job_id}, population_id=population_id)
+                                checkpoint_path=str(path), checkpoint_sha256=sha,
+                                meta={**meta, "job_id": t.job_id}, population_id=population_id)
     training_done(c, t, {"policy_id": policy_id, "checkpoint": str(path), "env_steps": stats["env_steps"],
-                            "win_rate": stats["win_rate"]})
+                         "win_rate": stats["win_rate"]})
 
 
 def seed_random(c: Any, job: Job) -> None:
