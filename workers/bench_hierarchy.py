@@ -13,7 +13,8 @@ from sim.batch import prt_to_ctrl
 from sim.bench import BareRollout, compare
 from sim.game import VolleyballGame
 from sim.spec import HOVER_ACTION
-from workers.hierarchy import Bot, TeamController, load_pool_skills
+from workers.hierarchy import Bot, load_pool_skills
+from workers.team_controller import TeamController
 
 
 def bench_hierarchy(batch: int = 256, nthread: int | None = None, seconds: float = 6.0, seed: int = 0) -> dict:
@@ -126,7 +127,8 @@ def bench_stage3(batch: int = 256, nthread: int | None = None, rollout_steps: in
     from workers.mappo import HighLevelPPO
     from workers.ppo import PPO
     from workers.rollout import Rollouts
-    from workers.stage3 import REFINE_DEFAULTS, start_trainee, trainee_state, update_from_events
+    from workers.stage3 import REFINE_DEFAULTS, start_trainee, update_from_events
+    from workers.trainee import trainee_state
 
     nthread = nthread or os.cpu_count() or 1
     torch.set_num_threads(1)
