@@ -22,7 +22,6 @@ stopped; run with another configuration under the same name, it refuses.
 from __future__ import annotations
 
 import itertools
-from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,7 +34,7 @@ from league import jobs, registry
 from league.db import read_session, with_retry, write_session
 from league.matchup import BUILT_IN, Contender, checkpoint_side, play_matchup
 from league.models import Job, Policy, Population, Run, utcnow
-from league.outcomes import decisive_rate, point_ends, side_summary
+from league.outcomes import over_seeds
 from league.results import Side, record_result
 from league.solvers import SOLVERS
 from sim.errors import UserError
@@ -346,18 +345,7 @@ def summary(engine: sa.Engine, name: str) -> dict[str, Any]:
         matchups = []
         for a, b in config.matchups():
             rows = [j.result for j in done if (j.payload["a"], j.payload["b"]) == (a, b)]
-            w, d, l = (sum(r[k] for r in rows) for k in ("wins", "draws", "losses"))
-            rates = [r["win_rate"] for r in rows]
-            decisive = [decisive_rate(r["wins"], r["losses"]) for r in rows]
-            faults = Counter()
-            for r in rows:
-                faults.update(r.get("fault_counts", {}))
-            matchups.append({"a": a, "b": b, "seeds": len(rows), "episodes": w + d + l, **side_summary(w, d, l),
-                             "win_rate_mean": float(np.mean(rates)) if rates else None,
-                             "win_rate_std": float(np.std(rates, ddof=1)) if len(rates) > 1 else 0.0,
-                             "decisive_rate_mean": float(np.mean(decisive)) if decisive else None,
-                             "decisive_rate_std": float(np.std(decisive, ddof=1)) if len(decisive) > 1 else 0.0,
-                             "point_ends": point_ends(faults),
+            matchups.append({"a": a, "b": b, "seeds": len(rows), **over_seeds(rows),
                              "env_steps": sum(r["env_steps"] for r in rows),
                              "wall_s": round(sum(r["wall_s"] for r in rows), 1),
                              "rally": _mean_rally([r["rally"] for r in rows])})

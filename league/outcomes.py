@@ -10,6 +10,7 @@ for a draw) and grouped by `sim.referee.Reason`, in the order tables show them.
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Mapping
 from typing import Any
 
@@ -50,6 +51,19 @@ def side_summary(wins: int, draws: int, losses: int) -> dict[str, Any]:
     return {"wins": wins, "draws": draws, "losses": losses,
             "win_rate": (wins + 0.5 * draws) / n if n else None, "ci95": _interval(wins + 0.5 * draws, n),
             "decisive_rate": decisive_rate(wins, losses), "decisive_ci95": _interval(wins, wins + losses)}
+
+
+def over_seeds(rows: list[Mapping[str, Any]]) -> dict[str, Any]:
+    """A matchup's seeds (each with wins, draws, losses and fault counts) merged: W/D/L with both
+    rates and their intervals, each rate's mean and spread over seeds, and how the points ended."""
+    w, d, l = (sum(int(r[k]) for r in rows) for k in ("wins", "draws", "losses"))
+    out: dict[str, Any] = {"episodes": w + d + l, **side_summary(w, d, l)}
+    for key, rates in (("win_rate", [side_summary(r["wins"], r["draws"], r["losses"])["win_rate"] for r in rows]),
+                       ("decisive_rate", [decisive_rate(r["wins"], r["losses"]) for r in rows])):
+        out[f"{key}_mean"] = float(np.mean(rates)) if rates else None
+        out[f"{key}_std"] = float(np.std(rates, ddof=1)) if len(rates) > 1 else 0.0
+    out["point_ends"] = point_ends(sum((Counter(r.get("fault_counts", {})) for r in rows), Counter()))
+    return out
 
 
 def flip(fault_counts: Mapping[str, int]) -> dict[str, int]:
