@@ -40,6 +40,11 @@ class _GaugeCollector:
         return []  # read only at scrape time: registering must not touch the database
 
 
+# The methods counted by name; any other a client sends is counted as OTHER_METHOD
+HTTP_METHODS = frozenset({"GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS"})
+OTHER_METHOD = "other"
+
+
 class Metrics:
     def __init__(self) -> None:
         self.registry = CollectorRegistry()
@@ -67,6 +72,7 @@ class Metrics:
             self._cache.labels(outcome)  # each outcome shows, at 0, before it first happens
 
     def observe(self, method: str, route: str, status: int, seconds: float) -> None:
+        method = method if method in HTTP_METHODS else OTHER_METHOD  # a client cannot add series at will
         self.requests.labels(method, route, str(status)).inc()
         self.latency.labels(method, route).observe(seconds)
 

@@ -39,7 +39,8 @@ class _Strict(StrictModel):
 
 
 class RunSection(_Strict):
-    name: str = Field(min_length=1, max_length=RUN_NAME_MAX)
+    # a folder name too (runs/<name>/artifacts): letters, digits, '.', '_' and '-', not starting with '.'
+    name: str = Field(min_length=1, max_length=RUN_NAME_MAX, pattern=r"^[A-Za-z0-9_-][A-Za-z0-9._-]*$")
     artifacts: str | None = None  # checkpoints, replays, TensorBoard logs; default runs/<name>/artifacts
     seed: Seed = 0
 

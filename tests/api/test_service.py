@@ -38,6 +38,16 @@ def _samples(text: str) -> dict[tuple[str, tuple[tuple[str, str], ...]], float]:
     }
 
 
+def test_a_client_cannot_grow_the_metrics_by_inventing_methods(client, league):
+    client.get("/metrics")
+    before = client.get("/metrics").text
+    for k in range(200):
+        client.request(f"BREW{k}", "/runs")
+    after = client.get("/metrics").text
+    assert "BREW" not in after and 'method="other"' in after
+    assert len(after.splitlines()) <= len(before.splitlines()) + 40  # one "other" series, not 200
+
+
 def test_metrics_count_requests_by_route_template_and_gauge_the_league(client, league):
     for policy_id in league.hl:
         client.get(f"/policies/{policy_id}")

@@ -41,6 +41,9 @@ def write(tmp_path, text: str):
     ('[run]\nname = "x"\nseed = -1\n', "run.seed: Input should be greater than or equal to 0"),
     ('[run]\nname = "x"\n[workers]\ngames_per_worker = 9223372036854775808\n', "workers.games_per_worker: "),
     (f'[run]\nname = "{"n" * 201}"\n', "run.name: String should have at most"),
+    ('[run]\nname = "../outside"\n', "run.name: String should match pattern"),  # runs/<name>/ stays in runs/
+    ('[run]\nname = "a/b"\n', "run.name: String should match pattern"),
+    ('[run]\nname = ".hidden"\n', "run.name: String should match pattern"),
     (f'[run]\nname = "x"\n[population]\nname = "{"p" * 200}"\n', "population.name: String should have at most"),
 ])
 def test_a_bad_config_is_an_error_naming_the_key_before_anything_starts(tmp_path, capsys, text, message):
