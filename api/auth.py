@@ -16,6 +16,24 @@ from fastapi.routing import APIRoute
 from fastapi.security import HTTPBearer
 
 TOKEN_ENV = "HCSP_API_TOKEN"
+TOKEN_MIN_CHARS = 16
+
+
+def check_token(token: str | None) -> str | None:
+    """The configured token as given, or None when unset; a blank one, one with whitespace around
+    it (which no Authorization header can carry), or one shorter than TOKEN_MIN_CHARS is a
+    UserError naming the variable and what is accepted."""
+    from sim.errors import UserError
+
+    if token is None or token == "":
+        return None
+    if not token.strip() or token != token.strip():
+        raise UserError(f"{TOKEN_ENV} is blank or has whitespace around it; set it to the token clients send, "
+                        f"at least {TOKEN_MIN_CHARS} characters, or unset it to disable the write routes")
+    if len(token) < TOKEN_MIN_CHARS:
+        raise UserError(f"{TOKEN_ENV} has {len(token)} characters; a token needs at least {TOKEN_MIN_CHARS} "
+                        "(for example: python -c 'import secrets; print(secrets.token_urlsafe(32))')")
+    return token
 
 _bearer = HTTPBearer(auto_error=False, description=f"the token in ${TOKEN_ENV} where the API runs")
 

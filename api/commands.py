@@ -8,7 +8,7 @@ import json
 import os
 from pathlib import Path
 
-from api.auth import TOKEN_ENV
+from api.auth import TOKEN_ENV, check_token
 from api.body_limit import DEFAULT_MAX_BODY_BYTES
 from league.errors import UserError
 
@@ -97,13 +97,15 @@ def run_serve(args: argparse.Namespace) -> int:
     check_bind(args.host, args.port)
     if args.max_body_bytes < 1:
         raise UserError(f"--max-body-bytes must be at least 1, got {args.max_body_bytes}")
-    writable = args.create or bool(os.environ.get(TOKEN_ENV))
+    token = check_token(os.environ.get(TOKEN_ENV))
+    writable = args.create or token is not None
     engine = _open(args.db, args.create, read_only=not writable)
     for root in args.artifacts or []:
         if not root.is_dir():
             raise UserError(f"--artifacts {str(root)!r} is not a directory")
     app = create_app(
         engine,
+        token=token or "",
         artifact_roots=args.artifacts,
         max_body_bytes=args.max_body_bytes,
         allowed_hosts=allowed_hosts_for(args.host),

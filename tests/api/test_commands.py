@@ -197,3 +197,18 @@ def test_bench_api_prints_figures_per_route(capsys):
         assert figures["requests"] > 0 and figures["errors"] == 0
         assert 0 < figures["p50_ms"] <= figures["p99_ms"] <= figures["max_ms"]
     assert isinstance(report["meets_targets"], bool)
+
+
+@pytest.mark.parametrize("token, message", [
+    ("   ", "is blank or has whitespace around it"),
+    (" a-long-enough-token-value ", "is blank or has whitespace around it"),
+    ("x", "has 1 characters; a token needs at least 16"),
+])
+def test_a_token_no_client_could_use_well_is_refused_before_serving(tmp_path, monkeypatch, capsys, token, message):
+    from league.cli import main
+
+    monkeypatch.setenv(TOKEN_ENV, token)
+    code = main(["api", "--create", "--db", f"sqlite:///{tmp_path / 'league.db'}", "--port", str(_free_port())])
+    err = capsys.readouterr().err
+    assert code == 2 and message in err and TOKEN_ENV in err and len(err.splitlines()) == 1, err
+    assert not (tmp_path / "league.db").exists()  # refused before anything was opened
