@@ -65,14 +65,25 @@ class SecurityHeadersMiddleware:
             await self.app(scope, receive, send)
             return
 
+        started = False
+
         async def with_headers(message: Message) -> None:
+            nonlocal started
             if message["type"] == "http.response.start":
+                started = True
                 headers = MutableHeaders(scope=message)
                 for name, value in HEADERS.items():
                     headers.setdefault(name, value)
             await send(message)
 
-        await self.app(scope, receive, with_headers)
+        try:
+            await self.app(scope, receive, with_headers)
+        except Exception:
+            # An error no handler answered: the 500 carries the headers too (the server's own error
+            # answer, outside every middleware, would not), and the error goes on to be logged.
+            if not started:
+                await JSONResponse({"message": "internal server error"}, status_code=500)(scope, receive, with_headers)
+            raise
 
 
 class AllowedHostsMiddleware:

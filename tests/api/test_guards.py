@@ -107,6 +107,22 @@ def test_every_answer_carries_the_browser_safety_headers(open_url, path):
     assert headers["x-frame-options"] == "DENY"
 
 
+def test_an_error_no_handler_answers_is_a_500_with_the_headers_and_no_detail(engine, league):
+    app = create_app(engine, token="")
+
+    def broken() -> None:
+        raise RuntimeError("/secret/path/inside/the/server")
+
+    app.add_api_route("/broken", broken)
+    with serving(app) as url:  # real uvicorn: its own error answer would carry no headers
+        response = httpx.get(f"{url}/broken")
+        assert response.status_code == 500 and response.json() == {"message": "internal server error"}
+        assert response.headers["x-content-type-options"] == "nosniff"
+        assert "frame-ancestors 'none'" in response.headers["content-security-policy"]
+        assert "/secret" not in response.text
+        assert httpx.get(f"{url}/health").status_code == 200  # and the server goes on
+
+
 @pytest.fixture
 def loopback_url(engine, league) -> Iterator[str]:
     with serving(create_app(engine, token="", allowed_hosts=LOOPBACK_HOSTS)) as url:
