@@ -4,6 +4,7 @@ learning curves as a PNG line plot."""
 from __future__ import annotations
 
 import io
+import textwrap
 from collections.abc import Sequence
 
 import matplotlib
@@ -14,6 +15,17 @@ from matplotlib.figure import Figure  # noqa: E402
 
 ANNOTATE_MAX = 12  # print each cell's rate when the matrix is at most this wide
 LABEL_MAX = 40  # name the rows and columns up to this many policies
+LABEL_CHARS = 48  # a longer name is cut to this many characters on an axis
+
+
+def _plain(text: str) -> str:
+    """A name drawn as it is written: '$' would start matplotlib's math markup (which can fail to
+    parse, or recurse without end on a deeply nested name)."""
+    return text.replace("$", r"\$")
+
+
+def _title(text: str, inches: float) -> str:
+    return "\n".join(textwrap.wrap(_plain(text), width=max(int(inches * 9), 30), break_on_hyphens=False)) or " "
 
 
 def render_heatmap(win_rates: np.ndarray, names: Sequence[str], title: str) -> bytes:
@@ -22,7 +34,7 @@ def render_heatmap(win_rates: np.ndarray, names: Sequence[str], title: str) -> b
     side = min(3.0 + 0.45 * n, 14.0)
     figure = Figure(figsize=(side + 1.5, side), dpi=100, layout="constrained")
     axes = figure.add_subplot()
-    axes.set_title(title)
+    axes.set_title(_title(title, side + 1.5))
     if n == 0:
         axes.set_axis_off()
         axes.text(0.5, 0.5, "no policies yet", ha="center", va="center")
@@ -32,8 +44,9 @@ def render_heatmap(win_rates: np.ndarray, names: Sequence[str], title: str) -> b
     image = axes.imshow(masked, cmap=cmap, vmin=0.0, vmax=1.0)
     figure.colorbar(image, ax=axes, label="row policy's win rate")
     if n <= LABEL_MAX:
-        axes.set_xticks(range(n), names, rotation=60, ha="right", fontsize=8)
-        axes.set_yticks(range(n), names, fontsize=8)
+        labels = [_plain(name if len(name) <= LABEL_CHARS else name[:LABEL_CHARS - 1] + "…") for name in names]
+        axes.set_xticks(range(n), labels, rotation=60, ha="right", fontsize=8)
+        axes.set_yticks(range(n), labels, fontsize=8)
     if n <= ANNOTATE_MAX:
         for i, j in np.ndindex(n, n):
             if not np.ma.is_masked(masked[i, j]):
@@ -55,8 +68,8 @@ def render_curves(series: dict[str, Sequence[tuple[float, float]]], title: str, 
     figure = Figure(figsize=(8, 4.5), dpi=100, layout="constrained")
     axes = figure.add_subplot()
     for label, points in series.items():
-        axes.plot([x for x, _ in points], [y for _, y in points], label=label, linewidth=1.2)
-    axes.set(xlabel=xlabel, ylabel=ylabel, title=title, ylim=(-0.02, 1.02))
+        axes.plot([x for x, _ in points], [y for _, y in points], label=_plain(label), linewidth=1.2)
+    axes.set(xlabel=xlabel, ylabel=ylabel, title=_title(title, 8), ylim=(-0.02, 1.02))
     axes.grid(alpha=0.3)
     if series:
         axes.legend(fontsize=7, loc="best")
