@@ -13,8 +13,10 @@ from pathlib import Path
 
 import numpy as np
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from google.protobuf.message import DecodeError
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
+from zstandard import ZstdError
 
 from sim.errors import UserError
 from sim.spec import WorldSpec
@@ -42,13 +44,20 @@ class Replay:
         return points[-1] if points else None
 
 
+# What reading a damaged MCAP file raises: the reader's own errors, a seek past a truncated end
+# (OSError), a corrupt message (protobuf), a corrupt chunk (zstd), a length field too large for an
+# index (OverflowError) or for one read's buffer (MemoryError: the allocation failed, nothing held)
+DECODE_ERRORS = (McapError, struct.error, EOFError, ValueError, KeyError, RuntimeError, OSError, DecodeError,
+                 ZstdError, OverflowError, MemoryError)
+
+
 def read_replay(path: str | Path) -> Replay:
     path = Path(path)
     if not path.is_file():
         raise UserError(f"replay file not found: {path}")
     try:
         return _read(path)
-    except (McapError, struct.error, EOFError, ValueError, KeyError, RuntimeError) as exc:
+    except DECODE_ERRORS as exc:
         raise UserError(f"{path} is not a readable hcsp MCAP replay (truncated or corrupted?): "
                         f"{type(exc).__name__}: {exc}") from None
 

@@ -104,6 +104,33 @@ def test_truncated_or_corrupted_files_get_a_clear_error(logged, tmp_path, capsys
     assert main(["replay", "inspect", str(tmp_path / "missing.mcap")]) == 2
 
 
+def _damaged(data: bytes, tmp_path, n: int = 60):
+    """The file cut at several lengths, and with single bits flipped across it."""
+    rng = np.random.default_rng(1)
+    for k, cut in enumerate(np.linspace(8, len(data) - 1, 12).astype(int)):
+        path = tmp_path / f"cut-{k}.mcap"
+        path.write_bytes(data[:cut])
+        yield path
+    for k in range(n):
+        flipped = bytearray(data)
+        i = int(rng.integers(len(data)))
+        flipped[i] ^= 1 << int(rng.integers(8))
+        path = tmp_path / f"flip-{k}.mcap"
+        path.write_bytes(bytes(flipped))
+        yield path
+
+
+def test_inspect_and_plot_answer_any_damaged_file_in_one_line_or_read_it(logged, tmp_path, capsys):
+    _, files, _, _ = logged
+    for bad in _damaged(files[0].read_bytes(), tmp_path):
+        for argv in (["replay", "inspect", str(bad)], ["replay", "plot", str(bad), "--out", str(tmp_path / "p.png")]):
+            code = main(argv)
+            err = capsys.readouterr().err
+            assert code in (0, 2) and "Traceback" not in err, (bad.name, argv[1], err[-500:])
+            if code == 2:
+                assert err.startswith("hcsp: error: ") and len(err.strip().splitlines()) == 1, err
+
+
 def test_inspect_json_gives_channels_counts_timeline_and_outcome(logged, capsys):
     _, files, _, records = logged
     assert main(["replay", "inspect", str(files[0]), "--json"]) == 0
