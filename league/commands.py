@@ -94,7 +94,9 @@ def show_command(args: argparse.Namespace) -> int:
 def export_command(args: argparse.Namespace) -> int:
     from league.db import open_database
     from league.population_files import FILE, export_population
+    from sim.paths import output_folder
 
+    output_folder(args.out, "--out")
     engine = open_database(args.db, create=False)
     try:
         document = export_population(engine, args.population, args.out, run=args.run)

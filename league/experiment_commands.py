@@ -155,7 +155,9 @@ def reproduce_command(args: argparse.Namespace) -> int:
 def report_command(args: argparse.Namespace) -> int:
     from league.db import open_database
     from league.report import write_report
+    from sim.paths import output_file
 
+    output_file(args.out, "--out")
     engine = open_database(args.db, create=False)
     try:
         written = write_report(engine, args.runs, args.out)

@@ -175,6 +175,10 @@ def matchup_command(args: argparse.Namespace) -> int:
     from league.db import open_database
     from league.matchup import play_matchup, resolve
     from league.outcomes import point_ends_text
+    from sim.paths import output_folder
+
+    if args.replays:
+        output_folder(args.replays, "--replays")
 
     engines = []
 

@@ -8,9 +8,10 @@ import os
 
 
 def _export(args: argparse.Namespace) -> int:
+    from sim.paths import output_file
     from sim.world import export_mjcf
 
-    export_mjcf(args.path)
+    export_mjcf(output_file(args.path, "path"))
     print(f"wrote {args.path}")
     return 0
 

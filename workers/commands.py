@@ -8,6 +8,7 @@ import shutil
 from pathlib import Path
 
 from sim.errors import UserError
+from sim.paths import output_folder
 from workers.sides import BUILT_IN
 
 
@@ -43,7 +44,7 @@ def _train(args: argparse.Namespace) -> int:
     config = load_config(args.name, args.config)
     if args.envs:
         config.envs = args.envs
-    out = Path(args.out or f"runs/skills/{args.name}")
+    out = output_folder(args.out or f"runs/skills/{args.name}", "--out")
     result = train_skill(args.name, config, args.steps, out)
     print(json.dumps({k: result[k] for k in ("skill", "checkpoint", "steps", "wall_time_s", "success_rate",
                                              "mean_return")}))
@@ -145,7 +146,7 @@ def _train_high_level(args: argparse.Namespace) -> int:
     if not args.lr > 0:
         raise UserError(f"--lr must be a positive number, got {args.lr}")
     opponents = [_opponent(o) for o in (args.opponent or ["random"])]
-    result = train_high_level(opponents, args.steps, Path(args.out), games=args.games,
+    result = train_high_level(opponents, args.steps, output_folder(args.out, "--out"), games=args.games,
                               rollout_steps=args.rollout_steps, seed=args.seed,
                               reallocation=not args.no_reallocation, ppo=HighLevelPPOConfig(lr=args.lr),
                               nthread=args.threads)

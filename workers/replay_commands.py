@@ -29,9 +29,13 @@ def _inspect(args: argparse.Namespace) -> int:
 
 
 def _plot(args: argparse.Namespace) -> int:
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    from sim.paths import output_file
     from workers.replay_read import plot_replay
 
-    print(f"wrote {plot_replay(args.file, args.out)}")
+    formats = [f".{suffix}" for suffix in FigureCanvasBase.get_supported_filetypes()]
+    print(f"wrote {plot_replay(args.file, output_file(args.out, '--out', formats))}")
     return 0
 
 
