@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 from sqlalchemy.orm import Session
 
+from sim import cli_args
 from sim.errors import UserError
 
 AddCommand = Callable[[str | None, str, str], argparse.ArgumentParser]
@@ -19,7 +20,7 @@ AddCommand = Callable[[str | None, str, str], argparse.ArgumentParser]
 
 def register(add: AddCommand) -> None:
     show = add("league", "show", "populations, members, win-rate matrix and meta-strategy of a run")
-    show.add_argument("--run", type=int, help="run id (default: the newest run)")
+    show.add_argument("--run", type=cli_args.database_id, help="run id (default: the newest run)")
     show.add_argument("--db", help="database URL (default: $HCSP_DATABASE_URL, else runs/league.db)")
     show.add_argument("--json", action="store_true", help="print one JSON object")
     show.set_defaults(func=show_command)
@@ -42,8 +43,8 @@ def register(add: AddCommand) -> None:
     bench.add_argument("--json", action="store_true", help="print one JSON object")
     bench.add_argument("--sizes", default="10,50,100,200,500",
                        help="comma-separated matrix sizes (default 10,50,100,200,500)")
-    bench.add_argument("--repeats", type=int, default=5, help="random matrices per size (default 5)")
-    bench.add_argument("--seed", type=int, default=0, help="seed of the random matrices (default 0)")
+    bench.add_argument("--repeats", type=cli_args.count, default=5, help="random matrices per size (default 5)")
+    bench.add_argument("--seed", type=cli_args.seed, default=0, help="seed of the random matrices (default 0)")
     bench.set_defaults(func=bench_command)
 
     from league import experiment_commands, run_commands
@@ -132,10 +133,16 @@ def bench_command(args: argparse.Namespace) -> int:
 
 
 def _read_json(path: Path) -> Any:
+    if path.is_dir():
+        raise UserError(f"matrix file {str(path)!r} is a folder; name a JSON file")
     try:
         return json.loads(path.read_text())
     except FileNotFoundError:
         raise UserError(f"matrix file {str(path)!r} does not exist") from None
+    except UnicodeDecodeError:
+        raise UserError(f"matrix file {str(path)!r} is not text (JSON is UTF-8 text)") from None
+    except RecursionError:
+        raise UserError(f"matrix file {str(path)!r} nests too deeply; a matrix is a list of rows of numbers") from None
     except json.JSONDecodeError as exc:
         raise UserError(f"matrix file {str(path)!r} is not JSON: {exc}") from None
 

@@ -6,7 +6,8 @@ import argparse
 import json
 from typing import Any
 
-from league.run_commands import Progress, _positive_int
+from league.run_commands import Progress
+from sim import cli_args
 from sim.errors import UserError
 from workers.sides import BUILT_IN_HELP
 
@@ -38,11 +39,11 @@ def register(add) -> None:
     nash.add_argument("--policies", nargs="+", required=True, metavar="[LABEL=]POLICY",
                       help="two or more: a population.json (its member of the largest weight), FILE#NAME (that "
                            "member), a checkpoint path, or " + BUILT_IN_HELP + "; LABEL= names it in the tables")
-    nash.add_argument("--episodes", type=_positive_int, default=500, help="episodes per pair and seed (default 500)")
-    nash.add_argument("--seeds", type=_positive_int, default=3, help="seeds (default 3)")
-    nash.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
-    nash.add_argument("--games", type=_positive_int, default=64, help="games stepped together (default 64)")
-    nash.add_argument("--threads", type=_positive_int, default=1, help="MuJoCo threads (default 1)")
+    nash.add_argument("--episodes", type=cli_args.count, default=500, help="episodes per pair and seed (default 500)")
+    nash.add_argument("--seeds", type=cli_args.count, default=3, help="seeds (default 3)")
+    nash.add_argument("--seed", type=cli_args.seed, default=0, help="first seed (default 0)")
+    nash.add_argument("--games", type=cli_args.worlds, default=64, help="games stepped together (default 64)")
+    nash.add_argument("--threads", type=cli_args.positive_int, default=1, help="MuJoCo threads (default 1)")
     nash.add_argument("--name", default="nash-averaging", help="the experiment's run name (default nash-averaging)")
     nash.add_argument("--db", help=DB_HELP)
     nash.add_argument("--json", action="store_true", help="print the summary as one JSON object")

@@ -14,21 +14,12 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from sim import cli_args
 from sim.errors import UserError
 from workers.sides import SIDE_HELP
 
 AddCommand = Callable[[str | None, str, str], argparse.ArgumentParser]
 PROGRESS_EVERY_S = 2.0  # structured progress lines when not a terminal
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
-    return value
 
 
 def register(add: AddCommand) -> None:
@@ -38,7 +29,7 @@ def register(add: AddCommand) -> None:
                                   "it must be reachable from the head node")
     run.add_argument("--address", help="Ray address (auto: the cluster this machine belongs to); default: "
                                        "$RAY_ADDRESS inside `ray job submit`, else a local Ray on 127.0.0.1")
-    run.add_argument("--cpus", type=_positive_int, help="CPUs of a local Ray (default: the machine's)")
+    run.add_argument("--cpus", type=cli_args.positive_int, help="CPUs of a local Ray (default: the machine's)")
     run.add_argument("--artifacts", metavar="DIR",
                      help="the run's output folder: checkpoints, MCAP replays and TensorBoard logs (default: the "
                           "config's run.artifacts, else runs/NAME/artifacts); shared storage on a multi-node cluster")
@@ -47,13 +38,13 @@ def register(add: AddCommand) -> None:
     matchup = add("eval", "matchup", "head-to-head: wins, draws, losses with 95% intervals per seed and averaged")
     matchup.add_argument("a", help=SIDE_HELP)
     matchup.add_argument("b", help=SIDE_HELP)
-    matchup.add_argument("--episodes", type=_positive_int, default=500, help="episodes per seed (default 500)")
-    matchup.add_argument("--seeds", type=_positive_int, default=3, help="seeds (default 3)")
-    matchup.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
-    matchup.add_argument("--games", type=_positive_int, default=32, help="games stepped together (default 32)")
+    matchup.add_argument("--episodes", type=cli_args.count, default=500, help="episodes per seed (default 500)")
+    matchup.add_argument("--seeds", type=cli_args.count, default=3, help="seeds (default 3)")
+    matchup.add_argument("--seed", type=cli_args.seed, default=0, help="first seed (default 0)")
+    matchup.add_argument("--games", type=cli_args.worlds, default=32, help="games stepped together (default 32)")
     matchup.add_argument("--db", help="database URL for policy ids and population names")
     matchup.add_argument("--replays", metavar="DIR", help="write an MCAP replay of every point played into DIR")
-    matchup.add_argument("--threads", type=_positive_int, default=1, help="MuJoCo threads (default 1)")
+    matchup.add_argument("--threads", type=cli_args.positive_int, default=1, help="MuJoCo threads (default 1)")
     matchup.add_argument("--json", action="store_true",
                          help="print one JSON object (with `rally`: hits and net crossings per point, the "
                               "share of points lost by a drone fault, the share with an attack over the net by both "

@@ -6,6 +6,8 @@ import argparse
 import json
 import os
 
+from sim import cli_args
+
 
 def _export(args: argparse.Namespace) -> int:
     from sim.paths import output_file
@@ -78,25 +80,12 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
-    return value
-
-
 def _bench_arguments(p: argparse.ArgumentParser, what: str, seconds: float) -> None:
-    p.add_argument("--batch", type=_positive_int, default=256, help=f"{what} stepped together (default 256)")
-    p.add_argument("--threads", type=_positive_int, default=os.cpu_count() or 1,
+    p.add_argument("--batch", type=cli_args.worlds, default=256, help=f"{what} stepped together (default 256)")
+    p.add_argument("--threads", type=cli_args.positive_int, default=os.cpu_count() or 1,
                    help="rollout threads (default: CPU count)")
-    p.add_argument("--seconds", type=_positive_float, default=seconds, help=f"measuring time (default {seconds:g})")
+    p.add_argument("--seconds", type=cli_args.positive_float, default=seconds,
+                   help=f"measuring time (default {seconds:g})")
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -123,6 +112,6 @@ def register(add) -> None:
     p.set_defaults(func=_bench_game)
 
     p = add(None, "demo", "six drones hold their posts while the ball is served; prints a summary")
-    p.add_argument("--seconds", type=_positive_float, default=4.0, help="simulated seconds (default 4)")
+    p.add_argument("--seconds", type=cli_args.positive_float, default=4.0, help="simulated seconds (default 4)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_demo)

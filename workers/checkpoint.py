@@ -13,6 +13,7 @@ import io
 import json
 import os
 import pickle
+import struct
 import subprocess
 import tempfile
 import warnings
@@ -195,7 +196,7 @@ def load_file(path: str | Path, what: str) -> Any:
             warnings.simplefilter("ignore")
             return torch.load(path, map_location="cpu", weights_only=True)
     except (RuntimeError, ValueError, EOFError, TypeError, IndexError, KeyError, AttributeError, OSError,
-            pickle.UnpicklingError, zipfile.BadZipFile):
+            pickle.UnpicklingError, zipfile.BadZipFile, struct.error, RecursionError, MemoryError, OverflowError):
         raise UserError(f"{path} is not {what} (not a PyTorch file of plain tensors)") from None
 
 

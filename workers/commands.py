@@ -7,6 +7,7 @@ import json
 import shutil
 from pathlib import Path
 
+from sim import cli_args
 from sim.errors import UserError
 from sim.paths import output_folder
 from workers.sides import BUILT_IN
@@ -26,13 +27,6 @@ class SkillNames:
 
     def __contains__(self, name: object) -> bool:
         return name in self._names()
-
-
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
-    return value
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -179,8 +173,8 @@ def register(add) -> None:
     p = add("train", "skill", "train one Stage I skill with PPO (resumes from OUT/last.pt)")
     p.add_argument("name", metavar="NAME", choices=SkillNames(), help="the skill: %(choices)s")
     p.add_argument("--config", help="TOML overriding PPO values and reward weights")
-    p.add_argument("--steps", type=_positive_int, default=20_000_000, help="environment steps (default 2e7)")
-    p.add_argument("--envs", type=_positive_int, help="parallel worlds (default from the config: 512)")
+    p.add_argument("--steps", type=cli_args.positive_int, default=20_000_000, help="environment steps (default 2e7)")
+    p.add_argument("--envs", type=cli_args.worlds, help="parallel worlds (default from the config: 512)")
     p.add_argument("--out", help="output folder (default runs/skills/NAME)")
     p.set_defaults(func=_train)
 
@@ -188,14 +182,14 @@ def register(add) -> None:
                                   "(resumes from OUT/last.pt)")
     p.add_argument("--opponent", action="append", metavar="SIDE",
                    help="bot, random or a high-level checkpoint; repeat for a uniform mixture (default: random)")
-    p.add_argument("--steps", type=_positive_int, default=2_000_000, help="environment steps (default 2e6)")
-    p.add_argument("--games", type=_positive_int, default=64, help="games stepped together (default 64)")
-    p.add_argument("--rollout-steps", type=_positive_int, default=200, help="control steps per update (default 200)")
+    p.add_argument("--steps", type=cli_args.positive_int, default=2_000_000, help="environment steps (default 2e6)")
+    p.add_argument("--games", type=cli_args.worlds, default=64, help="games stepped together (default 64)")
+    p.add_argument("--rollout-steps", type=cli_args.count, default=200, help="control steps per update (default 200)")
     p.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (default 1e-4)")
     p.add_argument("--no-reallocation", action="store_true",
                    help="the ablation: every control step is a transition repeating the last choice")
-    p.add_argument("--threads", type=_positive_int, default=1, help="MuJoCo threads (default 1)")
-    p.add_argument("--seed", type=int, default=0,
+    p.add_argument("--threads", type=cli_args.positive_int, default=1, help="MuJoCo threads (default 1)")
+    p.add_argument("--seed", type=cli_args.seed, default=0,
                    help="seed of the network's start, the sampled choices and the games (default 0)")
     p.add_argument("--out", default="runs/high_level", help="output folder (default runs/high_level)")
     p.set_defaults(func=_train_high_level)
@@ -204,8 +198,8 @@ def register(add) -> None:
     p.add_argument("name", metavar="NAME", choices=SkillNames(), help="the skill: %(choices)s")
     p.add_argument("--checkpoint", required=True, metavar="PATH",
                    help="the checkpoint to evaluate (e.g. runs/skills/NAME/last.pt, checkpoints/skills/NAME.pt)")
-    p.add_argument("--episodes", type=_positive_int, default=500, help="episodes to play (default 500)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the episodes' starts (default 0)")
+    p.add_argument("--episodes", type=cli_args.count, default=500, help="episodes to play (default 500)")
+    p.add_argument("--seed", type=cli_args.seed, default=0, help="seed of the episodes' starts (default 0)")
     p.add_argument("--config", help="TOML naming partner checkpoints ([partners]; default: the shipped ones)")
     p.add_argument("--ship", action="store_true",
                    help="copy to checkpoints/skills/NAME.pt and record it in the manifest with these figures")
@@ -217,11 +211,11 @@ def register(add) -> None:
     p.add_argument("--from", dest="opening", choices=("serve", "attack"), default="serve",
                    help="the other team's hit the rallies start from: serve (then receive, set, attack) or "
                         "attack (then pass, set, attack); default serve")
-    p.add_argument("--bank-size", type=_positive_int, default=2048,
+    p.add_argument("--bank-size", type=cli_args.count, default=2048,
                    help="states recorded at each frozen skill's hit, the rallies' starts (default 2048)")
-    p.add_argument("--episodes", type=_positive_int, default=500,
+    p.add_argument("--episodes", type=cli_args.count, default=500,
                    help="rallies to play, one per world (default 500)")
-    p.add_argument("--seed", type=int, default=0,
+    p.add_argument("--seed", type=cli_args.seed, default=0,
                    help="seed of the recorded states and the rallies' starts (default 0)")
     p.add_argument("--config", help="TOML naming other checkpoints than the shipped ones ([partners])")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -231,16 +225,16 @@ def register(add) -> None:
                               "serial and with each update overlapping the next collection")
     p.add_argument("--skill", default="serve", choices=SkillNames(), metavar="SKILL",
                    help="the skill whose training loop runs (default serve): %(choices)s")
-    p.add_argument("--envs", type=_positive_int, default=512, help="worlds stepped together (default 512)")
-    p.add_argument("--updates", type=_positive_int, default=16, help="PPO updates per measured loop (default 16)")
-    p.add_argument("--threads", type=_positive_int, help="MuJoCo threads (default: the CPU count)")
+    p.add_argument("--envs", type=cli_args.worlds, default=512, help="worlds stepped together (default 512)")
+    p.add_argument("--updates", type=cli_args.count, default=16, help="PPO updates per measured loop (default 16)")
+    p.add_argument("--threads", type=cli_args.positive_int, help="MuJoCo threads (default: the CPU count)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_bench)
 
     p = add("bench", "rollout", "env steps/s with 1 and 2 RolloutWorkers (one MuJoCo thread each), speedup, waiting")
-    p.add_argument("--games", type=_positive_int, default=16, help="games per worker (default 16)")
-    p.add_argument("--steps", type=_positive_int, default=64, help="control steps per call (default 64)")
-    p.add_argument("--rounds", type=_positive_int, default=8,
+    p.add_argument("--games", type=cli_args.worlds, default=16, help="games per worker (default 16)")
+    p.add_argument("--steps", type=cli_args.positive_int, default=64, help="control steps per call (default 64)")
+    p.add_argument("--rounds", type=cli_args.count, default=8,
                    help="interleaved measured rounds (one call per worker; default 8)")
     p.add_argument("--high-level", action="store_true",
                    help="Stage II's collection (event transitions in the live game) instead of flat PPO data")
@@ -249,8 +243,8 @@ def register(add) -> None:
 
     p = add("bench", "hierarchy", "the live game, Bot against Bot (both teams' controllers and skill inference), "
                                   "against bare mujoco.rollout of the same world and batch")
-    p.add_argument("--batch", type=_positive_int, default=256, help="games stepped together (default 256)")
-    p.add_argument("--threads", type=_positive_int, help="MuJoCo threads (default: the CPU count)")
+    p.add_argument("--batch", type=cli_args.worlds, default=256, help="games stepped together (default 256)")
+    p.add_argument("--threads", type=cli_args.positive_int, help="MuJoCo threads (default: the CPU count)")
     p.add_argument("--seconds", type=float, default=6.0,
                    help="measuring time in seconds, split over interleaved rounds (default 6)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -258,11 +252,12 @@ def register(add) -> None:
 
     def loop_bench(stage: str, help_text: str, func):
         p = add("bench", stage, help_text)
-        p.add_argument("--batch", type=_positive_int, default=256, help="games stepped together (default 256)")
-        p.add_argument("--threads", type=_positive_int, help="MuJoCo threads (default: the CPU count)")
-        p.add_argument("--rollout-steps", type=_positive_int, default=100,
+        p.add_argument("--batch", type=cli_args.worlds, default=256, help="games stepped together (default 256)")
+        p.add_argument("--threads", type=cli_args.positive_int, help="MuJoCo threads (default: the CPU count)")
+        p.add_argument("--rollout-steps", type=cli_args.count, default=100,
                        help="control steps per update (default 100)")
-        p.add_argument("--updates", type=_positive_int, default=3, help="rounds (collection + updates each; default 3)")
+        p.add_argument("--updates", type=cli_args.count, default=3,
+                       help="rounds (collection + updates each; default 3)")
         p.add_argument("--json", action="store_true", help="print one JSON object")
         p.set_defaults(func=func)
         return p

@@ -10,7 +10,7 @@ import os
 from pathlib import Path
 from typing import Annotated
 
-from pydantic import Field, ValidationError
+from pydantic import Field, ValidationError, field_validator
 
 from sim.errors import UserError
 from sim.spec import HOVER_ACTION
@@ -48,7 +48,7 @@ class PPOConfig(_Strict):
 
 
 class SkillTrainConfig(_Strict):
-    envs: int = Field(512, ge=1)
+    envs: int = Field(512, ge=1, le=65_536)  # worlds in memory at once
     seed: Seed = 0
     threads: int | None = Field(None, ge=1)  # MuJoCo threads; None: the CPU count
     # One torch thread: with more, torch and the MuJoCo threads fight over the cores (measured 6x
@@ -69,6 +69,15 @@ class SkillTrainConfig(_Strict):
     # Position skills only: DAgger rounds of imitating the position controller before PPO
     # (workers/imitation.py); used only when OUT holds no checkpoint to resume. 0: none.
     imitate_rounds: int = Field(0, ge=0)
+
+    @field_validator("partners")
+    @classmethod
+    def _known_partners(cls, partners: dict[str, str]) -> dict[str, str]:
+        from sim.tasks import TASKS  # the skill tasks (MuJoCo): read only when partners are named
+
+        if unknown := sorted(set(partners) - set(TASKS)):
+            raise ValueError(f"unknown skill {', '.join(map(repr, unknown))}; skills: {', '.join(TASKS)}")
+        return partners
 
     def sim_threads(self) -> int:
         """MuJoCo threads: `threads`, else the CPU count, less the core an overlapped update takes."""

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from sim import cli_args
+
 
 def _inspect(args: argparse.Namespace) -> int:
     from workers.replay_read import inspect_replay
@@ -60,7 +62,7 @@ def register(add) -> None:
     p.set_defaults(func=_plot)
 
     p = add("bench", "replay", "cost of MCAP logging at a sampling rate, and file size per simulated minute")
-    p.add_argument("--batch", type=int, default=256, help="games stepped together (default 256)")
+    p.add_argument("--batch", type=cli_args.worlds, default=256, help="games stepped together (default 256)")
     p.add_argument("--rate", type=float, default=None, help="episodes logged (default: the rollout default)")
     p.add_argument("--seconds", type=float, default=6.0,
                    help="measuring time in seconds, split over interleaved rounds (default 6)")

@@ -1,0 +1,96 @@
+"""A catalogue of bad command-line inputs, at least one of each kind a user meets: each is an error
+of exit code 2 that names the value (argparse's two lines for a bad argument, one line
+`hcsp: error: ...` otherwise), never a traceback."""
+
+from __future__ import annotations
+
+import io
+import zipfile
+
+import pytest
+import torch
+
+from league.cli import main
+from tests.api.seed import record_point
+
+BIG = str(2**70)
+
+
+@pytest.fixture(scope="module")
+def bad(tmp_path_factory):
+    """The bad files the catalogue names, in one folder."""
+    t = tmp_path_factory.mktemp("bad")
+    (t / "corrupt.db").write_bytes(bytes(range(256)) * 20)  # not SQLite
+    (t / "nested.json").write_text("[" * 100_000 + "]" * 100_000)
+    (t / "binary.json").write_bytes(b"\xff\xfe\x00\x01" * 10)
+    (t / "a-folder").mkdir()
+    (t / "a-file").write_text("x")
+    data, _ = record_point(t / "replays")
+    (t / "truncated.mcap").write_bytes(data[: len(data) // 3])
+    flipped = bytearray(data)
+    flipped[len(data) // 2] ^= 0x10
+    (t / "flipped.mcap").write_bytes(bytes(flipped))
+    buffer = io.BytesIO()
+    torch.save({"a": 1}, buffer)
+    with zipfile.ZipFile(io.BytesIO(buffer.getvalue())) as src, zipfile.ZipFile(t / "junk.pt", "w") as out:
+        for name in src.namelist():  # a real PyTorch zip whose pickle is junk (a truncated BININT)
+            out.writestr(name, b"\x80\x02J\x00" if name.endswith("data.pkl") else src.read(name))
+    (t / "envs.toml").write_text("envs = 1000000000\n")
+    (t / "partners.toml").write_text('[partners]\nsevre = "checkpoints/skills/serve.pt"\n')
+    return t
+
+
+CATALOGUE = [
+    # a corrupted SQLite file
+    ("show-corrupt-db", ["league", "show", "--db", "sqlite:///{t}/corrupt.db"], "is not a league database"),
+    ("report-corrupt-db", ["report", "x", "--out", "{t}/r.md", "--db", "sqlite:///{t}/corrupt.db"],
+     "is not a league database"),
+    ("export-corrupt-db", ["league", "export", "p", "--out", "{t}/out", "--db", "sqlite:///{t}/corrupt.db"],
+     "is not a league database"),
+    ("api-corrupt-db", ["api", "--db", "sqlite:///{t}/corrupt.db"], "is not a league database"),
+    # integers out of range
+    ("matchup-negative-seed", ["eval", "matchup", "bot", "random", "--seed", "-1"], "must be a seed from 0 to"),
+    ("matchup-huge-seed", ["eval", "matchup", "bot", "random", "--seed", BIG], "must be a seed from 0 to"),
+    ("train-negative-seed", ["train", "high-level", "--seed", "-1"], "must be a seed from 0 to"),
+    ("eval-skill-huge-seed", ["eval", "skill", "serve", "--seed", BIG], "must be a seed from 0 to"),
+    ("bench-solvers-seed", ["bench", "solvers", "--seed", "-5"], "must be a seed from 0 to"),
+    ("show-huge-run", ["league", "show", "--run", BIG], "must be an id from 1 to"),
+    ("nash-huge-seeds", ["eval", "nash-averaging", "--policies", "bot", "random", "--seeds", BIG], "must be a count"),
+    # output paths that cannot be written
+    ("mjcf-into-a-folder", ["sim", "export-mjcf", "{t}/a-folder"], "is a folder; name a file in it"),
+    ("report-under-a-file", ["report", "x", "--out", "{t}/a-file/r.md"], "is a file, not a folder"),
+    ("replays-into-a-file", ["eval", "matchup", "bot", "random", "--replays", "{t}/a-file"], "is a file, not a folder"),
+    # a plot suffix matplotlib cannot write
+    ("plot-as-text", ["replay", "plot", "{t}/truncated.mcap", "--out", "{t}/p.txt"], "must end in one of"),
+    # corrupt MCAP files
+    ("inspect-truncated", ["replay", "inspect", "{t}/truncated.mcap"], "is not a readable hcsp MCAP replay"),
+    ("plot-truncated", ["replay", "plot", "{t}/truncated.mcap", "--out", "{t}/p.png"],
+     "is not a readable hcsp MCAP replay"),
+    # a checkpoint zip whose pickle is junk
+    ("junk-pickle", ["eval", "matchup", "{t}/junk.pt", "random", "--episodes", "4"], "is not an hcsp checkpoint"),
+    # league solve on what is no matrix
+    ("solve-nested", ["league", "solve", "{t}/nested.json"], "nests too deeply"),
+    ("solve-folder", ["league", "solve", "{t}/a-folder"], "is a folder"),
+    ("solve-binary", ["league", "solve", "{t}/binary.json"], "is not text"),
+    # sizes that cannot be allocated
+    ("huge-envs", ["train", "skill", "goto", "--envs", "1000000000000"], "must be a number of worlds from 1 to"),
+    ("huge-episodes", ["eval", "matchup", "bot", "random", "--episodes", "1000000000000"], "must be a count from 1"),
+    ("huge-config-envs", ["train", "skill", "goto", "--config", "{t}/envs.toml", "--out", "{t}/goto"],
+     "envs: Input should be less than or equal to 65536"),
+    # an unknown skill among the partners
+    ("unknown-partner", ["train", "skill", "set", "--config", "{t}/partners.toml", "--out", "{t}/set"],
+     "unknown skill 'sevre'"),
+]
+
+
+@pytest.mark.parametrize("argv, message", [c[1:] for c in CATALOGUE], ids=[c[0] for c in CATALOGUE])
+def test_a_bad_input_is_an_error_naming_it_never_a_traceback(bad, capsys, argv, message):
+    try:
+        code = main([a.format(t=bad) for a in argv])
+    except SystemExit as exc:  # argparse refuses a bad argument with its usage line and the error
+        code = exc.code
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and code == 2, err[-1000:]
+    lines = err.strip().splitlines()
+    assert message in lines[-1], err[-1000:]
+    assert len(lines) == 1 or (lines[0].startswith("usage: ") and "error: argument" in lines[-1]), err[-1000:]
