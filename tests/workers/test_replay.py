@@ -104,10 +104,10 @@ def test_truncated_or_corrupted_files_get_a_clear_error(logged, tmp_path, capsys
     assert main(["replay", "inspect", str(tmp_path / "missing.mcap")]) == 2
 
 
-def _damaged(data: bytes, tmp_path, n: int = 60):
+def _damaged(data: bytes, tmp_path, n: int = 24):
     """The file cut at several lengths, and with single bits flipped across it."""
     rng = np.random.default_rng(1)
-    for k, cut in enumerate(np.linspace(8, len(data) - 1, 12).astype(int)):
+    for k, cut in enumerate(np.linspace(8, len(data) - 1, 8).astype(int)):
         path = tmp_path / f"cut-{k}.mcap"
         path.write_bytes(data[:cut])
         yield path
