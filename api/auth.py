@@ -15,6 +15,8 @@ from fastapi import Depends, HTTPException, Request, Response
 from fastapi.routing import APIRoute
 from fastapi.security import HTTPBearer
 
+from league.errors import UserError
+
 TOKEN_ENV = "HCSP_API_TOKEN"
 TOKEN_MIN_CHARS = 16
 
@@ -23,8 +25,6 @@ def check_token(token: str | None) -> str | None:
     """The configured token as given, or None when unset; a blank one, one with whitespace around
     it (which no Authorization header can carry), or one shorter than TOKEN_MIN_CHARS is a
     UserError naming the variable and what is accepted."""
-    from sim.errors import UserError
-
     if token is None or token == "":
         return None
     if not token.strip() or token != token.strip():
