@@ -92,19 +92,27 @@ def show_command(args: argparse.Namespace) -> int:
     return 0
 
 
+CURVES_FILE = "learning_curves.png"  # beside an exported population.json, when its run trained members
+
+
 def export_command(args: argparse.Namespace) -> int:
     from league.db import open_database
     from league.population_files import FILE, export_population
+    from league.report import run_learning_curves_png
     from sim.paths import output_folder
 
     output_folder(args.out, "--out")
     engine = open_database(args.db, create=False)
     try:
         document = export_population(engine, args.population, args.out, run=args.run)
+        curves = run_learning_curves_png(engine, document["run"])
     finally:
         engine.dispose()
     print(f"wrote {Path(args.out) / FILE}: {len(document['members'])} members of population "
           f"{document['population']!r} (run {document['run']!r})")
+    if curves is not None:
+        (Path(args.out) / CURVES_FILE).write_bytes(curves)
+        print(f"wrote {Path(args.out) / CURVES_FILE}: the learning curve of each member its run trained")
     return 0
 
 

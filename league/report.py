@@ -259,11 +259,10 @@ def _league_section(s: Any, run: Run, out: Path, stem: str, files: list[Path], b
                           f"{int(r.get('env_steps', 0)):,} environment steps): its checkpoints against Stage II "
                           f"{points}; the best {_pct(r.get('best_win_rate'))}, "
                           f"{'kept' if r.get('kept') else 'not kept'} (threshold {_pct(r.get('threshold'))}).", ""]
-    curves = [(j, (j.result or {}).get("curve") or []) for j in train_jobs]
-    curves = [(j, c) for j, c in curves if any(w is not None for _, w in c)]
+    curves = learning_curves_png(run.name, train_jobs)
     if curves:
         png = out.parent / f"{stem}-{run.name}-curves.png"
-        png.write_bytes(_curves_png(run.name, curves))
+        png.write_bytes(curves)
         files.append(png)
         section.lines += [f"![{run.name} learning curves]({png.name})", "",
                           "Learning curves: each trained policy's win rate against the mixture it trained against, "
@@ -296,6 +295,25 @@ def _budget_sentences(name: str, config: dict[str, Any], train_jobs: list[Job], 
         steps = sum(int((j.result or {}).get("env_steps", 0)) for j in train_jobs)
         budgets.append(f"{name}: {steps:,} environment steps of training in all, over "
                        f"{len(train_jobs)} members.")
+
+
+def learning_curves_png(name: str, train_jobs: list[Job]) -> bytes | None:
+    """The PNG of each finished training job's learning curve (win rate against the mixture it
+    trained against, per update), or None when no job recorded one."""
+    curves = [(j, (j.result or {}).get("curve") or []) for j in train_jobs]
+    curves = [(j, c) for j, c in curves if any(w is not None for _, w in c)]
+    return _curves_png(name, curves) if curves else None
+
+
+def run_learning_curves_png(engine: sa.Engine, run_name: str) -> bytes | None:
+    """`learning_curves_png` of the named run's finished training jobs, read from the database."""
+    with read_session(engine) as s:
+        run = s.scalars(sa.select(Run).where(Run.name == run_name)).first()
+        if run is None:
+            return None
+        jobs = list(s.scalars(sa.select(Job).where(Job.run_id == run.id, Job.kind.in_(TRAIN_KINDS),
+                                                   Job.state == "done").order_by(Job.id)))
+        return learning_curves_png(run.name, jobs)
 
 
 def _curves_png(name: str, curves: list[tuple[Job, list[list[Any]]]]) -> bytes:

@@ -33,7 +33,7 @@ from sim.tomlfiles import StrictModel, problems, read_toml
 
 # Rates measured on the 2-core machines this project runs on (docs/experiments.md), for the plan's
 # estimates only: environment steps per CPU second of a league run's training, by kind.
-STEPS_PER_CPU_S = {"flat": 1_000.0, "high_level": 3_800.0, "stage3": 2_000.0, "skill": 4_000.0}
+STEPS_PER_CPU_S = {"flat": 700.0, "high_level": 3_800.0, "stage3": 2_000.0, "skill": 4_000.0}
 EPISODES_PER_CPU_S = 2.0  # evaluation: points per CPU second (a point lasts 1-15 s of game time)
 SNAPSHOT_EVERY_S = 300.0
 

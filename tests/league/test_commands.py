@@ -126,3 +126,32 @@ def test_bench_solvers_reports_times_and_exploitability_per_size(capsys):
     for row in report["results"]:
         for name in ("psro_nash", "maxent_nash"):
             assert row[name]["seconds"] > 0 and row[name]["max_exploitability"] < 1e-9
+
+
+def test_export_writes_the_population_and_the_learning_curve_of_the_members_its_run_trained(tmp_path, capsys):
+    from league import jobs
+    from league.db import open_database, write_session
+    from league.registry import add_member, create_population, create_run, register_policy
+    from workers import flat
+    from workers.checkpoint import file_sha256
+    from workers.config import PPOConfig
+
+    url = f"sqlite:///{tmp_path / 'league.db'}"
+    engine = open_database(url)
+    ppo = PPOConfig(hidden=[16, 16])
+    path, _ = flat.save(flat.state_of(flat.new_policy(1, ppo), ppo), tmp_path / "ckpt", {"seed": 1})
+    with write_session(engine) as s:
+        run = create_run(s, "curves")
+        population = create_population(s, run.id, "sp", "sp")
+        policy = register_policy(s, run.id, "sp-0", "flat", stage=2, checkpoint_path=str(path),
+                                 checkpoint_sha256=file_sha256(path), meta={"env_steps": 12800})
+        add_member(s, population.id, policy.id)
+        job_id = jobs.enqueue(s, "train_flat", {"generation": 0}, run_id=run.id).id
+    assert jobs.claim(engine, "w").id == job_id
+    jobs.finish(engine, job_id, "w", {"env_steps": 12800, "curve": [[6400, 0.4], [12800, 0.55]]})
+    engine.dispose()
+    assert main(["league", "export", "sp", "--run", "curves", "--db", url, "--out", str(tmp_path / "out")]) == 0
+    out = capsys.readouterr().out
+    assert "learning_curves.png" in out
+    assert (tmp_path / "out" / "population.json").is_file()
+    assert (tmp_path / "out" / "learning_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
