@@ -78,10 +78,15 @@ def solve_command(args: argparse.Namespace) -> int:
     return 0
 
 
+# What the commands that only read say of a database they cannot read as it is
+READ_HINT = ("`hcsp league run CONFIG` creates a league database, and upgrades an older one (e.g. `hcsp league run "
+             "presets/smoke.toml`); or name another with --db URL or $HCSP_DATABASE_URL")
+
+
 def show_command(args: argparse.Namespace) -> int:
     from league.db import open_database, read_session
 
-    engine = open_database(args.db, create=False)
+    engine = open_database(args.db, read_only=True, create_hint=READ_HINT)  # the file is left as it is
     with read_session(engine) as session:
         report = _league_state(session, args.run)
     engine.dispose()
@@ -102,7 +107,7 @@ def export_command(args: argparse.Namespace) -> int:
     from sim.paths import output_folder
 
     output_folder(args.out, "--out")
-    engine = open_database(args.db, create=False)
+    engine = open_database(args.db, read_only=True, create_hint=READ_HINT)
     try:
         document = export_population(engine, args.population, args.out, run=args.run)
         curves = run_learning_curves_png(engine, document["run"])

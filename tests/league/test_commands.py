@@ -155,3 +155,29 @@ def test_export_writes_the_population_and_the_learning_curve_of_the_members_its_
     assert "learning_curves.png" in out
     assert (tmp_path / "out" / "population.json").is_file()
     assert (tmp_path / "out" / "learning_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_league_show_and_export_leave_the_database_file_as_it_is(tmp_path, capsys):
+    """A shipped database is one rollback-journal file that git tracks: reading it must not switch
+    it to WAL, migrate it or touch it."""
+    import hashlib
+    import sqlite3
+
+    from league.db import open_database, write_session
+    from league.registry import add_member, create_population, create_run, register_policy
+
+    db = tmp_path / "shipped.db"
+    engine = open_database(f"sqlite:///{db}")
+    with write_session(engine) as s:
+        run = create_run(s, "shipped")
+        population = create_population(s, run.id, "bots", "fsp")
+        add_member(s, population.id, register_policy(s, run.id, "bot", "high_level", meta={"builtin": "bot"}).id)
+    engine.dispose()
+    with sqlite3.connect(db) as connection:  # as a snapshot ships: one file, no WAL
+        connection.execute("PRAGMA journal_mode=DELETE")
+    before, mtime = hashlib.sha256(db.read_bytes()).hexdigest(), db.stat().st_mtime_ns
+    assert main(["league", "show", "--db", f"sqlite:///{db}"]) == 0
+    assert main(["league", "export", "bots", "--db", f"sqlite:///{db}", "--out", str(tmp_path / "out")]) == 0
+    capsys.readouterr()
+    assert hashlib.sha256(db.read_bytes()).hexdigest() == before and db.stat().st_mtime_ns == mtime
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith("shipped")) == ["shipped.db"]
