@@ -207,13 +207,18 @@ def open_database(
     return engine
 
 
-def _missing_sqlite_file(url: str) -> Path | None:
-    """The file a SQLite URL names, when it does not exist (None for other backends and memory)."""
+def sqlite_file(url: str) -> Path | None:
+    """The file a SQLite URL names (None for other backends and an in-memory database)."""
     parsed = sa.engine.make_url(url)
     if parsed.get_backend_name() != "sqlite" or parsed.database in (None, "", ":memory:"):
         return None
-    path = Path(parsed.database)
-    return None if path.exists() else path
+    return Path(parsed.database)
+
+
+def _missing_sqlite_file(url: str) -> Path | None:
+    """The file a SQLite URL names, when it does not exist."""
+    path = sqlite_file(url)
+    return None if path is None or path.exists() else path
 
 
 @contextmanager

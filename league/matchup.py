@@ -16,11 +16,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import sqlalchemy as sa
 
 from league import registry
-from league.outcomes import point_ends, side_summary
+from league.outcomes import over_seeds, point_ends, side_summary
 from league.population_files import load_population_side
 from league.sides import member
 from sim.errors import UserError
@@ -77,8 +76,7 @@ def play_matchup(a: Contender, b: Contender, episodes: int, seeds: int, seed: in
                  replays: str | Path | None = None, nthread: int = 1) -> dict[str, Any]:
     """`episodes` per seed; with `replays`, an MCAP file of every point in that folder."""
     rollouts = Rollouts(min(games, episodes), nthread=nthread)
-    per_seed, faults = [], Counter()
-    total, rally = Counter(), Counter()
+    per_seed, counts, rally = [], [], Counter()
     files: list[str] = []
     for k in range(seeds):
         replay = None if replays is None else {"dir": str(replays), "rate": 1.0,
@@ -87,26 +85,24 @@ def play_matchup(a: Contender, b: Contender, episodes: int, seeds: int, seed: in
         rally.update(out["rally"])
         files += [r["path"] for r in out["replays"]]
         w, d, l = out["wins"], out["draws"], out["losses"]
-        total.update({"w": w, "d": d, "l": l})
-        faults.update(out["fault_counts"])
+        counts.append({"wins": w, "draws": d, "losses": l, "fault_counts": out["fault_counts"]})
         row = {"seed": seed + k, "a": side_summary(w, d, l), "b": side_summary(l, d, w),
                "by_schedule": out["by_schedule"], "a_picks": out["a_picks"], "b_picks": out["b_picks"],
                "point_ends": point_ends(out["fault_counts"]),
                "rally": rally_summary(out["rally"]), "env_steps": out["env_steps"], "wall_s": round(out["wall_s"], 2)}
         per_seed.append(row)
         on_seed(row)
-    rates = [r["a"]["win_rate"] for r in per_seed]
-    decisive = [r["a"]["decisive_rate"] for r in per_seed]
+    merged = over_seeds(counts)
+    faults = sum((Counter(c["fault_counts"]) for c in counts), Counter())
     return {
         "a": a.label, "b": b.label, "episodes_per_seed": episodes, "seeds": per_seed,
-        "average": {"a_win_rate_mean": float(np.mean(rates)),
-                    "a_win_rate_std": float(np.std(rates, ddof=1)) if seeds > 1 else 0.0,
-                    "a_decisive_rate_mean": float(np.mean(decisive)),
-                    "a_decisive_rate_std": float(np.std(decisive, ddof=1)) if seeds > 1 else 0.0,
-                    "a": side_summary(total["w"], total["d"], total["l"]),
-                    "b": side_summary(total["l"], total["d"], total["w"])},
+        "average": {"a_win_rate_mean": merged["win_rate_mean"], "a_win_rate_std": merged["win_rate_std"],
+                    "a_decisive_rate_mean": merged["decisive_rate_mean"],
+                    "a_decisive_rate_std": merged["decisive_rate_std"],
+                    "a": side_summary(merged["wins"], merged["draws"], merged["losses"]),
+                    "b": side_summary(merged["losses"], merged["draws"], merged["wins"])},
         "fault_counts": dict(sorted(faults.items())),
-        "point_ends": point_ends(faults),
+        "point_ends": merged["point_ends"],
         "rally": rally_summary(dict(rally)),
         **({"replays": {"dir": str(replays), "files": len(files)}} if replays is not None else {}),
     }

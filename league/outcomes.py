@@ -35,6 +35,12 @@ ORDER = (Reason.TIME_LIMIT, Reason.BALL_LANDED, Reason.BALL_OUT, Reason.BALL_IN_
          *(r for r in REASONS if r not in (Reason.TIME_LIMIT, Reason.BALL_LANDED, Reason.BALL_OUT, Reason.BALL_IN_NET)))
 
 
+def draws_as_half(wins: int, draws: int, losses: int) -> float | None:
+    """(W + D/2) / (W + D + L); None when nothing was played."""
+    n = wins + draws + losses
+    return (wins + 0.5 * draws) / n if n else None
+
+
 def decisive_rate(wins: int, losses: int) -> float:
     """W / (W + L); 0.5 when no point was decisive."""
     return wins / (wins + losses) if wins + losses else 0.5
@@ -49,7 +55,7 @@ def side_summary(wins: int, draws: int, losses: int) -> dict[str, Any]:
     """W/D/L of one side, with both conventions and their 95% Wilson intervals."""
     n = wins + draws + losses
     return {"wins": wins, "draws": draws, "losses": losses,
-            "win_rate": (wins + 0.5 * draws) / n if n else None, "ci95": _interval(wins + 0.5 * draws, n),
+            "win_rate": draws_as_half(wins, draws, losses), "ci95": _interval(wins + 0.5 * draws, n),
             "decisive_rate": decisive_rate(wins, losses), "decisive_ci95": _interval(wins, wins + losses)}
 
 
@@ -58,7 +64,7 @@ def over_seeds(rows: list[Mapping[str, Any]]) -> dict[str, Any]:
     rates and their intervals, each rate's mean and spread over seeds, and how the points ended."""
     w, d, l = (sum(int(r[k]) for r in rows) for k in ("wins", "draws", "losses"))
     out: dict[str, Any] = {"episodes": w + d + l, **side_summary(w, d, l)}
-    for key, rates in (("win_rate", [side_summary(r["wins"], r["draws"], r["losses"])["win_rate"] for r in rows]),
+    for key, rates in (("win_rate", [draws_as_half(r["wins"], r["draws"], r["losses"]) for r in rows]),
                        ("decisive_rate", [decisive_rate(r["wins"], r["losses"]) for r in rows])):
         out[f"{key}_mean"] = float(np.mean(rates)) if rates else None
         out[f"{key}_std"] = float(np.std(rates, ddof=1)) if len(rates) > 1 else 0.0

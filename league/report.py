@@ -69,7 +69,7 @@ def write_report(engine: sa.Engine, runs: list[str], out: str | Path) -> Written
                 sections.append(_experiment_section(engine, run, out, stem, files, headline, budgets))
             else:
                 sections.append(_league_section(s, run, out, stem, files, budgets))
-    headline = _told_apart(headline)
+    headline = _named_by_run(headline)
     text = _markdown(runs, headline, sections, budgets)
     out.write_text(text)
 
@@ -83,7 +83,7 @@ def write_report(engine: sa.Engine, runs: list[str], out: str | Path) -> Written
     return Written(out, files, headline, with_retry(attempt))
 
 
-def _told_apart(headline: list[dict[str, str]]) -> list[dict[str, str]]:
+def _named_by_run(headline: list[dict[str, str]]) -> list[dict[str, str]]:
     """The headline rows, each naming the experiment or run it comes from."""
     return [{"what": f"{row['what']} ({row['run']})", "ours": row["ours"], "decisive": row.get("decisive", "-"),
              "paper": row["paper"]} for row in headline]

@@ -28,6 +28,7 @@ from typing import Any, Literal
 import sqlalchemy as sa
 from pydantic import Field, ValidationError, model_validator
 
+from league.db import open_database, read_session, sqlite_file
 from sim.errors import UserError
 from sim.tomlfiles import StrictModel, problems, read_toml
 
@@ -108,7 +109,6 @@ def experiment_estimate(config: Any) -> tuple[int, float]:
 
 # ------------------------------------------------------------------------------ state
 def _run_status(engine: sa.Engine, name: str) -> str | None:
-    from league.db import read_session
     from league.models import Run
 
     with read_session(engine) as s:
@@ -163,11 +163,6 @@ def print_plan(rows: list[dict[str, Any]], stage1: bool) -> None:
 
 
 # ------------------------------------------------------------------------------ the database
-def sqlite_path(url: str) -> Path | None:
-    parsed = sa.engine.make_url(url)
-    return Path(parsed.database) if parsed.get_backend_name() == "sqlite" and parsed.database else None
-
-
 def snapshot(live: Path, to: Path) -> None:
     """A consistent copy of a live SQLite database (the backup API) in rollback-journal mode, so
     the single file is the whole database; written beside and renamed, never half a file."""
@@ -185,7 +180,7 @@ def snapshot(live: Path, to: Path) -> None:
 
 def start_from_snapshot(plan: Plan) -> str | None:
     """Copies the snapshot to the live database when the live one is absent; says so."""
-    live = sqlite_path(plan.db)
+    live = sqlite_file(plan.db)
     if live is None or plan.snapshot is None or live.exists() or not Path(plan.snapshot).is_file():
         return None
     live.parent.mkdir(parents=True, exist_ok=True)
@@ -197,7 +192,7 @@ class Snapshots:
     """Copies the live database to the snapshot every `every_s` seconds, on a thread, and on demand."""
 
     def __init__(self, plan: Plan, every_s: float = SNAPSHOT_EVERY_S) -> None:
-        self.live, self.to = sqlite_path(plan.db), None if plan.snapshot is None else Path(plan.snapshot)
+        self.live, self.to = sqlite_file(plan.db), None if plan.snapshot is None else Path(plan.snapshot)
         self.every_s, self.stop = every_s, threading.Event()
         self.thread = threading.Thread(target=self._loop, daemon=True, name="snapshots")
 
@@ -236,12 +231,10 @@ def commands(step: Step, name: str, db: str) -> list[list[str]]:
 
 def run_plan(plan: Plan, stage1: bool = False, dry_run: bool = False,
              hcsp: list[str] | None = None, every_s: float = SNAPSHOT_EVERY_S) -> int:
-    from league.db import open_database
-
     hcsp = hcsp or [sys.executable, "-m", "league.cli"]
     if note := start_from_snapshot(plan):
         print(note)
-    live = sqlite_path(plan.db)
+    live = sqlite_file(plan.db)
     if dry_run:  # reads only: a database that is not there is not made
         engine = None if live is not None and not live.exists() else open_database(plan.db, create=False)
     else:
