@@ -29,6 +29,7 @@ from api.schemas import (
 )
 from league.db import read_session, with_retry, write_session
 from league.errors import UserError
+from league.matrix import MatchCounts
 from league.models import Job, MatchResult, NashEvaluation, Policy, Population
 from league.outcomes import flip, point_ends, side_summary
 from league.registry import get_row
@@ -140,14 +141,11 @@ def show_matchup(
         rows = session.scalars(sa.select(MatchResult).where(
             sa.or_(sa.and_(MatchResult.side_a_policy_id == a, MatchResult.side_b_policy_id == b),
                    sa.and_(MatchResult.side_a_policy_id == b, MatchResult.side_b_policy_id == a)))).all()
-        wins = draws = losses = 0
-        faults: Counter[str] = Counter()
-        for r in rows:
-            as_a = r.side_a_policy_id == a
-            wins += r.wins if as_a else r.losses
-            losses += r.losses if as_a else r.wins
-            draws += r.draws
-            faults.update(r.fault_counts if as_a else flip(r.fault_counts))
+        counts = MatchCounts.from_results(  # both seatings merged, from A's point of view: row 0
+            [a, b], [(r.side_a_policy_id, r.side_b_policy_id, r.wins, r.draws, r.losses) for r in rows])
+        wins, draws, losses = (int(m[0, 1]) for m in (counts.wins, counts.draws, counts.losses))
+        faults = sum((Counter(r.fault_counts if r.side_a_policy_id == a else flip(r.fault_counts)) for r in rows),
+                     Counter())
         return MatchupOut(
             a=SideOut(policy_id=a, population_id=None, name=sides[a].name, weights=None),
             b=SideOut(policy_id=b, population_id=None, name=sides[b].name, weights=None),
