@@ -223,7 +223,10 @@ class Coordinator:
         if ready:
             ready, _ = ray.wait(list(self.pending), num_returns=len(self.pending), timeout=0)
         for ref in ready:
-            what, worker, job_id = self.pending.pop(ref)
+            entry = self.pending.pop(ref, None)
+            if entry is None:
+                continue  # dropped by a result before it in this batch (a finished or failed training's collections)
+            what, worker, job_id = entry
             try:
                 value = ray.get(ref)
             except RayError as exc:

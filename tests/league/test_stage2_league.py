@@ -130,3 +130,33 @@ def test_head_sizes_come_from_the_pool_version(sqlite_url):
         assert head_sizes(version) == (6, 4, 4)
     assert head_sizes(None) == (6, 3, 4)
     engine.dispose()
+
+
+def test_a_collection_ready_beside_the_last_update_is_left_unread(tmp_path, sqlite_url):
+    """A high level's last update and the collection begun beside it can come back in the same
+    `ray.wait`: the update finishes the training and drops the collection, which is then
+    skipped, not looked up again. Here every best response ends at its first update."""
+    import ray
+
+    from league.coordinator import Coordinator
+
+    config = stage2_config(tmp_path)
+    config.high_level.min_steps = config.high_level.max_steps = 400  # one update of 400 steps
+    c = Coordinator(config.model_dump(mode="json"), sqlite_url)
+    try:
+        for _ in range(2000):
+            c.step(0.2)
+            t = c.training
+            if t is not None and t.kind == "train_high_level" and t.updating and t.collecting:
+                break
+        else:
+            raise AssertionError(f"no update with a collection beside it: {c.progress()}")
+        refs = list(c.pending)
+        ray.wait(refs, num_returns=len(refs), timeout=300)  # the last update and the collections are all back
+        c._collect_ready(1.0)
+        assert c.training is None and not c.pending
+        with read_session(c.engine) as s:
+            job = s.get(Job, t.job_id)
+        assert job.state == "done" and job.result["env_steps"] == 400, (job.state, job.error)
+    finally:
+        c.close()
