@@ -114,6 +114,10 @@ class HighLevelSection(_Strict):
     epochs: int = Field(4, ge=1)
     minibatches: int = Field(4, ge=1)
     reallocation: bool = True  # off: every control step is a transition (the paper's ablation)
+    # with reallocation off, the choice a transition between events carries: "held", the choice in
+    # force (the high level still acts only at events), or "sampled", a fresh draw the game ignores
+    # (standard minibatch sampling of a policy queried every step, as the paper's ablation describes)
+    off_choices: Literal["held", "sampled"] = "held"
     win_reward: float = Field(20.0, allow_inf_nan=False)  # c1, per won (+) or lost (-) point
     hit_reward: float = Field(2.0, allow_inf_nan=False)  # c2, per legal hit of the learner's team
     gamma: float = Field(0.995, gt=0.0, le=1.0)
@@ -135,13 +139,23 @@ class Stage3Section(_Strict):
     rate passes `threshold`. Then a high level is trained over the grown pool against Stage II
     (the [high_level] settings), from scratch or, with `high_level_init = "copy_average"`, from
     the Stage II high level with each new option's head row the mean of the old ones. Empty
-    `skills`: no Stage III."""
+    `skills`: no Stage III.
+
+    `opponents = "league"` plays each refinement against the league, not Stage II alone: Stage II
+    (by its Nash weights) and each candidate an earlier refinement kept, as K + 1 members of
+    equal weight. `build_on_kept` starts each refinement from the last kept candidate (its high
+    level copy, its drones running every skill kept so far, frozen) instead of the Stage II
+    leader and the shipped skills."""
 
     skills: list[str] = []
     all_at_once: bool = False
     kl_coef: float = Field(1e-4, ge=0.0)  # c3
     updates: int = Field(4000, ge=1)  # M
     checkpoint_every: int = Field(1000, ge=1)  # N
+    # stop a refinement early once its training win rate has had no new best for this many updates (0: never)
+    flat_after: int = Field(0, ge=0)
+    # the best refined skills on their Stage I tasks beside the shipped ones, episodes each (0: not measured)
+    stage1_episodes: int = Field(500, ge=0)
     rollout_steps: int = Field(200, ge=1)  # control steps per game per update
     games: int = Field(64, ge=1)  # games of the refining worker
     # processes the refining worker collects in (`workers.shards`; the other workers wait while a
@@ -156,15 +170,17 @@ class Stage3Section(_Strict):
     eval_episodes: int = Field(200, ge=4)
     eval_seeds: int = Field(1, ge=1)
     high_level_init: Literal["scratch", "copy_average"] = "scratch"
+    opponents: Literal["stage2", "league"] = "stage2"
+    build_on_kept: bool = False
     population: str = Field("stage3", min_length=1, max_length=POPULATION_NAME_MAX)
 
     @model_validator(mode="after")
     def _refinable(self) -> Stage3Section:
-        from sim.options import REFINABLE
+        from sim.options import STAGE3_SKILLS
 
-        bad = [s for s in self.skills if s not in REFINABLE]
+        bad = [s for s in self.skills if s not in STAGE3_SKILLS]
         if bad or len(set(self.skills)) != len(self.skills):
-            raise ValueError(f"skills {self.skills}: each once, one of {list(REFINABLE)}")
+            raise ValueError(f"skills {self.skills}: each once, one of {list(STAGE3_SKILLS)}")
         if self.games < self.processes:
             raise ValueError(f"games {self.games} in processes {self.processes}: at least one game per process")
         return self

@@ -22,6 +22,7 @@ stopped; run with another configuration under the same name, it refuses.
 from __future__ import annotations
 
 import itertools
+import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -77,18 +78,31 @@ class ExperimentConfig(StrictModel):
     # without groups, each policy's population file is its group
     groups: dict[Label, list[Label]] = {}
     draw: Draw | None = None  # nash_averaging: policies drawn from trained populations (with `policies`, or alone)
+    # nash_averaging: sides scored against the mixture without joining the set (each plays every
+    # policy of it), each a group of its own: a bare population file is its member of the largest weight
+    scored: dict[Label, str] = {}
+    # nash_averaging: independent runs, by the groups or scored labels that stand for them: the
+    # report shows their win rates against the mixture as a mean with its spread over the runs
+    runs: dict[Label, list[Label]] = {}
     # the paper's figure beside ours in the report, by opponent or group label (and "average")
     paper: dict[Label, str] = {}
     # sentences for the report's list of budgets against the paper's
     notes: list[str] = []
+    # the report's summary table for this experiment's rows (`league.report.TABLES`), and per
+    # opponent, group or "average" where it differs
+    table: Literal["headline", "beyond", "ablations", "other"] = "headline"
+    tables: dict[Label, Literal["headline", "beyond", "ablations", "other"]] = {}
+    # one sentence per row of the summary tables: what we conclude from it, by opponent, group,
+    # independent runs' key or "average"
+    conclusions: dict[Label, str] = {}
 
     @model_validator(mode="after")
     def _sides_for_the_kind(self) -> ExperimentConfig:
         if self.kind == "head_to_head":
             if self.subject is None or not self.opponents:
                 raise ValueError("a head_to_head experiment needs a subject and at least one opponent")
-            if self.policies or self.groups:
-                raise ValueError("policies and groups belong to a nash_averaging experiment")
+            if self.policies or self.groups or self.scored or self.runs:
+                raise ValueError("policies, groups, scored and runs belong to a nash_averaging experiment")
             if self.subject_label in self.opponents:
                 raise ValueError(f"subject_label {self.subject_label!r} is also an opponent's label")
         else:
@@ -103,6 +117,15 @@ class ExperimentConfig(StrictModel):
                 if unknown or not labels:
                     raise ValueError(f"group {group!r} names {unknown or 'no'} policies; policies are "
                                      f"{', '.join(self.policies)}")
+            taken = [x for x in self.scored if x in self.policies or x in self.groups]
+            if taken:
+                raise ValueError(f"scored {', '.join(map(repr, taken))} is also a policy's or a group's label")
+            known = [*self.groups, *self.scored]
+            for name, labels in self.runs.items():
+                unknown = [x for x in labels if x not in known]
+                if unknown or len(labels) < 2:
+                    raise ValueError(f"runs.{name} names {unknown or labels}; it needs at least 2 of the groups "
+                                     f"(given or drawn) and scored sides, which are {', '.join(known) or 'none'}")
         return self
 
     def _drawn(self, draw: Draw) -> None:
@@ -135,12 +158,12 @@ class ExperimentConfig(StrictModel):
     def matchups(self) -> list[tuple[Label, Label]]:
         if self.kind == "head_to_head":
             return [(self.subject_label, b) for b in self.opponents]
-        return list(itertools.combinations(self.policies, 2))
+        return [*itertools.combinations(self.policies, 2), *((s, p) for s in self.scored for p in self.policies)]
 
     def sides(self) -> dict[Label, str]:
         if self.kind == "head_to_head":
             return {self.subject_label: str(self.subject), **self.opponents}
-        return dict(self.policies)
+        return {**self.policies, **self.scored}
 
 
 def load_experiment(path: str | Path) -> ExperimentConfig:
@@ -212,6 +235,8 @@ def _from_population_file(label: Label, path: str, name: str | None, whole: bool
                      "checkpoint_path": m.get("path"), "checkpoint_sha256": m.get("sha256"),
                      "meta": {"side": f"{path}#{m['name']}", "env_steps": m.get("steps", 0),
                               "wall_time_s": m.get("wall_time_s", 0.0), "source_run": document.get("run"),
+                              **({"population_training_steps": int(document["training"]["env_steps"])}
+                                 if "training" in document else {}),
                               **({"builtin": m["builtin"]} if "builtin" in m else {})}})
     solver = document.get("solver") if document.get("solver") in SOLVERS else "fsp"
     group = str(document.get("population") or Path(path).parent.name)
@@ -241,18 +266,10 @@ class Registered:
 def register(engine: sa.Engine, config: ExperimentConfig, entrants: list[Entrant]) -> Registered:
     """The experiment's run, its entrants' policies and populations: created once, found again
     when the experiment resumes (with the same configuration only)."""
-    stored = config.model_dump(mode="json")
-
     def attempt() -> Registered:
         with write_session(engine) as s:
-            run = s.scalars(sa.select(Run).where(Run.name == config.name)).first()
-            if run is not None and _played(run.config.get("experiment", {})) != _played(stored):
-                raise UserError(f"the database already has a run named {config.name!r} with another configuration; "
-                                "name the experiment differently or use another --db")
-            if run is None:
-                run = registry.create_run(s, config.name, {"experiment": stored})
-            elif run.config["experiment"] != stored:  # only what the report shows changed
-                run.config = {**run.config, "experiment": stored}
+            run = _stored_run(s, config) or registry.create_run(s, config.name,
+                                                                 {"experiment": config.model_dump(mode="json")})
             registry.set_run_status(s, run.id, "running")
             found = {p.name: p for p in s.scalars(sa.select(Population).where(Population.run_id == run.id))}
             out = Registered(run.id, {}, {}, {})
@@ -272,11 +289,50 @@ def register(engine: sa.Engine, config: ExperimentConfig, entrants: list[Entrant
     return with_retry(attempt)
 
 
-PRESENTATION = ("paper", "notes")  # keys that change the report, not what is played
+# keys that change the report, not what is played
+PRESENTATION = ("paper", "notes", "runs", "table", "tables", "conclusions")
 
 
 def _played(config: dict[str, Any]) -> dict[str, Any]:
-    return {k: v for k, v in config.items() if k not in PRESENTATION}
+    """What decides the games. A key left empty (None, {} or []) is the same as one absent, so an
+    experiment stored before a key existed resumes."""
+    return {k: v for k, v in config.items() if k not in PRESENTATION and v not in (None, {}, [])}
+
+
+def _stored_run(s: Any, config: ExperimentConfig) -> Run | None:
+    """The experiment's run in the database (None when there is none yet), its stored
+    configuration brought up to the preset's where only what the report shows differs; another
+    configuration under the same name is refused."""
+    stored = config.model_dump(mode="json")
+    run = s.scalars(sa.select(Run).where(Run.name == config.name)).first()
+    if run is None:
+        return None
+    if _played(run.config.get("experiment", {})) != _played(stored):
+        raise UserError(f"the database already has a run named {config.name!r} with another configuration; "
+                        "name the experiment differently or use another --db")
+    if run.config["experiment"] != stored:
+        run.config = {**run.config, "experiment": stored}
+    return run
+
+
+def _finished(engine: sa.Engine, config: ExperimentConfig) -> bool:
+    """Whether the database holds this experiment with every matchup seed of it played (and its
+    Nash evaluation solved); its stored presentation keys are brought up to the preset's."""
+    from league.models import NashEvaluation
+
+    def attempt() -> bool:
+        with write_session(engine) as s:
+            run = _stored_run(s, config)
+            if run is None:
+                return False
+            done = s.scalar(sa.select(sa.func.count()).select_from(Job).where(
+                Job.run_id == run.id, Job.kind == JOB_KIND, Job.state == "done"))
+            if done < len(config.matchups()) * config.seeds:
+                return False
+            return config.kind != "nash_averaging" or s.scalar(
+                sa.select(NashEvaluation.id).where(NashEvaluation.run_id == run.id)) is not None
+
+    return with_retry(attempt)
 
 
 def _job_for(engine: sa.Engine, run_id: int, payload: dict[str, Any]) -> Job | None:
@@ -303,7 +359,10 @@ def _job_for(engine: sa.Engine, run_id: int, payload: dict[str, Any]) -> Job | N
 # ---------------------------------------------------------------------------------- running
 def run_experiment(config: ExperimentConfig, engine: sa.Engine,
                    on_result: Callable[[dict[str, Any]], None] = lambda _: None) -> dict[str, Any]:
-    """Plays what the database lacks, then (Nash averaging) solves; returns `summary`."""
+    """Plays what the database lacks, then (Nash averaging) solves; returns `summary`. A finished
+    experiment loads no side and plays nothing: only what changes the report is updated."""
+    if _finished(engine, config):
+        return summary(engine, config.name)
     entrants = {label: entrant(label, ref, config.kind) for label, ref in config.sides().items()}
     reg = register(engine, config, list(entrants.values()))
     per_policy = config.kind == "nash_averaging"
@@ -347,8 +406,9 @@ def _nash_evaluation(engine: sa.Engine, config: ExperimentConfig, reg: Registere
             return
     groups = dict(config.groups)
     if not groups:
-        for label, e in entrants.items():
-            groups.setdefault(e.group, []).append(label)
+        for label in config.policies:
+            groups.setdefault(entrants[label].group, []).append(label)
+    groups.update({label: [label] for label in config.scored})
 
     def attempt() -> list[int]:
         with write_session(engine) as s:
@@ -373,8 +433,6 @@ def summary(engine: sa.Engine, name: str) -> dict[str, Any]:
     """An experiment's figures from the database: per matchup W/D/L with a 95% interval, the
     win rate's mean and spread over seeds, and (Nash averaging) the mixture and each policy's
     and group's win rate against it."""
-    import numpy as np
-
     from league.models import NashEvaluation
 
     with read_session(engine) as s:
@@ -395,8 +453,12 @@ def summary(engine: sa.Engine, name: str) -> dict[str, Any]:
         sides = []
         for label, ref in config.sides().items():
             members = [m.policy for m in populations[label].members] if label in populations else []
-            sides.append({"label": label, "side": ref, "members": len(members),
-                          "env_steps": sum(int(m.meta.get("env_steps", 0)) for m in members),
+            own = registry.own_env_steps(members)
+            behind = [int(m.meta["population_training_steps"]) for m in members
+                      if "population_training_steps" in m.meta]
+            sides.append({"label": label, "side": ref, "members": len(members), "env_steps": own,
+                          # all the training behind the side (its population file's, or its members' own)
+                          "training_steps": max(behind, default=None) or _training_in_file(ref) or own,
                           "wall_time_s": round(sum(float(m.meta.get("wall_time_s", 0.0)) for m in members), 1),
                           "source_runs": sorted({m.meta["source_run"] for m in members if m.meta.get("source_run")})})
         out: dict[str, Any] = {"name": name, "run_id": run.id, "kind": config.kind, "status": run.status,
@@ -411,21 +473,49 @@ def summary(engine: sa.Engine, name: str) -> dict[str, Any]:
             payoff, weights = np.asarray(evaluation.payoff), np.asarray(evaluation.weights)
             against = (payoff @ weights + 1.0) / 2.0  # each policy's win rate against the mixture
             labels = [names[i] for i in evaluation.policy_ids]
+            scored = {groups[int(pid)]: {**r, "member_labels": [names[m] for m in r["member_ids"]],
+                                         "spread": _spread(against, evaluation.policy_ids, r["member_ids"])}
+                      for pid, r in evaluation.results.items()}
             out["nash"] = {
                 "evaluation_id": evaluation.id, "labels": labels, "weights": weights.tolist(),
                 "win_rates": ((payoff + 1.0) / 2.0).tolist(), "against_mixture": against.tolist(),
-                "groups": {groups[int(pid)]: {**r, "member_labels": [names[m] for m in r["member_ids"]],
-                                              "spread": _spread(against, evaluation.policy_ids, r["member_ids"])}
-                           for pid, r in evaluation.results.items()},
+                "groups": scored, "runs": over_runs(config.runs, scored),
             }
     return out
 
 
-def _spread(against: Any, policy_ids: list[int], members: list[int]) -> float:
-    """The standard deviation of a group's members' win rates against the mixture (0 for one)."""
-    import numpy as np
+def _training_in_file(ref: str) -> int | None:
+    """The environment steps a side's population file states for all the training behind it, for
+    sides registered before their rows held it; None without a file or the figure."""
+    path = Path(single_policy(ref)[0])
+    if path.suffix != ".json" or not path.is_file():
+        return None
+    try:
+        return int(json.loads(path.read_text())["training"]["env_steps"])
+    except (ValueError, KeyError, TypeError):
+        return None
 
-    rates = [against[policy_ids.index(m)] for m in members]
+
+def over_runs(runs: dict[Label, list[Label]], groups: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Each set of independent runs' win rates against the mixture, their mean and their spread
+    (the standard deviation over the runs); a run the evaluation has no group for is left out."""
+    out = {}
+    for name, labels in runs.items():
+        present = [x for x in labels if x in groups]
+        rates = [float(groups[x]["win_rate"]) for x in present]
+        if rates:
+            out[name] = {"runs": present, "win_rates": rates, "mean": float(np.mean(rates)), "spread": _std(rates)}
+    return out
+
+
+def _spread(against: Any, policy_ids: list[int], members: list[int]) -> float:
+    """The standard deviation of a group's members' win rates against the mixture (0 for one, or
+    for a scored side outside the set)."""
+    return _std([against[policy_ids.index(m)] for m in members if m in policy_ids])
+
+
+def _std(rates: list[float]) -> float:
+    """The sample standard deviation of win rates (0 for fewer than two)."""
     return float(np.std(rates, ddof=1)) if len(rates) > 1 else 0.0
 
 

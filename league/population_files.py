@@ -62,24 +62,50 @@ def export_population(engine: sa.Engine, name: str, out: str | Path, run: str | 
                 if file_sha256(target) != policy.checkpoint_sha256:
                     raise UserError(f"{policy.checkpoint_path}: sha256 differs from the registered one")
                 entry.update({"checkpoint": target.name, "sha256": policy.checkpoint_sha256})
-            refined = []
-            for network in policy.meta.get("refined", []):  # a Stage III high level's grown pool
-                sha = file_sha256(checkpoint_file(network["path"]))
-                target = out / "skills" / f"{sha}.pt"
-                target.parent.mkdir(exist_ok=True)
-                shutil.copyfile(network["path"], target)
-                refined.append({"skill": network["skill"], "key": network["key"],
-                                "checkpoint": f"skills/{target.name}", "sha256": sha})
+            # a Stage III high level's grown pool, and the networks its own drones run instead
+            refined = [{"skill": network["skill"], "key": network["key"], **_copy_skill(network["path"], out)}
+                       for network in policy.meta.get("refined", [])]
             if refined:
                 entry["refined"] = refined
+            own = {key: _copy_skill(path, out) for key, path in policy.meta.get("skills", {}).items()}
+            if own:
+                entry["skills"] = own
             listed.append(entry)
         document = {"format": FORMAT, "run": population.run.name, "population": population.name,
                     "solver": population.solver, "members": listed,
+                    "training": training_behind(s, population, members),
                     "meta_strategy_iteration": None if strategy is None else strategy.iteration,
                     "skill_pool": sorted(({"skill": k, "sha256": p.checkpoint_sha256} for k, p in skill_rows.items()),
                                          key=lambda e: e["skill"])}
     (out / FILE).write_text(json.dumps(document, indent=2) + "\n")
     return document
+
+
+def training_behind(s: Any, population: Any, members: list[Policy]) -> dict[str, Any]:
+    """The environment steps of all the training behind a population, by part: its members' own
+    and, for a Stage III population, the Stage II population it refined and the refinements."""
+    from league.models import Job
+
+    parts = {population.name: registry.own_env_steps(members)}
+    stage2_name = (population.run.config.get("population") or {}).get("name")
+    if any(m.stage == 3 for m in members) and stage2_name and stage2_name != population.name:
+        stage2 = registry.find_population(s, stage2_name, population.run.name)
+        if stage2 is not None:
+            parts[stage2.name] = registry.own_env_steps(registry.members_and_weights(s, stage2)[0])
+        refinements = s.scalars(sa.select(Job).where(Job.run_id == population.run_id, Job.kind == "refine_skill",
+                                                     Job.state == "done"))
+        parts["refinements"] = sum(int((j.result or {}).get("env_steps", 0)) for j in refinements)
+    return {"env_steps": sum(parts.values()), "parts": parts}
+
+
+def _copy_skill(path: str, out: Path) -> dict[str, str]:
+    """A skill network copied as OUT/skills/<sha256>.pt: its entry's checkpoint and sha256."""
+    source = checkpoint_file(path)
+    sha = file_sha256(source)
+    target = out / "skills" / f"{sha}.pt"
+    target.parent.mkdir(exist_ok=True)
+    shutil.copyfile(source, target)
+    return {"checkpoint": f"skills/{target.name}", "sha256": sha}
 
 
 def read_population_file(path: str | Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:

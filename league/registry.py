@@ -160,6 +160,11 @@ def members_and_weights(session: Session, population: Population) -> tuple[list[
     return members, [1.0 / len(ids)] * len(ids) if ids else []
 
 
+def own_env_steps(policies: Sequence[Policy]) -> int:
+    """The environment steps of the policies' own training, summed (a built-in's is 0)."""
+    return sum(int(p.meta.get("env_steps", 0)) for p in policies)
+
+
 def get_population(session: Session, population_id: int) -> Population:
     return get_row(session, Population, population_id, "population")
 

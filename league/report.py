@@ -31,6 +31,18 @@ PAPER_BEST_RESPONSE_MAX_STEPS = 163_840_000
 PAPER_REFINEMENT_STEPS = 4000 * 32_768
 FAR_BELOW = 10.0  # "far below": the paper's budget is at least this many times ours
 TRAIN_KINDS = ("train_flat", "train_high_level", "refine_skill")
+# The report's summary tables, in order: where an experiment's rows go (its preset's `table`, and
+# `tables` per opponent), each with its title and a sentence on what it holds
+TABLES = {
+    "headline": ("Headline", "Like with like, as the paper measures: the headline HCSP policy against the paper's "
+                             "one-exchange Bot, against the flat baselines trained at its budget, and against "
+                             "Stage II; Nash averaging over trained populations."),
+    "beyond": ("Beyond the paper", "Against our full-rally `bot`, which plays every possession of a rally and is "
+                                   "much stronger than the paper's Bot; the paper has no such row."),
+    "ablations": ("Ablations", "Each component against its ablation, at the budget each row's section states."),
+    "other": ("Other comparisons", "Earlier or smaller measurements, kept for comparison (for example the "
+                                   "baselines at a quarter of HCSP's budget)."),
+}
 DECISIVE_SENTENCE = ("Two win rates stand beside each other: draws as half, (W + D/2) / (W + D + L), the league's; and "
                      "decisive, W / (W + L) (0.5 with no decisive point), the paper's, so the paper's column compares "
                      "with the decisive one.")
@@ -88,9 +100,9 @@ def write_report(engine: sa.Engine, runs: list[str], out: str | Path, record: bo
 
 
 def _named_by_run(headline: list[dict[str, str]]) -> list[dict[str, str]]:
-    """The headline rows, each naming the experiment or run it comes from."""
-    return [{"what": f"{row['what']} ({row['run']})", "ours": row["ours"], "decisive": row.get("decisive", "-"),
-             "paper": row["paper"]} for row in headline]
+    """The summary rows, each naming the experiment or run it comes from."""
+    return [{**{k: v for k, v in row.items() if k != "run"}, "what": f"{row['what']} ({row['run']})"}
+            for row in headline]
 
 
 def _markdown(runs: list[str], headline: list[dict[str, str]], sections: list[Section], budgets: list[str]) -> str:
@@ -99,9 +111,17 @@ def _markdown(runs: list[str], headline: list[dict[str, str]], sections: list[Se
              f"({datetime.now().date().isoformat()}); every figure is one the league recorded on this "
              "machine, and the command writes this file again from the database.", ""]
     if headline:
-        lines += ["## Headline", "", DECISIVE_SENTENCE, "",
-                  "| what | ours, draws as half | ours, decisive | the paper |", "|---|---|---|---|"]
-        lines += [f"| {h['what']} | {h['ours']} | {h['decisive']} | {h['paper']} |" for h in headline]
+        lines += [DECISIVE_SENTENCE, ""]
+    for table, (title, sentence) in TABLES.items():
+        rows = [h for h in headline if h["table"] == table]
+        if not rows:
+            continue
+        lines += [f"## {title}", "", sentence, "",
+                  "| what | the opponent, exactly | budget: environment steps of training, ours / theirs | "
+                  "ours, draws as half [95%] | ours, decisive [95%] | the paper | what we conclude |",
+                  "|---|---|---|---|---|---|---|"]
+        lines += [f"| {h['what']} | {h['opponent']} | {h['budget']} | {h['ours']} | {h['decisive']} | {h['paper']} | "
+                  f"{h['conclusion']} |" for h in rows]
         lines.append("")
     for section in sections:
         lines += [f"## {section.title}", "", *section.lines, ""]
@@ -140,14 +160,18 @@ def _experiment_section(engine: sa.Engine, run: Run, out: Path, stem: str, files
     section.lines.append("")
     if report["kind"] == "head_to_head":
         _head_to_head(report, paper, section, headline)
+        if config.get("table") == "ablations":
+            _sides_curves(engine, report, out, stem, files, section)
     else:
         _nash(report, paper, out, stem, files, section, headline)
-    section.lines += ["", "| side | what | members | environment steps of their training | their wall time |",
-                      "|---|---|---|---|---|"]
-    section.lines += [f"| {x['label']} | `{x['side']}` | {x['members']} | {x['env_steps']:,} | "
-                      f"{x['wall_time_s']:.0f} s |" for x in report["sides"]]
-    section.lines.append("\n(A member's own training: a Stage III policy's leaves out the Stage II high level it "
-                         "starts from, a warm-started snapshot's the snapshots before it; a built-in has none.)")
+    section.lines += ["", "| side | what | members | budget: all its training (environment steps) | "
+                      "its members' own training | their wall time |", "|---|---|---|---|---|---|"]
+    section.lines += [f"| {x['label']} | `{x['side']}` | {x['members']} | {x['training_steps']:,} | "
+                      f"{x['env_steps']:,} | {x['wall_time_s']:.0f} s |" for x in report["sides"]]
+    section.lines.append("\n(The budget is all the training behind a side, as its population file states it: a "
+                         "Stage III policy's counts the Stage II population it refined and the refinements. A "
+                         "member's own training leaves those out, and a warm-started snapshot's the snapshots "
+                         "before it; a built-in has none.)")
     steps = sum(m["env_steps"] for m in report["matchups"])
     wall = sum(m["wall_s"] for m in report["matchups"])
     threads = int(config["threads"])
@@ -156,9 +180,48 @@ def _experiment_section(engine: sa.Engine, run: Run, out: Path, stem: str, files
     return section
 
 
+def _row(report: dict[str, Any], label: str, what: str, ours: str, opponent: str, decisive: str = "-",
+         budget: str = "-") -> dict[str, str]:
+    """A summary row of an experiment: `label` (an opponent, group, independent runs' key or
+    "average") picks its table (`table`, `tables`), the paper's figure and its conclusion."""
+    config = report["config"]
+    return {"what": what, "ours": ours, "decisive": decisive, "paper": (config.get("paper") or {}).get(label, "-"),
+            "run": report["name"], "opponent": opponent, "budget": budget,
+            "table": (config.get("tables") or {}).get(label) or config.get("table") or "headline",
+            "conclusion": (config.get("conclusions") or {}).get(label, "")}
+
+
+def _sides_curves(engine: sa.Engine, report: dict[str, Any], out: Path, stem: str, files: list[Path],
+                  section: Section) -> None:
+    """An ablation's sides' learning curves on one plot: each finished training of the runs that
+    made each side, by the side's label."""
+    series: dict[str, list[tuple[float, float]]] = {}
+    with read_session(engine) as s:
+        for side in report["sides"]:
+            runs = list(s.scalars(sa.select(Run).where(Run.name.in_(side.get("source_runs", [])))))
+            for job in s.scalars(sa.select(Job).where(Job.run_id.in_([r.id for r in runs]), Job.state == "done",
+                                                      Job.kind.in_(TRAIN_KINDS)).order_by(Job.id)):
+                if points := _curve_points(job):
+                    series[f"{side['label']}: {job.kind} (job {job.id})"] = points
+    if not series:
+        return
+    png = out.parent / f"{stem}-{report['name']}-curves.png"
+    png.write_bytes(_curves_png(f"{report['name']}: the sides' learning curves", series))
+    files.append(png)
+    section.lines += ["", f"![{report['name']} learning curves]({png.name})", "",
+                      "The sides' learning curves: each training that made a side, its win rate against the "
+                      "mixture it trained against, per update."]
+
+
 def _head_to_head(report: dict[str, Any], paper: dict[str, str], section: Section,
                   headline: list[dict[str, str]]) -> None:
-    subject = report["config"]["subject_label"]
+    config = report["config"]
+    subject = config["subject_label"]
+    sides = {x["label"]: x for x in report["sides"]}
+
+    def steps(label: str) -> str:
+        return f"{sides[label]['training_steps']:,}" if label in sides else "-"
+
     section.lines += [f"| {subject} against | wins / draws / losses | draws as half [95%] | decisive [95%] | "
                       "over seeds (draws as half) | the paper |", "|---|---|---|---|---|---|"]
     for m in report["matchups"]:
@@ -166,16 +229,19 @@ def _head_to_head(report: dict[str, Any], paper: dict[str, str], section: Sectio
                              f"{_interval(m['ci95'])} | {_pct(m['decisive_rate'])} {_interval(m['decisive_ci95'])} | "
                              f"{_pct(m['win_rate_mean'])} +- {100 * m['win_rate_std']:.1f} | "
                              f"{paper.get(m['b'], '-')} |")
-        headline.append({"what": f"{subject} against {m['b']}", "ours": _pct(m["win_rate"]),
-                         "decisive": _pct(m["decisive_rate"]), "paper": paper.get(m["b"], "-"), "run": report["name"]})
+        opponent = sides[m["b"]]["side"] if m["b"] in sides else m["b"]
+        headline.append(_row(report, m["b"], f"{subject} against {m['b']}", f"{_pct(m['win_rate'])} "
+                             f"{_interval(m['ci95'])}", f"`{opponent}`",
+                             f"{_pct(m['decisive_rate'])} {_interval(m['decisive_ci95'])}",
+                             f"{steps(subject)} / {steps(m['b'])}"))
     played = [m for m in report["matchups"] if m["win_rate"] is not None]
     if len(played) > 1 and "average" in paper:  # an average over opponents the paper averages too
         average = sum(m["win_rate"] for m in played) / len(played)
         decisive = sum(m["decisive_rate"] for m in played) / len(played)
         section.lines.append(f"| average of {len(played)} | | {_pct(average)} | {_pct(decisive)} | | "
                              f"{paper.get('average', '-')} |")
-        headline.append({"what": f"{subject}'s average against {len(played)} opponents", "ours": _pct(average),
-                         "decisive": _pct(decisive), "paper": paper.get("average", "-"), "run": report["name"]})
+        headline.append(_row(report, "average", f"{subject}'s average against {len(played)} opponents",
+                             _pct(average), ", ".join(m["b"] for m in played), _pct(decisive)))
     section.lines += ["", f"How points ended ({subject} or its opponent lost them so; draws by name):", "",
                       "| against | points ended |", "|---|---|"]
     section.lines += [f"| {m['b']} | {point_ends_text(m['point_ends'], subject, m['b'])} |"
@@ -207,12 +273,24 @@ def _nash(report: dict[str, Any], paper: dict[str, str], out: Path, stem: str, f
                                                      strict=True)]
     section.lines += ["", "| population | members | win rate against the mixture (+- over members) | the paper |",
                       "|---|---|---|---|"]
+    runs = nash.get("runs", {})
+    mixture = f"the max-entropy Nash mixture over {', '.join(nash['labels'])}"
     for group, r in nash["groups"].items():
         ours = f"{_pct(r['win_rate'])} +- {100 * r['spread']:.1f}"
         section.lines.append(f"| {group} | {', '.join(r['member_labels'])} | {ours} | {paper.get(group, '-')} |")
-        if group in paper:
-            headline.append({"what": f"{group} against the Nash mixture of {len(nash['labels'])}", "ours": ours,
-                             "paper": paper[group], "run": report["name"]})
+        if group in paper and group not in runs:
+            headline.append(_row(report, group, f"{group} against the Nash mixture of {len(nash['labels'])}", ours,
+                                 mixture))
+    if not runs:
+        return
+    section.lines += ["", "| independent runs | each run against the mixture | mean +- spread over the runs | "
+                      "the paper |", "|---|---|---|---|"]
+    for name, r in runs.items():
+        each = ", ".join(f"{label} {_pct(rate)}" for label, rate in zip(r["runs"], r["win_rates"], strict=True))
+        ours = f"{_pct(r['mean'])} +- {100 * r['spread']:.1f}"
+        section.lines.append(f"| {name} ({len(r['runs'])} runs) | {each} | {ours} | {paper.get(name, '-')} |")
+        headline.append(_row(report, name, f"{name} against the Nash mixture of {len(nash['labels'])}, over "
+                                           f"{len(r['runs'])} runs", ours, mixture))
 
 
 # ------------------------------------------------------------------------------ league runs
@@ -228,7 +306,7 @@ def _league_section(s: Any, run: Run, out: Path, stem: str, files: list[Path], b
     all_jobs = list(s.scalars(sa.select(Job).where(Job.run_id == run.id).order_by(Job.id)))
     train_jobs = [j for j in all_jobs if j.kind in TRAIN_KINDS and j.state == "done"]
     steps = sum(int((j.result or {}).get("env_steps", 0)) for j in train_jobs)
-    cpu_s = sum(_held_s(j) * (cpus if j.kind != "matchup" else int(workers.get("cpus_per_worker", 1)))
+    cpu_s = sum(_job_s(j) * (cpus if j.kind != "matchup" else int(workers.get("cpus_per_worker", 1)))
                 for j in all_jobs)
     wall = (run.finished_at - run.created_at).total_seconds() if run.finished_at else None
     population = config.get("population", {})
@@ -257,12 +335,7 @@ def _league_section(s: Any, run: Run, out: Path, stem: str, files: list[Path], b
             section.lines += ["", f"![{p.name} heatmap]({png.name})"]
         section.lines.append("")
     for j in (j for j in train_jobs if j.kind == "refine_skill"):
-        r = j.result or {}
-        points = ", ".join(f"update {c['update']}: {_pct(c['win_rate'])}" for c in r.get("checkpoints", []))
-        section.lines += [f"Stage III refinement of {', '.join(r.get('skills', []))} (job {j.id}, "
-                          f"{int(r.get('env_steps', 0)):,} environment steps): its checkpoints against Stage II "
-                          f"{points}; the best {_pct(r.get('best_win_rate'))}, "
-                          f"{'kept' if r.get('kept') else 'not kept'} (threshold {_pct(r.get('threshold'))}).", ""]
+        section.lines += [_refinement_sentence(j), ""]
     curves = learning_curves_png(run.name, train_jobs)
     if curves:
         png = out.parent / f"{stem}-{run.name}-curves.png"
@@ -276,10 +349,34 @@ def _league_section(s: Any, run: Run, out: Path, stem: str, files: list[Path], b
     return section
 
 
-def _held_s(job: Job) -> float:
-    if job.claimed_at is None or job.finished_at is None:
-        return 0.0
-    return max((job.finished_at - job.claimed_at).total_seconds(), 0.0)
+def _refinement_sentence(job: Job) -> str:
+    """A Stage III refinement job in words: its budget, its opponents, its checkpoints against
+    them, whether it was kept, and its skills on their Stage I tasks beside the shipped ones."""
+    r = job.result or {}
+    points = ", ".join(f"update {c['update']}: {_pct(c['win_rate'])}" for c in r.get("checkpoints", []))
+    kept_before = sum(1 for o in r.get("opponents", []) if o.get("skills"))
+    against = f"the league (Stage II and {kept_before} kept candidates)" if kept_before else "Stage II"
+    updates = f" in {r['updates']} updates" if r.get("updates") else ""
+    early = ", stopped early: its training win rate had flattened" if r.get("stopped_early") else ""
+    text = (f"Stage III refinement of {', '.join(r.get('skills', []))} (job {job.id}, "
+            f"{int(r.get('env_steps', 0)):,} environment steps{updates}{early}): its checkpoints against {against} "
+            f"{points}; the best {_pct(r.get('best_win_rate'))}, "
+            f"{'kept' if r.get('kept') else 'not kept'} (threshold {_pct(r.get('threshold'))}).")
+    stage1 = r.get("stage1") or {}
+    if stage1:
+        text += " On its Stage I task (success rate): " + "; ".join(
+            f"{skill} shipped {_pct(f['shipped'])}, refined {_pct(f['refined'])} ({f['episodes']} episodes)"
+            for skill, f in stage1.items()) + "."
+    return text
+
+
+def _job_s(job: Job) -> float:
+    """A job's time: from its last claim to its end, or the training time its result states when
+    that is longer (a training resumed in a later process counts its time before as well)."""
+    held = 0.0
+    if job.claimed_at is not None and job.finished_at is not None:
+        held = (job.finished_at - job.claimed_at).total_seconds()
+    return max(held, float((job.result or {}).get("wall_time_s") or 0.0), 0.0)
 
 
 def _budget_sentences(name: str, config: dict[str, Any], train_jobs: list[Job], budgets: list[str]) -> None:
@@ -304,9 +401,9 @@ def _budget_sentences(name: str, config: dict[str, Any], train_jobs: list[Job], 
 def learning_curves_png(name: str, train_jobs: list[Job]) -> bytes | None:
     """The PNG of each finished training job's learning curve (win rate against the mixture it
     trained against, per update), or None when no job recorded one."""
-    curves = [(j, (j.result or {}).get("curve") or []) for j in train_jobs]
-    curves = [(j, c) for j, c in curves if any(w is not None for _, w in c)]
-    return _curves_png(name, curves) if curves else None
+    series = {f"{job.kind} {job.payload.get('generation', '') or ', '.join(job.payload.get('skills', []))} "
+              f"(job {job.id})": points for job in train_jobs if (points := _curve_points(job))}
+    return _curves_png(f"{name}: learning curves", series) if series else None
 
 
 def run_learning_curves_png(engine: sa.Engine, run_name: str) -> bytes | None:
@@ -320,13 +417,15 @@ def run_learning_curves_png(engine: sa.Engine, run_name: str) -> bytes | None:
         return learning_curves_png(run.name, jobs)
 
 
-def _curves_png(name: str, curves: list[tuple[Job, list[list[Any]]]]) -> bytes:
+def _curve_points(job: Job) -> list[tuple[float, float]]:
+    """A training job's learning curve, (environment steps, win rate) per update with a win rate."""
+    return [(c[0], c[1]) for c in (job.result or {}).get("curve") or [] if c[1] is not None]
+
+
+def _curves_png(title: str, series: dict[str, list[tuple[float, float]]]) -> bytes:
     from league.heatmap import render_curves
 
-    series = {f"{job.kind} {job.payload.get('generation', '')} (job {job.id})":
-              [(c[0], c[1]) for c in curve if c[1] is not None] for job, curve in curves}
-    return render_curves(series, f"{name}: learning curves", "environment steps of its training",
-                         "win rate against the mixture")
+    return render_curves(series, title, "environment steps of its training", "win rate against the mixture")
 
 
 def latest_report(engine: sa.Engine) -> Report | None:

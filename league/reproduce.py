@@ -121,7 +121,8 @@ def planned_experiment(path: str, load: Any) -> tuple[str, int, float]:
         if not sources or all(Path(str(f)).is_file() for f in sources.values()):
             raise  # not a draw waiting for its populations: the preset's own error
         n = int(draw.get("count", 0)) + len(raw.get("policies", {}))
-        points = comb(n, 2) * int(raw.get("episodes", 500)) * int(raw.get("seeds", 3))
+        matchups = comb(n, 2) + len(raw.get("scored", {})) * n  # every pair, and each scored side against the set
+        points = matchups * int(raw.get("episodes", 500)) * int(raw.get("seeds", 3))
         return str(raw.get("name")), points, points / EPISODES_PER_CPU_S / 3600
     points, hours = experiment_estimate(config)
     return config.name, points, hours

@@ -24,7 +24,7 @@ import sqlalchemy as sa
 from league import jobs, registry
 from league.db import read_session, with_retry, write_session
 from league.models import Job, Policy
-from league.refinement import stage2_leader
+from league.refinement import replaced_skills, stage2_leader
 from league.skill_pool import head_sizes, refined_networks
 from sim.errors import UserError, first_line
 from workers import checkpoint, flat
@@ -67,6 +67,10 @@ class Training:
     stale_updates: int = 0  # updates from collections that acted one update behind
     resumed_at: list[int] = field(default_factory=list)  # the updates it went on from, when redone
 
+    def wall_time_s(self) -> float:
+        """Its training's wall time so far, the processes before a restart included (`resume`)."""
+        return round(time.monotonic() - self.started, 1)
+
 
 def start_flat(c: Any, job: Job) -> None:
     generation = int(job.payload["generation"])
@@ -101,7 +105,7 @@ def collect(c: Any, reset: bool) -> None:
         if t.kind == "train_high_level":
             ref = worker.collect_high_level.remote(state, t.opponents, t.weights, h.rollout_steps,
                                                    seed + 100 * t.iteration, reset, h.reallocation,
-                                                   h.win_reward, h.hit_reward, h.gamma)
+                                                   h.win_reward, h.hit_reward, h.gamma, off_choices=h.off_choices)
         else:
             ref = worker.collect.remote(state, t.opponents, t.weights, c.config.train.rollout_steps, seed,
                                         reset)
@@ -166,7 +170,8 @@ def save_resume(c: Any, t: Training) -> None:
     """The training as it stands, for a redone job to go on from (written through a rename)."""
     snapshot = ray.get(t.learner.snapshot.remote())
     checkpoint.atomic_torch_save({**snapshot, "kind": t.kind, "generation": t.generation, "iteration": t.iteration,
-                                  "curve_json": json.dumps(t.curve), "resumed_at_json": json.dumps(t.resumed_at)},
+                                  "curve_json": json.dumps(t.curve), "resumed_at_json": json.dumps(t.resumed_at),
+                                  "wall_time_s": t.wall_time_s()},
                                  resume_file(c, t.job_id))
     t.saved = time.monotonic()
 
@@ -191,6 +196,7 @@ def resume(c: Any, t: Training) -> None:
     t.collections = t.iteration
     t.resumed_at = [*json.loads(payload.get("resumed_at_json", "[]")), t.iteration]
     t.last = {"env_steps": int(payload.get("env_steps", 0))}
+    t.started = time.monotonic() - float(payload.get("wall_time_s", 0.0))  # its wall time counts the time before
     print(f"job {t.job_id}: the training goes on from update {t.iteration} ({path})", flush=True)
 
 
@@ -202,7 +208,7 @@ def finish_flat(c: Any, t: Training, stats: dict[str, Any]) -> None:
     policy_id = register_member(c, name, kind="flat", stage=0, checkpoint_path=str(path), checkpoint_sha256=sha,
                                 meta={"generation": t.generation, "env_steps": stats["env_steps"],
                                       "job_id": t.job_id, "updates": stats["updates"],
-                                      "wall_time_s": round(time.monotonic() - t.started, 1)})
+                                      "wall_time_s": t.wall_time_s()})
     training_done(c, t, {"policy_id": policy_id, "checkpoint": str(path), "env_steps": stats["env_steps"]})
 
 
@@ -211,6 +217,7 @@ def training_done(c: Any, t: Training, result: dict[str, Any]) -> None:
     if t.writer is not None:
         t.writer.close()
     jobs.finish(c.engine, t.job_id, c.name, {**result, "curve": t.curve, "stale_updates": t.stale_updates,
+                                             "wall_time_s": t.wall_time_s(),
                                              **({"resumed_at": t.resumed_at} if t.resumed_at else {})})
     resume_file(c, t.job_id).unlink(missing_ok=True)
     for ref in [r for r, (what, _, job) in c.pending.items() if what == "collect" and job == t.job_id]:
@@ -233,9 +240,10 @@ def start_high_level(c: Any, job: Job) -> None:
         jobs.fail(c.engine, job.id, c.name, "a best response needs the population's meta-strategy")
         return
     opponents = [ray.get(c.side(pid))[0] for pid in members]
-    parent, init = None, None
+    parent, init, skills = None, None, {}
     if stage == 3:  # over the grown pool, against the Stage II population
         parent = stage2_leader(c, members, strategy.weights)
+        skills = replaced_skills(c.engine, c.run_id)
         if c.config.stage3.high_level_init == "copy_average":
             init = opponents[members.index(parent)]["path"]
     if c.learner is None:
@@ -243,7 +251,7 @@ def start_high_level(c: Any, job: Job) -> None:
     h = c.config.high_level
     c.learner.reset.remote(list(heads), {"lr": h.lr, "epochs": h.epochs, "minibatches": h.minibatches,
                                          "gamma": h.gamma}, seed=c.config.run.seed + generation + 100 * stage,
-                           refined=refined, init=init)
+                           refined=refined, init=init, skills=skills)
     c.training = Training(job.id, generation, c.learner, opponents, list(strategy.weights),
                           kind="train_high_level", stage=stage, parent=parent)
     resume(c, c.training)
@@ -277,14 +285,16 @@ def finish_high_level(c: Any, t: Training, stats: dict[str, Any]) -> None:
         parent = (registry.member_ids(s, c.population_id) or [None])[-1]
     meta = {"run": c.config.run.name, "generation": t.generation, "env_steps": stats["env_steps"],
             "transitions": stats["transitions"], "updates": stats["updates"], "win_rate": stats["win_rate"],
-            "wall_time_s": round(time.monotonic() - t.started, 1), "skill_pool_version": pool_version,
-            "reallocation": c.config.high_level.reallocation}
+            "wall_time_s": t.wall_time_s(), "skill_pool_version": pool_version,
+            "reallocation": c.config.high_level.reallocation, "off_choices": c.config.high_level.off_choices}
     population_id, population_name = c.population_id, c.config.population.name
     if t.stage == 3:
         population_id, population_name = stage3_population_id(c), c.config.stage3.population
         parent = t.parent
         meta["refined"] = state["refined"]
         meta["high_level_init"] = c.config.stage3.high_level_init
+        if state.get("skills"):  # the serve override's refined networks its drones run
+            meta["skills"] = state["skills"]
     path, sha = save_high_level(policy, c.artifacts, pool_identity(state["refined"]), meta)
     name = f"{population_name}-{t.generation}-job{t.job_id}"
     policy_id = register_member(c, name, kind="high_level", stage=t.stage, parent_id=parent,

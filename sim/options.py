@@ -151,6 +151,10 @@ class SkillPool:
 DEFAULT_POOL = SkillPool()
 # Skills whose options live in one role's head only (not the serve override's): Stage III refines these
 REFINABLE = ("pass", "pass_hover", "set", "set_hover", "attack", "attack_hover")
+# The serve override's skills: Stage III refines these too, and a kept one replaces the team's
+# network (its drones run it instead of the shipped one) rather than joining a head
+REPLACEABLE = ("serve", "receive")
+STAGE3_SKILLS = (*REFINABLE, *REPLACEABLE)
 
 
 def grown_pool(refined: list[tuple[str, str]] | tuple[tuple[str, str], ...]) -> SkillPool:

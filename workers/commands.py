@@ -267,8 +267,9 @@ def register(add) -> None:
     p = loop_bench("stage3", "Stage III's loop: a refinement's collection (a skill sampled under training, the "
                              "others inferred) and its skill and high-level updates, against bare mujoco.rollout",
                    _bench_stage3)
-    p.add_argument("--skill", default="set", choices=("pass", "pass_hover", "set", "set_hover", "attack",
-                                                       "attack_hover"), help="the skill refined (default set)")
+    from sim.options import STAGE3_SKILLS
+
+    p.add_argument("--skill", default="set", choices=STAGE3_SKILLS, help="the skill refined (default set)")
     p.add_argument("--processes", type=cli_args.bounded_int(1, 64, "a number of processes"),
                    help="processes the collection runs in, as a league refinement's [stage3] processes "
                         "(default: one per core); 1 collects in this process on --threads MuJoCo threads")

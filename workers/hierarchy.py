@@ -260,8 +260,13 @@ def high_level_from_spec(spec: Mapping[str, Any], pool: SkillPool = DEFAULT_POOL
     else:
         raise UserError(f"unknown high-level kind {kind!r}; known: {list(HIGH_LEVEL_KINDS)}")
     if spec.get("skills"):
-        player.skills = {key: _frozen_override(key, path, pool) for key, path in spec["skills"].items()}
+        player.skills = frozen_overrides(spec["skills"], pool)
     return player
+
+
+def frozen_overrides(paths: Mapping[str, str], pool: SkillPool) -> dict[str, SkillOverride]:
+    """Networks ({pool key: skill checkpoint}) a side's drones run, frozen, instead of the pool's."""
+    return {key: _frozen_override(key, path, pool) for key, path in paths.items()}
 
 
 def _frozen_override(key: str, path: str, pool: SkillPool) -> SkillOverride:

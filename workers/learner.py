@@ -84,9 +84,10 @@ class HighLevelLearner(Resumable):
         torch.set_num_threads(torch_threads)
 
     def reset(self, head_sizes: list[int], ppo: dict[str, Any], seed: int, refined: list[dict] | None = None,
-              init: str | None = None) -> None:
+              init: str | None = None, skills: dict[str, str] | None = None) -> None:
         """A new high level for heads `head_sizes` (a fresh one, or grown from the checkpoint
-        `init`: `HighLevelPolicy.grown`), playing the skill pool grown by `refined`."""
+        `init`: `HighLevelPolicy.grown`), playing the skill pool grown by `refined`, its drones
+        running `skills` ({pool key: skill checkpoint}) instead of the pool's."""
         from workers import highlevel
         from workers.mappo import HighLevelPPO, HighLevelPPOConfig
 
@@ -96,6 +97,7 @@ class HighLevelLearner(Resumable):
         else:
             self.policy = highlevel.HighLevelPolicy(tuple(head_sizes))
         self.refined = list(refined or [])
+        self.skills = dict(skills or {})
         self.ppo = HighLevelPPO(self.policy, HighLevelPPOConfig(**ppo), seed=seed)
         self.updates = 0
         self.env_steps = 0
@@ -103,7 +105,8 @@ class HighLevelLearner(Resumable):
 
     def state(self) -> dict[str, Any]:
         return {"head_sizes": list(self.policy.head_sizes), "refined": self.refined,
-                "weights": {k: v.detach().clone() for k, v in self.policy.state_dict().items()}}
+                "weights": {k: v.detach().clone() for k, v in self.policy.state_dict().items()},
+                **({"skills": self.skills} if self.skills else {})}
 
     def update(self, *collected: dict[str, Any], stale: bool = False) -> dict[str, Any]:
         """One update from the workers' collections (`stale`: they acted one update behind); the

@@ -29,6 +29,7 @@ from workers.flat import ACT_DIM, OBS_DIM, TEAM, PolicyState, drone_obs, from_st
 from workers.hierarchy import (
     HighLevel,
     LearningHighLevel,
+    frozen_overrides,
     high_level_from_spec,
     is_high_level,
     load_pool_skills,
@@ -247,15 +248,18 @@ class Rollouts:
 
     def collect_high_level(self, learner: dict[str, Any], opponents: list[dict], weights: list[float], steps: int,
                            seed: int, reset: bool, reallocation: bool = True, win_reward: float = 20.0,
-                           hit_reward: float = 2.0, gamma: float = 0.995, refine: dict[str, Any] | None = None
-                           ) -> dict[str, Any]:
+                           hit_reward: float = 2.0, gamma: float = 0.995, refine: dict[str, Any] | None = None,
+                           off_choices: str = "held") -> dict[str, Any]:
         """``steps`` control steps of the live game with the learning high level in seat g % 2 of
         game g, against opponents (high-level specs) drawn per point with ``weights``. Reward:
         ``win_reward`` x (+1 for a won point, -1 for a lost one) + ``hit_reward`` per legal hit of
         the learner's team. Returns the event transitions (`workers.mappo.EventBatch`, one per
-        decision; with ``reallocation`` off one per control step, repeating the last choice) and
+        decision; with ``reallocation`` off one per control step, carrying the choice in force, or
+        with ``off_choices = "sampled"`` between the learner's decisions a fresh draw that the game
+        ignores) and
         the points' outcomes. ``learner`` is {"head_sizes", "weights"} of a `HighLevelPolicy`, and
-        "refined" when it plays a grown skill pool (`workers.hierarchy.pool_of`). The games go on
+        "refined" when it plays a grown skill pool (`workers.hierarchy.pool_of`), "skills" when its
+        drones run networks of their own ({pool key: skill checkpoint}). The games go on
         from call to call unless ``reset``, and so do their opponents: built once per reset (or
         when ``opponents`` change), they keep what they hold per seat (the Bot's attack side
         alternates across calls as it does in a matchup).
@@ -290,16 +294,24 @@ class Rollouts:
         learner_hl = LearningHighLevel(policy, pending, seed=seed, record=reallocation)
         trainees = {key: SkillTrainee(t, batch, gamma, refine["kl_coef"], seed=seed + 31 + k)
                     for k, (key, t) in enumerate((refine or {}).get("trainees", {}).items())}
-        learner_hl.skills = trainees
+        # networks of its own (skills kept by earlier refinements), frozen, beside those under training
+        learner_hl.skills = {**frozen_overrides(learner.get("skills", {}), controller.pool), **trainees}
         players: list[HighLevel | None] = [learner_hl, *others]
+        ignored = torch.Generator().manual_seed(seed + 7)  # draws the game ignores (off_choices "sampled")
         outcomes: Counter[str] = Counter()
         for _ in range(steps):
             seats = np.zeros((batch, 2), dtype=np.int64)
             seats[rows, 1 - seat] = 1 + opponent
             actions = controller.act(view, seats, players)
-            if not reallocation:  # every control step is a transition repeating the seat's last choice
+            if not reallocation:  # every control step is a transition: the seat's choice, or a fresh draw
                 obs = high_level_obs(view)[rows, seat]
-                choice = controller.choice[rows, seat]
+                choice = controller.choice[rows, seat].copy()
+                if off_choices == "sampled":  # between the learner's decisions, a draw the game ignores
+                    decided = np.zeros(batch, dtype=bool)
+                    for g, t, _ in controller.last_decisions:
+                        decided[g[t == seat[g]]] = True
+                    if not decided.all():
+                        choice[~decided] = policy.act(obs[~decided], ignored)[0]
                 pending.decide(rows, obs, choice, *policy.score(obs, choice))
             step = game.step(actions)
             reward = hit_reward * step.judged.legal_hits.reshape(batch, 2, TEAM)[rows, seat].sum(axis=1)

@@ -31,7 +31,7 @@ from typing import Any
 import torch
 
 from sim.errors import UserError, first_line
-from sim.options import DEFAULT_POOL, REFINABLE
+from sim.options import DEFAULT_POOL, STAGE3_SKILLS
 from sim.spec import ROLES
 from workers import checkpoint, highlevel
 from workers.config import PPOConfig
@@ -64,9 +64,9 @@ def update_from_events(ppo: PPO, events: EventBatch, stale: bool = False) -> dic
 
 
 def refinable(skills: list[str]) -> None:
-    bad = [s for s in skills if s not in REFINABLE]
+    bad = [s for s in skills if s not in STAGE3_SKILLS]
     if bad or not skills:
-        raise UserError(f"skills to refine: {bad or skills}; each one of {list(REFINABLE)}")
+        raise UserError(f"skills to refine: {bad or skills}; each one of {list(STAGE3_SKILLS)}")
 
 
 RESUME_FILE = "the resume file (last.pt) of a Stage III refinement"
@@ -93,16 +93,25 @@ def refine_skill(skills: list[str], high_level: str | Path, opponents: list[dict
                  seed: int = 0, kl_coef: float = 1e-4, ppo: PPOConfig | None = None,
                  high_level_ppo: HighLevelPPOConfig | None = None, win_reward: float = 20.0,
                  hit_reward: float = 2.0, eval_episodes: int = 200, eval_seeds: int = 1, threshold: float = 0.7,
-                 nthread: int = 1, rollouts: Any = None, overlap: bool = False, log=print) -> dict:
+                 nthread: int = 1, rollouts: Any = None, overlap: bool = False,
+                 frozen: Mapping[str, str] | None = None, flat_after: int = 0, stage1_episodes: int = 0,
+                 log=print) -> dict:
     """Algorithm 1 for `skills` (one, or several at once for the ablation): `updates` joint updates
     of the skills and a copy of `high_level` against `opponents` (high-level specs with
     `weights`), a checkpoint every `checkpoint_every` updates, then each checkpoint against the
     opponents. Returns the checkpoints' win rates and the best, `kept` when it reaches `threshold`.
+    `frozen` ({pool key: skill checkpoint}): networks the candidate's drones run, frozen, instead
+    of the pool's (the skills earlier refinements kept); a checkpoint's candidate plays them too.
+    `flat_after` (0: never): once the training win rate (over the last `WINDOW` updates, counted
+    when the window is full) has not reached a new best for that many updates, the refinement
+    stops early with a checkpoint: its curve has flattened. `stage1_episodes` (0: none): the best
+    checkpoint's skills are measured on their Stage I tasks beside the shipped ones (`stage1_figures`).
 
     With `overlap` and rollouts that collect in other processes (`workers.shards`), each update
     runs beside the next collection, which acts one update behind (the updates then weight each
     sample by current / acting probability: `stale` in `workers.ppo`)."""
     refinable(skills)
+    frozen = {k: str(v) for k, v in (frozen or {}).items() if k not in skills}
     if updates < 1 or checkpoint_every < 1:
         raise UserError(f"updates {updates} and checkpoint_every {checkpoint_every}: both at least 1")
     torch.set_num_threads(1)
@@ -121,6 +130,8 @@ def refine_skill(skills: list[str], high_level: str | Path, opponents: list[dict
                 for k, (s, (p, _, config)) in enumerate(trainees.items())}
     last = out / "last.pt"
     done, steps, wall_before, saved = 0, 0, 0.0, []
+    best_rate, best_at = -1.0, 0  # the best full-window training win rate, and its update
+    stopped = False  # the curve flattened (`flat_after`)
     if last.exists():
         afresh = "move it away to start the refinement afresh"
         try:  # a corrupt file: a UserError naming it
@@ -140,6 +151,8 @@ def refine_skill(skills: list[str], high_level: str | Path, opponents: list[dict
                 learners[s].optimizer.load_state_dict(payload["skill_optimizers"][s])
             meta = json.loads(payload["meta_json"])
             done, steps, wall_before, saved = meta["updates"], meta["steps"], meta["wall_time_s"], meta["checkpoints"]
+            best_rate, best_at = meta.get("best_rate", -1.0), meta.get("best_at", done)
+            stopped = bool(meta.get("stopped_early"))
         except (KeyError, TypeError, ValueError, IndexError, AttributeError, RuntimeError) as exc:
             first = first_line(exc)
             reason = (f"it has no {exc.args[0]!r}" if isinstance(exc, KeyError)
@@ -157,7 +170,8 @@ def refine_skill(skills: list[str], high_level: str | Path, opponents: list[dict
 
     def meta() -> dict:
         return {"updates": done, "steps": steps, "wall_time_s": wall_before + time.perf_counter() - start,
-                "checkpoints": saved, "skills": skills, "high_level": str(high_level), "kl_coef": kl_coef}
+                "checkpoints": saved, "skills": skills, "high_level": str(high_level), "kl_coef": kl_coef,
+                "frozen": frozen, "best_rate": best_rate, "best_at": best_at, "stopped_early": stopped}
 
     def save_last() -> None:
         checkpoint.atomic_torch_save({
@@ -178,7 +192,8 @@ def refine_skill(skills: list[str], high_level: str | Path, opponents: list[dict
         hl_path = folder / "high_level.pt"
         highlevel.save(hl_path, hl_policy, hl_manifest.get("pool", {}), {"stage": 3, "updates": done, "steps": steps,
                                                                           "parent": str(high_level)})
-        saved.append({"update": done, "steps": steps, "high_level": str(hl_path), "skills": paths})
+        saved.append({"update": done, "steps": steps, "high_level": str(hl_path), "skills": paths,
+                      **({"frozen": frozen} if frozen else {})})
 
     progress = ProgressLog(out, "refine", updates, done=done, unit="update", postfix=("win_rate", "mean_kl"), log=log)
     first = done
@@ -188,15 +203,16 @@ def refine_skill(skills: list[str], high_level: str | Path, opponents: list[dict
         """The collection of update k, by the policies as they are now: begun (asynchronous) or done."""
         refine = {"kl_coef": kl_coef, "trainees": {
             s: trainee_state(p, s, s, config, ref) for s, (p, ref, config) in trainees.items()}}
-        state = {"head_sizes": list(hl_policy.head_sizes), "weights": hl_policy.state_dict()}
+        state = {"head_sizes": list(hl_policy.head_sizes), "weights": hl_policy.state_dict(),
+                 **({"skills": frozen} if frozen else {})}
         collect = rollouts.submit_high_level if asynchronous else rollouts.collect_high_level
         return collect(state, opponents, weights, rollout_steps, seed=seed + 7919 * k,
                        reset=k == first,  # this call's games start afresh
                        gamma=hl_config.gamma, win_reward=win_reward, hit_reward=hit_reward, refine=refine)
 
-    pending = collection(done) if asynchronous and done < updates else None
+    pending = collection(done) if asynchronous and done < updates and not stopped else None
     try:
-        while done < updates:
+        while done < updates and not stopped:
             if asynchronous:  # the next collection goes on beside this update, one update behind
                 got, stale = pending.result(), done > first
                 pending = collection(done + 1) if done + 1 < updates else None
@@ -216,21 +232,76 @@ def refine_skill(skills: list[str], high_level: str | Path, opponents: list[dict
                        "mean_kl": got["mean_kl"], **stats, "wall_time_s": wall_before + time.perf_counter() - start}
             progress.record(summary, steps, 1, line={"skills": skills, "update": done, "win_rate": summary["win_rate"],
                                                      "mean_kl": got["mean_kl"]})
-            if done % checkpoint_every == 0 or done == updates:
+            if len(recent) == WINDOW and summary["win_rate"] > best_rate:
+                best_rate, best_at = summary["win_rate"], done
+            stopped = bool(flat_after) and len(recent) == WINDOW and done - best_at >= flat_after
+            if done % checkpoint_every == 0 or done == updates or stopped:
                 save_checkpoint()
             save_last()
+            if stopped:
+                log(f"the training win rate has not passed {best_rate:.3f} (update {best_at}) for {done - best_at} "
+                    f"updates: the refinement stops at update {done} of {updates}")
+                break
     finally:
-        if pending is not None:  # an update failed: the shards finish their collection first
+        if pending is not None:  # an update failed, or the curve flattened: the shards finish their collection
             with contextlib.suppress(Exception):
                 pending.result()
         progress.close()
-    return evaluate_checkpoints(out, saved, opponents, weights, eval_episodes, eval_seeds, seed, threshold,
-                                rollouts, steps, wall_before + time.perf_counter() - start, log)
+    result = evaluate_checkpoints(out, saved, opponents, weights, eval_episodes, eval_seeds, seed, threshold,
+                                  rollouts, steps, wall_before + time.perf_counter() - start, log)
+    stage1 = stage1_figures(out, result["best"]["skills"], stage1_episodes, log) if result["best"] else {}
+    return {**result, "updates": done, "stopped_early": stopped, "curve": refinement_curve(out), "stage1": stage1}
+
+
+CURVE_POINTS = 200  # at most, in a refinement's curve kept with its result
+
+
+def refinement_curve(out: Path) -> list[list[float]]:
+    """(environment steps, training win rate) per update from OUT/progress.jsonl, thinned to at
+    most `CURVE_POINTS` points (the last one kept)."""
+    history = out / "progress.jsonl"
+    if not history.is_file():
+        return []
+    points = [[x["steps"], x["win_rate"]] for x in map(json.loads, history.read_text().splitlines())]
+    stride = max(1, -(-len(points) // CURVE_POINTS))
+    thinned = points[::stride]
+    return thinned if not points or thinned[-1] == points[-1] else [*thinned, points[-1]]
+
+
+def stage1_figures(out: Path, skills: Mapping[str, str], episodes: int, log=print) -> dict[str, dict]:
+    """Each refined skill on its Stage I task beside the shipped one (success rate, `episodes`
+    episodes from seed 0; the shipped figure from the skills' manifest when it was measured so,
+    else measured here too). A chained skill starts from banks of 2,048 states, as the manifest's
+    figures were measured, or of 4 per episode under 500 episodes (a quick look). Cached in
+    OUT/stage1.json: a resumed job measures nothing again."""
+    from workers.skills import evaluate_skill
+
+    if episodes < 1:
+        return {}
+    cache = out / "stage1.json"
+    figures = json.loads(cache.read_text()) if cache.exists() else {}
+    shipped = checkpoint.shipped_manifest()["skills"]
+    bank = 2048 if episodes >= 500 else max(16, 4 * episodes)
+    for skill, path in skills.items():
+        sha = checkpoint.file_sha256(path)
+        if figures.get(skill, {}).get("sha256") == sha:
+            continue
+        entry = shipped.get(skill, {})
+        before = (entry["success_rate"] if (entry.get("eval_episodes"), entry.get("eval_seed")) == (episodes, 0)
+                  else evaluate_skill(skill, checkpoint.shipped_checkpoint(skill), episodes, 0,
+                                      bank_size=bank)["success_rate"])
+        after = evaluate_skill(skill, path, episodes, 0, bank_size=bank)["success_rate"]
+        figures[skill] = {"shipped": before, "refined": after, "episodes": episodes, "sha256": sha}
+        log(json.dumps({"stage1": skill, "shipped": before, "refined": after, "episodes": episodes}))
+        checkpoint.atomic_write_text(cache, json.dumps(figures, indent=1))
+    return figures
 
 
 def candidate_spec(saved: Mapping[str, Any]) -> dict:
-    """A checkpoint's candidate as a side: the high level copy, its drones running the refined skills."""
-    return {"kind": "high_level", "path": saved["high_level"], "skills": dict(saved["skills"])}
+    """A checkpoint's candidate as a side: the high level copy, its drones running the refined skills
+    (and those it played frozen)."""
+    return {"kind": "high_level", "path": saved["high_level"],
+            "skills": {**saved.get("frozen", {}), **saved["skills"]}}
 
 
 def evaluate_checkpoints(out: Path, saved: list[dict], opponents: list[dict], weights: list[float], episodes: int,

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -100,6 +101,34 @@ def test_a_head_to_head_records_every_matchup_seed_once_and_resumes_after_a_kill
     assert again["matchups"] == report["matchups"]
 
 
+def test_a_sides_budget_is_all_the_training_its_population_file_states(engine, files):
+    document = json.loads(files["b"].read_text())
+    files["b"].write_text(json.dumps({**document, "training": {"env_steps": 99_999, "parts": {"beta": 1000,
+                                                                                              "stage2": 98_999}}}))
+    report = run_experiment(head_to_head(files, seeds=1), engine)
+    sides = {x["label"]: x for x in report["sides"]}
+    assert (sides["beta"]["training_steps"], sides["beta"]["env_steps"]) == (99_999, 1000)
+    assert sides["alpha"]["training_steps"] == sides["alpha"]["env_steps"] == 3000  # no figure: its members' own
+    assert sides["bot"]["training_steps"] == 0
+
+
+def test_an_ablations_report_draws_the_curves_of_the_runs_that_made_its_sides(engine, files, tmp_path):
+    from league import jobs
+    from league.db import write_session
+    from league.registry import create_run
+
+    with write_session(engine) as s:  # the run that trained alpha's members, as the league records it
+        run = create_run(s, "alpha-run")
+        job_id = jobs.enqueue(s, "train_flat", {"generation": 0}, run_id=run.id).id
+    jobs.claim(engine, "trainer", ["train_flat"])
+    jobs.finish(engine, job_id, "trainer", {"env_steps": 200, "curve": [[100, 0.5], [200, None], [300, 0.7]]})
+    run_experiment(head_to_head(files, seeds=1, table="ablations"), engine)
+    written = write_report(engine, ["h2h"], tmp_path / "results.md")
+    [png] = [f for f in written.files if f.name == "results-h2h-curves.png"]
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "![h2h learning curves](results-h2h-curves.png)" in written.path.read_text()
+
+
 def test_the_same_name_with_another_configuration_is_refused(engine, files):
     run_experiment(head_to_head(files, seeds=1, opponents={"beta": str(files["b"])}), engine)
     with pytest.raises(UserError, match="already has a run named 'h2h' with another configuration"):
@@ -151,6 +180,49 @@ def test_nash_averaging_stores_its_evaluation_with_each_group_against_the_mixtur
     assert "the label 'x' is given twice" in capsys.readouterr().err
 
 
+def test_scored_runs_play_the_set_without_joining_it_and_are_averaged_over_runs(engine, files, tmp_path):
+    third = flat_population(tmp_path / "c", "gamma", [4, 5], [0.5, 0.5])
+    config = parse_experiment({"name": "runs", "kind": "nash_averaging", "episodes": EPISODES, "seeds": 1,
+                               "games": 4, "policies": {"a0": f"{files['a']}#alpha-0", "b": str(files["b"]),
+                                                        "random": "random"},
+                               "scored": {"run1": str(files["a"]), "run2": str(third)},
+                               "runs": {"stage": ["run1", "run2"]}, "paper": {"stage": "47.6 +- 1.0%"}}, "test")
+    pairs = set(itertools.combinations(["a0", "b", "random"], 2))
+    assert set(config.matchups()) == pairs | {(r, p) for r in ("run1", "run2") for p in ("a0", "b", "random")}
+    report = run_experiment(config, engine)
+    nash = report["nash"]
+    assert nash["labels"] == ["a0", "b", "random"]  # the scored sides stay out of the set
+    rate = {(m["a"], m["b"]): m["win_rate"] for m in report["matchups"]}
+    for run in ("run1", "run2"):  # a scored side's rate: its row against the mixture's weights
+        expected = sum(w * rate[(run, p)] for w, p in zip(nash["weights"], nash["labels"], strict=True))
+        assert nash["groups"][run]["win_rate"] == pytest.approx(expected)
+        assert nash["groups"][run]["spread"] == 0.0
+    with read_session(engine) as s:  # a bare file is its member of the largest weight (alpha-1)
+        sides = {j.payload["a"] for j in s.scalars(sa.select(Job).where(Job.kind == JOB_KIND))}
+    assert {"run1", "run2"} <= sides
+    over = nash["runs"]["stage"]
+    rates = [nash["groups"]["run1"]["win_rate"], nash["groups"]["run2"]["win_rate"]]
+    assert over["runs"] == ["run1", "run2"] and over["win_rates"] == pytest.approx(rates)
+    assert over["mean"] == pytest.approx(np.mean(rates)) and over["spread"] == pytest.approx(np.std(rates, ddof=1))
+    written = write_report(engine, ["runs"], tmp_path / "results.md")
+    text = written.path.read_text()
+    assert "| stage (2 runs) | run1 " in text and "47.6 +- 1.0%" in text
+    assert any(h["what"].startswith("stage against the Nash mixture of 3, over 2 runs") for h in written.headline)
+    again = run_experiment(config, engine, lambda r: pytest.fail(f"played {r} again"))
+    assert again["nash"]["runs"] == nash["runs"]
+
+
+@pytest.mark.parametrize(("extra", "message"), [
+    ({"scored": {"a0": "bot"}}, "scored 'a0' is also a policy's or a group's label"),
+    ({"scored": {"s": "bot"}, "runs": {"stage": ["s", "t"]}}, r"runs.stage names \['t'\]"),
+    ({"scored": {"s": "bot"}, "runs": {"stage": ["s"]}}, "it needs at least 2"),
+])
+def test_scored_sides_and_runs_that_do_not_fit_the_set_are_refused(files, extra, message):
+    with pytest.raises(UserError, match=message):
+        parse_experiment({"name": "n", "kind": "nash_averaging", "policies": {"a0": "random", "b": "bot"}, **extra},
+                         "test")
+
+
 def test_the_report_is_written_from_the_database_and_served_to_the_dashboard(engine, files, tmp_path):
     run_experiment(head_to_head(files, seeds=1), engine)
     nash = parse_experiment({"name": "nash", "kind": "nash_averaging", "episodes": EPISODES, "seeds": 1, "games": 4,
@@ -174,8 +246,10 @@ def test_the_report_is_written_from_the_database_and_served_to_the_dashboard(eng
     with TestClient(create_app(engine, token="")) as client:
         latest = client.get("/reports/latest").json()
     assert latest["id"] == written.report_id and latest["headline"] == written.headline
-    assert {"what": "alpha against bot (h2h)", "ours": f"{100 * bot['win_rate']:.1f}%",
-            "decisive": f"{100 * bot['decisive_rate']:.1f}%", "paper": "71%"} in latest["headline"]
+    [row] = [h for h in latest["headline"] if h["what"] == "alpha against bot (h2h)"]
+    assert row["ours"].startswith(f"{100 * bot['win_rate']:.1f}% [") and row["paper"] == "71%"
+    assert row["decisive"].startswith(f"{100 * bot['decisive_rate']:.1f}% [")
+    assert (row["table"], row["opponent"], row["budget"]) == ("headline", "`bot`", "3,000 / 0")
     assert "the paper's column compares with the decisive one" in text
     assert f"| bot | {bot['wins']} / {bot['draws']} / {bot['losses']} | {100 * bot['win_rate']:.1f}% [" in text
     assert "How points ended" in text
@@ -222,13 +296,22 @@ def test_every_experiment_preset_loads(path, monkeypatch):
     assert name and points > 0
 
 
-def test_changing_only_the_papers_figures_or_notes_updates_the_stored_experiment(engine, files):
+def test_changing_only_the_papers_figures_or_notes_updates_the_stored_experiment(engine, files, tmp_path):
     first = head_to_head(files, seeds=1, opponents={"beta": str(files["b"])})
     run_experiment(first, engine)
     noted = head_to_head(files, seeds=1, opponents={"beta": str(files["b"])}, paper={"beta": "50%"},
                          notes=["a note"])
     report = run_experiment(noted, engine, lambda r: pytest.fail(f"played {r} again"))
     assert report["config"]["paper"] == {"beta": "50%"} and report["config"]["notes"] == ["a note"]
+    # finished, it loads no side: its files may be gone, and its rows move to another table
+    shutil.rmtree(files["b"].parent)
+    moved = head_to_head(files, seeds=1, opponents={"beta": str(files["b"])}, table="other", tables={"beta": "beyond"},
+                         conclusions={"beta": "Beta is weak."})
+    assert run_experiment(moved, engine, lambda r: pytest.fail(f"played {r} again"))["config"]["table"] == "other"
+    text = write_report(engine, ["h2h"], tmp_path / "results.md").path.read_text()
+    beyond = text.split("## Beyond the paper")[1].split("\n## ")[0]
+    assert "| alpha against beta (h2h) |" in beyond and "## Headline" not in text
+    assert "| Beta is weak. |" in beyond  # each row's conclusion, its last column
 
 
 def _drawn(files, tmp_path, count, seed, **extra):

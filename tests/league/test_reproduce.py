@@ -146,6 +146,9 @@ def test_an_experiment_drawing_from_populations_not_exported_yet_is_planned_from
                       f'[draw.from]\na = "{tmp_path}/later/population.json"\n')
     name, points, hours = planned_experiment(str(preset), load_experiment)
     assert (name, points) == ("drawn", 55 * 100 * 2) and hours > 0  # 11 policies: 55 pairs
+    with preset.open("a") as f:  # two scored sides play the 11 each
+        f.write(f'[scored]\ns1 = "{tmp_path}/later/population.json"\ns2 = "{tmp_path}/later/population.json"\n')
+    assert planned_experiment(str(preset), load_experiment)[1] == (55 + 2 * 11) * 100 * 2
     preset.write_text('name = "broken"\nkind = "nash_averaging"\nepisodes = 2\n')  # no draw: its own error
     with pytest.raises(UserError, match="episodes"):
         planned_experiment(str(preset), load_experiment)

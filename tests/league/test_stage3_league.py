@@ -10,27 +10,28 @@ import uuid
 
 import pytest
 import sqlalchemy as sa
+import torch
 
 from league.config import LeagueConfig
 from league.db import open_database, read_session
 from league.matrix import MatchCounts
 from league.models import Job, Policy, SkillPoolVersion
 from league.planner import Snapshot, plan
-from league.registry import member_ids
-from tests.league.test_coordinator import kill_while, start, stop
+from league.registry import find_population, member_ids
+from tests.league.test_coordinator import drive, kill_while, start, stop
 from workers import highlevel
 
 pytestmark = pytest.mark.usefixtures("ray_cluster")
 
 
-def stage3_config(tmp_path, name: str) -> LeagueConfig:
+def stage3_config(tmp_path, name: str, **stage3) -> LeagueConfig:
     return LeagueConfig.model_validate({
         "run": {"name": f"{name}-{uuid.uuid4().hex[:8]}", "artifacts": str(tmp_path / name)},
         "workers": {"rollout_workers": 2, "games_per_worker": 4},
         "population": {"name": "stage2", "kind": "high_level", "solver": "psro_nash", "size": 2},
         "high_level": {"rollout_steps": 50, "min_steps": 400, "max_steps": 800},
         "stage3": {"skills": ["set"], "updates": 3, "checkpoint_every": 1, "rollout_steps": 60, "games": 4,
-                   "eval_episodes": 4, "threshold": 0.0},
+                   "eval_episodes": 4, "threshold": 0.0, "stage1_episodes": 8, **stage3},
         "evaluation": {"episodes": 4, "seeds": 1, "budget_episodes": 100, "nash_average": False},
         "jobs": {"max_attempts": 5, "heartbeat_s": 0.5},
     })
@@ -43,6 +44,16 @@ def pool_versions(engine: sa.Engine, run_id: int) -> list[list[tuple[str, int, s
                              .order_by(SkillPoolVersion.version)).all()
         return [[(e.role, e.option, e.skill, f"{s.get(Policy, e.policy_id).stage}:{s.get(Policy, e.policy_id).skill}")
                  for e in v.entries] for v in versions]
+
+
+def run_to_the_end(config: LeagueConfig, url: str) -> dict:
+    coordinator = start(config, url)
+    try:
+        progress = drive(coordinator)
+        assert progress["stage"] == "done", progress
+        return progress
+    finally:
+        stop(coordinator)
 
 
 def test_a_stage3_run_killed_while_refining_resumes_to_the_same_skill_pool(tmp_path, sqlite_url):
@@ -79,6 +90,75 @@ def test_a_stage3_run_killed_while_refining_resumes_to_the_same_skill_pool(tmp_p
     [folder] = (config.artifact_dir() / "stage3").iterdir()
     updates = [json.loads(line)["update"] for line in (folder / "progress.jsonl").read_text().splitlines()]
     assert updates == [1, 2, 3]
+    engine.dispose()
+
+
+def test_refinements_against_the_league_build_on_what_was_kept_before(tmp_path, sqlite_url):
+    engine = open_database(sqlite_url)
+    config = stage3_config(tmp_path, "league", skills=["set", "attack"], opponents="league", build_on_kept=True)
+    progress = run_to_the_end(config, sqlite_url)
+    with read_session(engine) as s:
+        first, second = s.scalars(sa.select(Job).where(Job.run_id == progress["run_id"], Job.kind == "refine_skill")
+                                  .order_by(Job.id)).all()
+        stage2 = member_ids(s, find_population(s, "stage2", run=config.run.name).id)
+    assert first.result["kept"] and second.result["kept"]  # threshold 0: both kept
+    # each keeps its curve (steps, training win rate per update) and its skills on their Stage I tasks
+    assert [x[0] for x in first.result["curve"]] == [60 * 4 * k for k in (1, 2, 3)]
+    assert set(second.result["stage1"]) == {"attack"}  # the skill it refined; the kept Set it only played
+    figures = second.result["stage1"]["attack"]
+    assert figures["episodes"] == 8 and 0.0 <= figures["refined"] <= 1.0 and 0.0 <= figures["shipped"] <= 1.0
+    # the first plays Stage II alone; the second Stage II and the first's candidate, half each
+    assert len(first.result["opponents"]) == len(stage2) == 2
+    assert sum(o["weight"] for o in first.result["opponents"]) == pytest.approx(1.0)
+    assert all(o["skills"] == [] for o in first.result["opponents"])
+    *theirs, kept = second.result["opponents"]
+    assert len(theirs) == len(stage2) and sum(o["weight"] for o in theirs) == pytest.approx(0.5)
+    assert kept == {"kind": "high_level", "path": first.result["candidate"]["path"], "skills": ["set"],
+                    "weight": pytest.approx(0.5)}
+    # the second starts from the first's candidate: its drones play the kept Set, frozen, beside the
+    # Attack it refines, and its candidate carries both
+    candidate = second.result["candidate"]
+    assert candidate["skills"]["set"] == first.result["candidate"]["skills"]["set"] and "attack" in candidate["skills"]
+    _, manifest = highlevel.load(candidate["path"])
+    assert manifest["meta"]["parent"] == first.result["candidate"]["path"]
+    [folder] = [f for f in (config.artifact_dir() / "stage3").iterdir() if f.name.startswith("refine-attack")]
+    meta = json.loads((folder / "evaluation.json").read_text())
+    assert all(c["frozen"] == {"set": first.result["candidate"]["skills"]["set"]} for c in meta.values())
+    engine.dispose()
+
+
+def test_a_kept_serve_replaces_the_teams_network_and_ships_with_the_stage3_high_level(tmp_path, sqlite_url):
+    from league.population_files import export_population, load_population_side
+    from sim.options import DEFAULT_POOL
+    from workers import checkpoint
+
+    engine = open_database(sqlite_url)
+    config = stage3_config(tmp_path, "serve", skills=["serve"])
+    progress = run_to_the_end(config, sqlite_url)
+    run_id = progress["run_id"]
+    with read_session(engine) as s:
+        [refine] = s.scalars(sa.select(Job).where(Job.run_id == run_id, Job.kind == "refine_skill")).all()
+        stage3 = s.scalars(sa.select(Policy).where(Policy.run_id == run_id, Policy.kind == "high_level",
+                                                   Policy.stage == 3)).one()
+    assert refine.result["kept"] and refine.result["skill_pool_version"] == 1  # no head grew
+    assert len(pool_versions(engine, run_id)) == 1
+    serve = refine.result["candidate"]["skills"]["serve"]
+    assert stage3.meta["skills"] == {"serve": serve}
+    _, manifest = highlevel.load(stage3.checkpoint_path)
+    assert manifest["head_sizes"] == list(DEFAULT_POOL.head_sizes)
+    refined, _, _ = checkpoint.load(serve, skill="serve")  # trained: it moved from the shipped Serve
+    shipped, _, _ = checkpoint.load(checkpoint.shipped_checkpoint("serve"), skill="serve")
+    assert any(not torch.equal(a, b) for a, b in zip(refined.actor.parameters(), shipped.actor.parameters(),
+                                                     strict=True))
+    # exported, the Stage III member carries its Serve; played from the file, its drones run it
+    document = export_population(engine, "stage3", tmp_path / "shipped", run=config.run.name)
+    [member] = document["members"]
+    parts = document["training"]["parts"]  # all the training behind it: Stage II, the refinement, its own
+    assert parts["refinements"] == refine.result["env_steps"] and parts["stage3"] == stage3.meta["env_steps"]
+    assert parts["stage2"] > 0 and document["training"]["env_steps"] == sum(parts.values())
+    assert set(member["skills"]) == {"serve"} and member["skills"]["serve"]["sha256"] == checkpoint.file_sha256(serve)
+    _, [side], _ = load_population_side(tmp_path / "shipped" / "population.json")
+    assert checkpoint.file_sha256(side["skills"]["serve"]) == checkpoint.file_sha256(serve)
     engine.dispose()
 
 

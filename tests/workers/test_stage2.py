@@ -75,6 +75,25 @@ def test_collection_gives_one_transition_per_decision_unless_reallocation_is_off
     assert np.isfinite([update["policy_loss"], update["value_loss"]]).all()
 
 
+def test_without_reallocation_a_step_between_events_carries_the_held_choice_or_an_ignored_draw(rollouts):
+    policy = HighLevelPolicy()
+
+    def off(choices):
+        got = rollouts.collect_high_level(_state(policy), [{"kind": "random"}], [1.0], 60, seed=5, reset=True,
+                                          reallocation=False, off_choices=choices)
+        return got, got["events"].arrays()
+
+    held, held_events = off("held")
+    sampled, sampled_events = off("sampled")
+    # the same games: the draws between events never reach them
+    assert (held["wins"], held["draws"], held["losses"]) == (sampled["wins"], sampled["draws"], sampled["losses"])
+    assert np.array_equal(held_events["obs"], sampled_events["obs"])
+    same = (held_events["actions"] == sampled_events["actions"]).all(axis=1)
+    assert len(same) == 60 * 8 and 0 < same.mean() < 0.5  # the decisions agree, the draws mostly not
+    rows = held_events["actions"].reshape(60, 8, -1)  # step-major: a held choice changes only at a decision
+    assert (rows[1:] != rows[:-1]).any(axis=2).mean() < 0.2
+
+
 def test_opponents_live_as_long_as_their_games_across_collection_calls(rollouts):
     """The Bot alternates its attack side per seat; built afresh for every call (every update), it
     would restart its alternation each time, a Bot no matchup plays."""

@@ -178,3 +178,45 @@ def test_the_shipped_stage3_candidate_plays_its_refined_set():
     obs = np.random.default_rng(0).normal(size=(5, shipped.obs_dim))
     moved = player.skills["set"](obs, None, None, None)
     assert moved.shape == (5, 4) and not np.allclose(moved, shipped.frozen()(obs))
+
+
+def test_the_learners_drones_run_the_frozen_skills_an_earlier_refinement_kept():
+    from league.population_files import load_population_side
+
+    document = json.loads((SHIPPED_STAGE2 / "population.json").read_text())
+    leader = max(document["members"], key=lambda m: m["weight"])
+    policy, _ = highlevel.load(SHIPPED_STAGE2 / leader["checkpoint"])
+    learner = {"head_sizes": list(policy.head_sizes), "weights": policy.state_dict()}
+    _, [side], _ = load_population_side(checkpoint.REPO / "checkpoints" / "league" / "stage3" / "population.json")
+
+    def play(frozen):
+        got = Rollouts(4).collect_high_level({**learner, "skills": frozen}, [{"kind": "bot"}], [1.0], 300, seed=3,
+                                             reset=True, refine={"kl_coef": 1e-4, "trainees": {}})
+        return got["events"].arrays()["obs"]
+
+    alone = play({})
+    # the same network as the pool's: the same games (to float rounding, its batch being smaller)
+    assert np.allclose(play({"set": str(checkpoint.shipped_checkpoint("set"))}), alone, atol=1e-4)
+    refined = play({"set": side["skills"]["set"]})
+    assert refined.shape != alone.shape or np.abs(refined - alone).max() > 0.1  # the refined Set played
+
+
+def test_a_refinement_whose_curve_flattened_stops_early_and_stays_stopped(tmp_path, monkeypatch):
+    from workers import stage3
+
+    monkeypatch.setattr(stage3, "WINDOW", 2)  # the training win rate over the last 2 updates
+    document = json.loads((SHIPPED_STAGE2 / "population.json").read_text())
+    leader = max(document["members"], key=lambda m: m["weight"])
+    kwargs = dict(skills=["set"], high_level=str(SHIPPED_STAGE2 / leader["checkpoint"]), opponents=[{"kind": "bot"}],
+                  weights=[1.0], updates=12, checkpoint_every=100, out=tmp_path / "refine", rollout_steps=60,
+                  eval_episodes=4, threshold=0.0, rollouts=Rollouts(4), flat_after=1, log=lambda _: None)
+    first = refine_skill(**kwargs)
+    lines = [json.loads(x) for x in (tmp_path / "refine" / "progress.jsonl").read_text().splitlines()]
+    rates = [x["win_rate"] for x in lines]
+    assert first["stopped_early"] and first["updates"] == len(lines) < 12
+    # it stopped at the first full window that was no new best, with a checkpoint there
+    assert rates[-1] <= max(rates[1:-1], default=-1.0)
+    assert [c["update"] for c in first["checkpoints"]] == [first["updates"]]
+    again = refine_skill(**kwargs)  # resumed: it stays stopped and plays nothing new
+    assert again["stopped_early"] and again["updates"] == first["updates"]
+    assert (tmp_path / "refine" / "progress.jsonl").read_text().count("\n") == len(lines)
