@@ -334,8 +334,11 @@ def _league_section(s: Any, run: Run, out: Path, stem: str, files: list[Path], b
             files.append(png)
             section.lines += ["", f"![{p.name} heatmap]({png.name})"]
         section.lines.append("")
-    for j in (j for j in train_jobs if j.kind == "refine_skill"):
+    refinements = [j for j in train_jobs if j.kind == "refine_skill"]
+    for j in refinements:
         section.lines += [_refinement_sentence(j), ""]
+    if refinements:
+        section.lines += [*_pool_table(s, run.id, refinements), ""]
     curves = learning_curves_png(run.name, train_jobs)
     if curves:
         png = out.parent / f"{stem}-{run.name}-curves.png"
@@ -347,6 +350,30 @@ def _league_section(s: Any, run: Run, out: Path, stem: str, files: list[Path], b
     else:
         section.lines.append("No learning curves in the database for this run.")
     return section
+
+
+def _pool_table(s: Any, run_id: int, refinements: list[Job]) -> list[str]:
+    """The run's skill pool at each step: per version, the options of each role's head (a refined
+    network by its key, skill@sha256 prefix), and the kept refinement it came from."""
+    from league.models import Policy, SkillPoolVersion
+    from sim.spec import ROLES
+
+    versions = list(s.scalars(sa.select(SkillPoolVersion).where(SkillPoolVersion.run_id == run_id)
+                              .order_by(SkillPoolVersion.version)))
+    names = {p.id: p.name.removeprefix("skill-") for p in s.scalars(sa.select(Policy).where(
+        Policy.run_id == run_id, Policy.kind == "skill"))}
+    lines = [f"| skill pool version | from | {' | '.join(ROLES)} | head sizes |",
+             "|---|---|" + "---|" * len(ROLES) + "---|"]
+    for v in versions:
+        kept = [j for j in refinements
+                if (j.result or {}).get("kept") and j.result.get("skill_pool_version") == v.version]
+        came = "; ".join(f"job {j.id} kept {', '.join(j.result['keys'][k] for k in sorted(j.result['keys']))}"
+                         for j in kept) or ("the shipped skills" if v is versions[0] else "-")
+        heads = [[names.get(e.policy_id, e.skill) for e in v.entries if e.role == role] for role in ROLES]
+        lines.append(f"| {v.version} | {came} | " + " | ".join(", ".join(h) for h in heads)
+                     + f" | {', '.join(str(len(h)) for h in heads)} |")
+    return ["The skill pool at each step (a kept Serve or Receive replaces the team's network and leaves the pool "
+            "as it is):", "", *lines]
 
 
 def _refinement_sentence(job: Job) -> str:
@@ -366,6 +393,8 @@ def _refinement_sentence(job: Job) -> str:
     if stage1:
         text += " On its Stage I task (success rate): " + "; ".join(
             f"{skill} shipped {_pct(f['shipped'])}, refined {_pct(f['refined'])} ({f['episodes']} episodes)"
+            + (f", its legal hits landing in the other court shipped {_pct(f['in_court']['shipped'])}, "
+               f"refined {_pct(f['in_court']['refined'])}" if f.get("in_court") else "")
             for skill, f in stage1.items()) + "."
     return text
 

@@ -64,8 +64,9 @@ def _eval(args: argparse.Namespace) -> int:
         _, manifest, _ = checkpoint.load(path, skill=args.name)
         checkpoint.record_shipped(args.name, path, {
             "steps": manifest["steps"], "wall_time_s": round(manifest["wall_time_s"], 1),
-            "success_rate": result["success_rate"], "median_target_error_m": result["median_target_error_m"],
-            "eval_episodes": args.episodes, "eval_seed": args.seed, "chained_with": result["chained_with"],
+            "success_rate": result["success_rate"], "in_court_rate": result["in_court_rate"],
+            "median_target_error_m": result["median_target_error_m"], "eval_episodes": args.episodes,
+            "eval_seed": args.seed, "chained_with": result["chained_with"],
         })
         result["shipped"] = str(path)
     if args.json:
@@ -73,6 +74,8 @@ def _eval(args: argparse.Namespace) -> int:
     else:
         print(f"{result['skill']}: success {result['success_rate']:.3f} over {result['episodes']} episodes "
               f"(seed {result['seed']}), median target error {result['median_target_error_m']}")
+        if result["in_court_rate"] is not None:
+            print(f"  legal hits landing in the other court: {result['in_court_rate']:.3f}")
         for why, count in result["failures"].items():
             print(f"  {why}: {count}")
     return 0

@@ -240,8 +240,10 @@ def train_skill(name: str, config: SkillTrainConfig, steps: int, out: Path, log=
 def evaluate_skill(name: str, path: str | Path, episodes: int, seed: int, config: SkillTrainConfig | None = None,
                    nthread: int | None = None, bank_size: int = 2048) -> dict:
     """Runs `episodes` episodes (one per world, deterministic actions) and reports the success
-    rate, the median target error and the counts per failure reason. A chained skill's starts
-    come from banks of `bank_size` states recorded at its partners' hits."""
+    rate, the median target error and the counts per failure reason; for a skill that sends the
+    ball over the net (Serve, Attack), also the rate of legal hits that landed in the other
+    team's court, wherever they aimed (`in_court_rate`; None for the others). A chained skill's
+    starts come from banks of `bank_size` states recorded at its partners' hits."""
     task_cls = task_class(name)
     policy, manifest, _ = checkpoint.load(path, skill=name)
     config = config or SkillTrainConfig()
@@ -272,6 +274,8 @@ def evaluate_skill(name: str, path: str | Path, episodes: int, seed: int, config
         "episodes": episodes,
         "seed": seed,
         "success_rate": float(success.mean()),
+        "in_court_rate": (sum(failures.get(why, 0) for why in task_cls.IN_COURT) / episodes
+                          if task_cls.IN_COURT else None),
         "median_target_error_m": float(np.median(measured)) if measured.size else None,
         "failures": dict(sorted(failures.items())),
         "checkpoint_sha256": checkpoint.file_sha256(path),

@@ -271,9 +271,12 @@ def refinement_curve(out: Path) -> list[list[float]]:
 def stage1_figures(out: Path, skills: Mapping[str, str], episodes: int, log=print) -> dict[str, dict]:
     """Each refined skill on its Stage I task beside the shipped one (success rate, `episodes`
     episodes from seed 0; the shipped figure from the skills' manifest when it was measured so,
-    else measured here too). A chained skill starts from banks of 2,048 states, as the manifest's
-    figures were measured, or of 4 per episode under 500 episodes (a quick look). Cached in
-    OUT/stage1.json: a resumed job measures nothing again."""
+    else measured here too). A skill that sends the ball over the net (Serve, Attack) also has
+    its rate of legal hits landing in the other court (`in_court`): the measure that still means
+    something when the refinement changed where it aims. A chained skill starts from banks of
+    2,048 states, as the manifest's figures were measured, or of 4 per episode under 500 episodes
+    (a quick look). Cached in OUT/stage1.json: a resumed job measures nothing again."""
+    from sim.tasks import task_class
     from workers.skills import evaluate_skill
 
     if episodes < 1:
@@ -284,15 +287,20 @@ def stage1_figures(out: Path, skills: Mapping[str, str], episodes: int, log=prin
     bank = 2048 if episodes >= 500 else max(16, 4 * episodes)
     for skill, path in skills.items():
         sha = checkpoint.file_sha256(path)
-        if figures.get(skill, {}).get("sha256") == sha:
+        over_the_net = bool(task_class(skill).IN_COURT)
+        known = figures.get(skill, {})
+        if known.get("sha256") == sha and ("in_court" in known or not over_the_net):
             continue
         entry = shipped.get(skill, {})
-        before = (entry["success_rate"] if (entry.get("eval_episodes"), entry.get("eval_seed")) == (episodes, 0)
-                  else evaluate_skill(skill, checkpoint.shipped_checkpoint(skill), episodes, 0,
-                                      bank_size=bank)["success_rate"])
-        after = evaluate_skill(skill, path, episodes, 0, bank_size=bank)["success_rate"]
-        figures[skill] = {"shipped": before, "refined": after, "episodes": episodes, "sha256": sha}
-        log(json.dumps({"stage1": skill, "shipped": before, "refined": after, "episodes": episodes}))
+        if (entry.get("eval_episodes"), entry.get("eval_seed")) != (episodes, 0) or (
+                over_the_net and entry.get("in_court_rate") is None):
+            entry = evaluate_skill(skill, checkpoint.shipped_checkpoint(skill), episodes, 0, bank_size=bank)
+        after = evaluate_skill(skill, path, episodes, 0, bank_size=bank)
+        figures[skill] = {"shipped": entry["success_rate"], "refined": after["success_rate"], "episodes": episodes,
+                          "sha256": sha}
+        if over_the_net:
+            figures[skill]["in_court"] = {"shipped": entry["in_court_rate"], "refined": after["in_court_rate"]}
+        log(json.dumps({"stage1": skill, **figures[skill]}))
         checkpoint.atomic_write_text(cache, json.dumps(figures, indent=1))
     return figures
 

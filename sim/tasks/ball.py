@@ -190,6 +190,7 @@ class Serve(BallTask):
     obs_dim = SERVE
     episode_s = 5.0
     ANCHOR = ((-5.5, -0.5), (-4.5, 0.5))
+    IN_COURT = ("success",)  # its success is any legal serve that lands in the other court
     ALTITUDE, MAX_TILT = (1.2, 3.0), 0.5
     default_weights = {
         "dist_to_ball": 0.16, "hit": 10.0, "near_net": -150.0, "altitude": -1.0, "tilt": -1.0,

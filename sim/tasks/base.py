@@ -68,6 +68,9 @@ class SkillTask:
     held: ClassVar[tuple[int, ...]] = ()
     episode_s: ClassVar[float] = 5.0
     default_weights: ClassVar[dict[str, float]] = {}
+    # For a skill that sends the ball over the net: the episode ends (`finish`'s names) in which its
+    # one legal hit landed in the other team's court, wherever it aimed (`in_court_rate`)
+    IN_COURT: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, batch: int, seed: int = 0, nthread: int | None = None,
                  weights: Mapping[str, float] | None = None, partners: Mapping[str, Policy] | None = None,

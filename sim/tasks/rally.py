@@ -255,6 +255,7 @@ class Attack(BallTask):
     chained = ("set", *Set.chained)
     held = (0,)  # the setter, after its set
     episode_s = 4.0
+    IN_COURT = ("success", "wrong_side")  # in, on the side asked for or the other
     ATTACKER_START = ((1.8, 1.3, 2.3), (2.2, 1.7, 2.7))  # Att's start, docs/rules.md
     ANCHORS = np.array([[-5.0, -2.0], [-5.0, 2.0]])  # left, right (the attacker faces -x)
     HIT_HEIGHT = 3.6

@@ -88,6 +88,7 @@ def test_the_quickstart_runs_end_to_end_and_a_second_run_says_it_is_complete(tmp
         refined = s.get(Policy, sec_pass[3].policy_id)
         assert (refined.kind, refined.skill, refined.stage) == ("skill", "set", 3)
         assert s.get(Policy, refined.parent_id).name == "skill-set"
+        key = refined.name.removeprefix("skill-")  # set@ and its sha256's prefix
         stage3 = s.scalars(sa.select(Policy).where(Policy.run_id == summary["run"]["id"], Policy.stage == 3,
                                                    Policy.kind == "high_level")).one()
         assert stage3.meta["skill_pool_version"] == 2 and stage3.meta["refined"][0]["skill"] == "set"
@@ -102,6 +103,9 @@ def test_the_quickstart_runs_end_to_end_and_a_second_run_says_it_is_complete(tmp
     assert "## Training run: quickstart" in text and "## Head-to-head: quickstart-stage3-vs-stage2" in text
     assert f"| stage2 | {h['wins']} / {h['draws']} / {h['losses']} |" in text
     assert "Stage III refinement of set" in text and "learning curves" in text
+    # the pool at each step: the shipped one, then SecPass grown by the kept Set (goto, set, set_hover, set@...)
+    assert "| 1 | the shipped skills | " in text and f"kept {key} | " in text and "| 6, 3, 4 |" in text
+    assert f"| goto, set, set_hover, {key} | " in text and "| 6, 4, 4 |" in text
     assert (tmp_path / "docs" / "results-quickstart-curves.png").is_file()
     again = subprocess.run(command, cwd=tmp_path, env=clean_env(ray_tmp), capture_output=True, text=True,
                            timeout=120)

@@ -107,6 +107,8 @@ def test_refinements_against_the_league_build_on_what_was_kept_before(tmp_path, 
     assert set(second.result["stage1"]) == {"attack"}  # the skill it refined; the kept Set it only played
     figures = second.result["stage1"]["attack"]
     assert figures["episodes"] == 8 and 0.0 <= figures["refined"] <= 1.0 and 0.0 <= figures["shipped"] <= 1.0
+    # Attack sends the ball over: its legal hits landing in the other court, wherever they aimed
+    assert figures["in_court"]["refined"] >= figures["refined"] and figures["in_court"]["shipped"] >= figures["shipped"]
     # the first plays Stage II alone; the second Stage II and the first's candidate, half each
     assert len(first.result["opponents"]) == len(stage2) == 2
     assert sum(o["weight"] for o in first.result["opponents"]) == pytest.approx(1.0)

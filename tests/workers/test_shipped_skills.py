@@ -68,3 +68,13 @@ def test_eval_chain_from_the_other_teams_attack_plays_our_pass_first():
     bad = subprocess.run([sys.executable, "-m", "league.cli", "eval", "chain", "--from", "block"],
                          capture_output=True, text=True, cwd=checkpoint.REPO)
     assert bad.returncode == 2 and "invalid choice: 'block'" in bad.stderr
+
+
+def test_serve_and_attack_count_their_legal_hits_landing_in_the_other_court():
+    """In court: a success, or for Attack a ball landed in on the side it was not asked for; a
+    skill that keeps the ball on its own side has no such rate."""
+    for name, names in (("attack", ("success", "wrong_side")), ("serve", ("success",))):
+        result = evaluate_skill(name, checkpoint.shipped_checkpoint(name), episodes=16, seed=3, bank_size=32)
+        assert result["in_court_rate"] == sum(result["failures"].get(n, 0) for n in names) / 16
+        assert result["in_court_rate"] >= result["success_rate"] > 0.5
+    assert evaluate_skill("goto", checkpoint.shipped_checkpoint("goto"), episodes=4, seed=3)["in_court_rate"] is None
