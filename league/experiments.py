@@ -6,7 +6,8 @@ An experiment is one TOML preset (presets/experiments/) of one of two kinds:
 - ``head_to_head``: the ``subject`` side against each of the ``opponents``, ``episodes`` x
   ``seeds`` per matchup, with the head-to-head protocol of `league.matchup`. A side is a
   population.json (its members drawn per episode by their weights; ``FILE#NAME``: that member
-  alone), a flat or high-level checkpoint, ``bot`` or ``random``.
+  alone), a flat or high-level checkpoint, a Stage III refinement's checkpoint folder (the
+  candidate it saved), or a built-in (``bot``, ``paper_bot``, ``random``).
 - ``nash_averaging``: every pair of the ``policies`` played, then the maximum-entropy Nash mixture
   of the payoff and each group's win rate against it (`league.nash_averaging`). A policy is one
   network: a checkpoint, ``bot`` or ``random``, or a member of a population.json:
@@ -34,7 +35,7 @@ from pydantic import Field, ValidationError, model_validator
 
 from league import jobs, registry
 from league.db import read_session, with_retry, write_session
-from league.matchup import BUILT_IN, Contender, checkpoint_side, play_matchup
+from league.matchup import BUILT_IN, Contender, candidate_side, checkpoint_side, is_candidate_folder, play_matchup
 from league.models import Job, Policy, Population, Run, utcnow
 from league.outcomes import over_seeds
 from league.results import Side, record_result
@@ -211,6 +212,12 @@ def entrant(label: Label, ref: str, kind: str) -> Entrant:
     if ref in BUILT_IN:
         row = {"name": label, "kind": "high_level", "meta": {"side": ref, "builtin": ref}}
         return Entrant(label, Contender(BUILT_IN[ref], [{"kind": ref}], [1.0]), [row], "fsp", label)
+    if is_candidate_folder(ref):
+        contender = candidate_side(ref)
+        [spec] = contender.states
+        row = {"name": label, "kind": "high_level", "checkpoint_path": spec["path"],
+               "checkpoint_sha256": file_sha256(spec["path"]), "meta": {"side": ref, "skills": spec["skills"]}}
+        return Entrant(label, contender, [row], "fsp", label)
     if not Path(ref).is_file():
         raise UserError(f"{label}: {ref!r} is not a side of an experiment: " + SIDE_HELP)
     contender = checkpoint_side(ref)  # reads the manifest once, refusing a skill's checkpoint
@@ -220,8 +227,8 @@ def entrant(label: Label, ref: str, kind: str) -> Entrant:
     return Entrant(label, contender, [row], "fsp", label)
 
 
-SIDE_HELP = ("a population.json (FILE#NAME: one member of it), a flat or high-level checkpoint path, or "
-             + BUILT_IN_HELP)
+SIDE_HELP = ("a population.json (FILE#NAME: one member of it), a flat or high-level checkpoint path, a Stage III "
+             "checkpoint folder (a refinement's candidate), or " + BUILT_IN_HELP)
 
 
 def _from_population_file(label: Label, path: str, name: str | None, whole: bool) -> Entrant:

@@ -1,11 +1,13 @@
 """Head-to-head evaluation of two sides (docs/numbers.md, Evaluation): `hcsp eval matchup A B`.
 
 A side is a policy id in the database, a population name (played as its latest meta-strategy,
-uniform when it has none), a shipped population.json, a flat or high-level checkpoint path, or a
-built-in high level (`bot`, `paper_bot`, `random`). Each seed plays ``episodes`` episodes (half with each side
-serving first, half in each seat; `workers.rollout.schedule`); the report gives wins, draws and
-losses per side, both win rates (draws as half, and decisive) with 95% Wilson intervals per seed
-and over all seeds, how the points ended and the rally statistics.
+uniform when it has none), a shipped population.json, a flat or high-level checkpoint path, a
+Stage III refinement's checkpoint folder (its candidate: the high level copy, its drones running
+the refined skills and those kept before, frozen), or a built-in high level (`bot`,
+`paper_bot`, `random`). Each seed plays ``episodes`` episodes (half with each side serving
+first, half in each seat; `workers.rollout.schedule`); the report gives wins, draws and losses
+per side, both win rates (draws as half, and decisive) with 95% Wilson intervals per seed and
+over all seeds, how the points ended and the rally statistics.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from typing import Any
 import sqlalchemy as sa
 
 from league import registry
+from league.locations import legacy
 from league.outcomes import over_seeds, point_ends, side_summary
 from league.population_files import load_population_side
 from league.sides import member
@@ -44,16 +47,53 @@ def checkpoint_side(ref: str) -> Contender:
     return Contender(f"{kind} checkpoint {ref}", [member(kind, ref)], [1.0])
 
 
+def candidate_side(folder: str | Path) -> Contender:
+    """A Stage III refinement's checkpoint folder (OUT/checkpoint-NNNNN: the high level copy and
+    the skills it refined) as the candidate it saved: its drones run those skills, and the skills
+    kept before that it played frozen (its entry in the refinement's OUT/evaluation.json)."""
+    import json
+
+    from workers.stage3 import candidate_spec
+
+    folder = Path(folder)
+    high_level = folder / "high_level.pt"
+    manifest, _ = checkpoint.read_manifest(high_level)
+    if checkpoint.checkpoint_kind(manifest) != "high_level":
+        raise UserError(f"{high_level} is no high-level checkpoint; a Stage III checkpoint folder holds one")
+    skills = {}
+    for path in sorted(folder.glob("*.pt")):
+        if path != high_level:
+            checkpoint.load(path, skill=path.stem)  # refuses a file that is no checkpoint of that skill
+            skills[path.stem] = str(path.resolve())
+    cache = folder.parent / "evaluation.json"
+    frozen = json.loads(cache.read_text()).get(folder.name, {}).get("frozen", {}) if cache.is_file() else {}
+    # written with absolute locations: one from another checkout is found from its league folder
+    frozen = {skill: path if Path(path).is_file() else legacy(path) for skill, path in frozen.items()}
+    gone = sorted(path for path in frozen.values() if not Path(path).is_file())
+    if gone:
+        raise UserError(f"{folder}: the skills it played frozen are not there: {gone}")
+    spec = candidate_spec({"high_level": str(high_level.resolve()), "skills": skills, "frozen": frozen})
+    return Contender(f"Stage III candidate {folder} ({', '.join(sorted(spec['skills']))})", [spec], [1.0])
+
+
+def is_candidate_folder(ref: str | Path) -> bool:
+    return Path(ref).is_dir() and (Path(ref) / "high_level.pt").is_file()
+
+
 def resolve(ref: str, engine_factory: Callable[[], sa.Engine]) -> Contender:
-    """A side from a built-in name, a checkpoint path, a policy id, or a population name (newest run first)."""
+    """A side from a built-in name, a checkpoint path, a Stage III checkpoint folder, a policy id,
+    or a population name (newest run first)."""
     if ref in BUILT_IN:
         return Contender(BUILT_IN[ref], [{"kind": ref}], [1.0])
     if Path(ref).is_file() and ref.endswith(".json"):
         return Contender(*load_population_side(ref))
     if Path(ref).is_file():
         return checkpoint_side(ref)
+    if is_candidate_folder(ref):
+        return candidate_side(ref)
     if Path(ref).exists():
-        raise UserError(f"{ref} is a directory, not a checkpoint file; a side is " + SIDE_HELP)
+        raise UserError(f"{ref} is a directory, not a checkpoint file or a Stage III checkpoint folder "
+                        "(one with a high_level.pt); a side is " + SIDE_HELP)
     from league.db import read_session
 
     engine = engine_factory()

@@ -7,5 +7,5 @@ BUILT_IN = {"bot": "a rule-based team that plays whole rallies",
 HIGH_LEVEL_KINDS = (*BUILT_IN, "high_level")
 BUILT_IN_HELP = ", ".join(f"'{name}' ({what})" for name, what in BUILT_IN.items())
 # what `hcsp eval matchup` takes for a side (policy ids and population names need the league database)
-SIDE_HELP = ("a policy id, a population name, a population.json file, a flat or high-level checkpoint path, or "
-             + BUILT_IN_HELP)
+SIDE_HELP = ("a policy id, a population name, a population.json file, a flat or high-level checkpoint path, "
+             "a Stage III checkpoint folder (a refinement's candidate), or " + BUILT_IN_HELP)

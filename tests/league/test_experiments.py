@@ -345,3 +345,65 @@ def test_a_draw_of_more_than_there_are_or_of_a_file_that_is_not_a_population_is_
     with pytest.raises(UserError, match=r"draw.from.x: "):
         parse_experiment({"name": "d", "kind": "nash_averaging",
                           "draw": {"count": 2, "from": {"x": str(tmp_path / "none.json")}}}, "test")
+
+
+def refinement_folder(root: Path) -> Path:
+    """A Stage III refinement's checkpoint folder as a refinement saves it: the high level copy and
+    the Set it refined, with the shipped Attack as a skill it played frozen (its evaluation.json)."""
+    from sim.options import DEFAULT_POOL
+    from workers import checkpoint, highlevel
+
+    folder = root / "refine-set-job7" / "checkpoint-00020"
+    folder.mkdir(parents=True)
+    highlevel.save(folder / "high_level.pt", highlevel.HighLevelPolicy(DEFAULT_POOL.head_sizes),
+                   pool={"heads": DEFAULT_POOL.describe()})
+    shutil.copyfile(checkpoint.shipped_checkpoint("set"), folder / "set.pt")
+    # as a refinement writes it, absolute; here from another checkout: found from its league folder
+    shipped = checkpoint.shipped_checkpoint("attack").relative_to(checkpoint.REPO)
+    frozen = {"attack": f"/another/checkout/{shipped}"}
+    (folder.parent / "evaluation.json").write_text(json.dumps({folder.name: {"update": 20, "frozen": frozen}}))
+    return folder
+
+
+def test_a_stage3_checkpoint_folder_plays_as_its_candidate_in_a_matchup_and_an_experiment(engine, tmp_path, capsys):
+    from league.locations import stored, stored_json
+    from league.matchup import candidate_side
+
+    folder = refinement_folder(tmp_path)
+    [spec] = candidate_side(folder).states
+    assert spec == {"kind": "high_level", "path": str((folder / "high_level.pt").resolve()),
+                    "skills": {"set": str((folder / "set.pt").resolve()),
+                               "attack": "checkpoints/skills/attack.pt"}}
+    assert main(["eval", "matchup", str(folder), "paper_bot", "--episodes", "4", "--seeds", "1", "--games", "4",
+                 "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["a"].startswith(f"Stage III candidate {folder}") and sum(report["fault_counts"].values()) == 4
+    # in an experiment it is registered with the skills its drones run, and plays from that row
+    config = parse_experiment({"name": "candidate", "kind": "head_to_head", "episodes": EPISODES, "seeds": 1,
+                               "games": 4, "subject": str(folder), "subject_label": "candidate",
+                               "opponents": {"paper_bot": "paper_bot"}}, "test")
+    run_experiment(config, engine)
+    with read_session(engine) as s:
+        [result] = s.scalars(sa.select(MatchResult)).all()
+        assert result.wins + result.draws + result.losses == EPISODES
+        from league.models import Policy
+        row = s.scalars(sa.select(Policy).where(Policy.name == "candidate")).one()
+        assert row.meta["skills"] == stored_json(spec["skills"]) and row.checkpoint_path == stored(spec["path"])
+
+
+@pytest.mark.parametrize("broken, message", [
+    ("skill", "is a checkpoint of"),
+    ("frozen", "the skills it played frozen are not there"),
+])
+def test_a_broken_stage3_checkpoint_folder_is_refused_by_name(tmp_path, capsys, broken, message):
+    from workers import checkpoint
+
+    folder = refinement_folder(tmp_path)
+    if broken == "skill":  # a Set under Attack's name
+        shutil.copyfile(checkpoint.shipped_checkpoint("set"), folder / "attack.pt")
+    else:
+        (folder.parent / "evaluation.json").write_text(json.dumps(
+            {folder.name: {"frozen": {"attack": str(tmp_path / "gone.pt")}}}))
+    code = main(["eval", "matchup", str(folder), "bot", "--episodes", "4", "--seeds", "1"])
+    err = capsys.readouterr().err
+    assert code == 2 and message in err and "Traceback" not in err, err
