@@ -35,7 +35,15 @@ from pydantic import Field, ValidationError, model_validator
 
 from league import jobs, registry
 from league.db import read_session, with_retry, write_session
-from league.matchup import BUILT_IN, Contender, candidate_side, checkpoint_side, is_candidate_folder, play_matchup
+from league.matchup import (
+    BUILT_IN,
+    Contender,
+    candidate_side,
+    candidate_training,
+    checkpoint_side,
+    is_candidate_folder,
+    play_matchup,
+)
 from league.models import Job, Policy, Population, Run, utcnow
 from league.outcomes import over_seeds
 from league.results import Side, record_result
@@ -215,8 +223,11 @@ def entrant(label: Label, ref: str, kind: str) -> Entrant:
     if is_candidate_folder(ref):
         contender = candidate_side(ref)
         [spec] = contender.states
+        behind = candidate_training(spec["path"])
         row = {"name": label, "kind": "high_level", "checkpoint_path": spec["path"],
-               "checkpoint_sha256": file_sha256(spec["path"]), "meta": {"side": ref, "skills": spec["skills"]}}
+               "checkpoint_sha256": file_sha256(spec["path"]),
+               "meta": {"side": ref, "skills": spec["skills"],
+                        **({"population_training_steps": behind} if behind is not None else {})}}
         return Entrant(label, contender, [row], "fsp", label)
     if not Path(ref).is_file():
         raise UserError(f"{label}: {ref!r} is not a side of an experiment: " + SIDE_HELP)
@@ -492,8 +503,11 @@ def summary(engine: sa.Engine, name: str) -> dict[str, Any]:
 
 
 def _training_in_file(ref: str) -> int | None:
-    """The environment steps a side's population file states for all the training behind it, for
-    sides registered before their rows held it; None without a file or the figure."""
+    """The environment steps a side's population file (or a Stage III candidate's chain) states
+    for all the training behind it, for sides registered before their rows held it; None without
+    a file or the figure."""
+    if is_candidate_folder(ref):
+        return candidate_training(Path(ref) / "high_level.pt")
     path = Path(single_policy(ref)[0])
     if path.suffix != ".json" or not path.is_file():
         return None

@@ -76,6 +76,35 @@ def candidate_side(folder: str | Path) -> Contender:
     return Contender(f"Stage III candidate {folder} ({', '.join(sorted(spec['skills']))})", [spec], [1.0])
 
 
+def candidate_training(high_level: str | Path) -> int | None:
+    """The environment steps of training behind a Stage III candidate's high level: its
+    refinement's steps at its checkpoint, those of each candidate it was built on at theirs (its
+    manifest's `parent`, back to the Stage II high level it started from), and the training of that
+    high level's population (its population.json: the `training` it states, else its members'
+    steps). None when the chain cannot be followed to a population file."""
+    import json
+
+    from workers import highlevel
+
+    steps, path = 0, Path(high_level)
+    for _ in range(64):  # a chain of refinements, each built on the one before
+        _, manifest = highlevel.load(path)
+        meta = manifest.get("meta", {})
+        if meta.get("stage") != 3 or "parent" not in meta:
+            document = path.parent / "population.json"
+            if not document.is_file():
+                return None
+            population = json.loads(document.read_text())
+            return steps + int(population.get("training", {}).get("env_steps")
+                               or sum(int(m.get("steps", 0)) for m in population["members"]))
+        steps += int(meta.get("steps", 0))
+        parent = meta["parent"]
+        path = Path(parent if Path(parent).is_file() else legacy(parent))
+        if not path.is_file():
+            return None
+    return None
+
+
 def is_candidate_folder(ref: str | Path) -> bool:
     return Path(ref).is_dir() and (Path(ref) / "high_level.pt").is_file()
 

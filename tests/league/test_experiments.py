@@ -355,8 +355,11 @@ def refinement_folder(root: Path) -> Path:
 
     folder = root / "refine-set-job7" / "checkpoint-00020"
     folder.mkdir(parents=True)
+    stage2 = checkpoint.REPO / "checkpoints" / "league" / "stage2"
+    leader = max(json.loads((stage2 / "population.json").read_text())["members"], key=lambda m: m["weight"])
     highlevel.save(folder / "high_level.pt", highlevel.HighLevelPolicy(DEFAULT_POOL.head_sizes),
-                   pool={"heads": DEFAULT_POOL.describe()})
+                   {"heads": DEFAULT_POOL.describe()}, {"stage": 3, "steps": 2000, "updates": 20,
+                                                        "parent": str(stage2 / leader["checkpoint"])})
     shutil.copyfile(checkpoint.shipped_checkpoint("set"), folder / "set.pt")
     # as a refinement writes it, absolute; here from another checkout: found from its league folder
     shipped = checkpoint.shipped_checkpoint("attack").relative_to(checkpoint.REPO)
@@ -389,6 +392,8 @@ def test_a_stage3_checkpoint_folder_plays_as_its_candidate_in_a_matchup_and_an_e
         from league.models import Policy
         row = s.scalars(sa.select(Policy).where(Policy.name == "candidate")).one()
         assert row.meta["skills"] == stored_json(spec["skills"]) and row.checkpoint_path == stored(spec["path"])
+        # the training behind it: its 2,000 steps and all of the Stage II population's it started from
+        assert row.meta["population_training_steps"] == 2000 + 7_628_800
 
 
 @pytest.mark.parametrize("broken, message", [
