@@ -382,7 +382,8 @@ def _refinement_sentence(job: Job) -> str:
     r = job.result or {}
     points = ", ".join(f"update {c['update']}: {_pct(c['win_rate'])}" for c in r.get("checkpoints", []))
     kept_before = sum(1 for o in r.get("opponents", []) if o.get("skills"))
-    against = f"the league (Stage II and {kept_before} kept candidates)" if kept_before else "Stage II"
+    against = (f"the league (Stage II and {kept_before} kept candidate{'s' if kept_before > 1 else ''})"
+               if kept_before else "Stage II")
     updates = f" in {r['updates']} updates" if r.get("updates") else ""
     early = ", stopped early: its training win rate had flattened" if r.get("stopped_early") else ""
     text = (f"Stage III refinement of {', '.join(r.get('skills', []))} (job {job.id}, "
