@@ -338,7 +338,7 @@ def _league_section(s: Any, run: Run, out: Path, stem: str, files: list[Path], b
     for j in refinements:
         section.lines += [_refinement_sentence(j), ""]
     if refinements:
-        section.lines += [*_pool_table(s, run.id, refinements), ""]
+        section.lines += [*_refinement_table(refinements), "", *_pool_table(s, run.id, refinements), ""]
     curves = learning_curves_png(run.name, train_jobs)
     if curves:
         png = out.parent / f"{stem}-{run.name}-curves.png"
@@ -350,6 +350,26 @@ def _league_section(s: Any, run: Run, out: Path, stem: str, files: list[Path], b
     else:
         section.lines.append("No learning curves in the database for this run.")
     return section
+
+
+def _refinement_table(refinements: list[Job]) -> list[str]:
+    """Each refined skill before and after: its job, steps, best checkpoint against what it
+    trained against, whether it was kept, and its Stage I figures beside the shipped skill's."""
+    lines = ["| refined skill | job | environment steps (updates) | best checkpoint: update, win rate | kept | "
+             "Stage I success: shipped / refined | legal hits landing in the other court: shipped / refined |",
+             "|---|---|---|---|---|---|---|"]
+    for job in refinements:
+        r = job.result or {}
+        for skill in r.get("skills", []):
+            f = (r.get("stage1") or {}).get(skill, {})
+            court = f.get("in_court") or {}
+            lines.append(
+                f"| {skill} | {job.id} | {int(r.get('env_steps', 0)):,} ({r.get('updates', '-')}"
+                f"{', stopped early' if r.get('stopped_early') else ''}) | {r.get('best_update', '-')}, "
+                f"{_pct(r.get('best_win_rate'))} | {'yes' if r.get('kept') else 'no'} | "
+                f"{_pct(f.get('shipped'))} / {_pct(f.get('refined'))} | "
+                + (f"{_pct(court.get('shipped'))} / {_pct(court.get('refined'))}" if court else "-") + " |")
+    return lines
 
 
 def _pool_table(s: Any, run_id: int, refinements: list[Job]) -> list[str]:

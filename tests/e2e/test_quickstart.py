@@ -5,6 +5,7 @@ against Stage II, heatmaps, replays, the summary); a second run of the finished 
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import tomllib
 from pathlib import Path
@@ -103,6 +104,9 @@ def test_the_quickstart_runs_end_to_end_and_a_second_run_says_it_is_complete(tmp
     assert "## Training run: quickstart" in text and "## Head-to-head: quickstart-stage3-vs-stage2" in text
     assert f"| stage2 | {h['wins']} / {h['draws']} / {h['losses']} |" in text
     assert "Stage III refinement of set" in text and "learning curves" in text
+    # the refined skill before and after (Set sends no ball over the net: no in-court figure)
+    assert re.search(r"\| set \| \d+ \| [\d,]+ \(\d+(, stopped early)?\) \| \d+, [\d.]+% \| (yes|no) \| "
+                     r"[\d.]+% / [\d.]+% \| - \|", text), text
     # the pool at each step: the shipped one, then SecPass grown by the kept Set (goto, set, set_hover, set@...)
     assert "| 1 | the shipped skills | " in text and f"kept {key} | " in text and "| 6, 3, 4 |" in text
     assert f"| goto, set, set_hover, {key} | " in text and "| 6, 4, 4 |" in text
