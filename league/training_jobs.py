@@ -66,6 +66,7 @@ class Training:
     ready: tuple[list[Any], bool] | None = None  # a collection that finished during the update in flight
     stale_updates: int = 0  # updates from collections that acted one update behind
     resumed_at: list[int] = field(default_factory=list)  # the updates it went on from, when redone
+    wall_before_s: float = 0.0  # the wall time its resume file carried from the processes before
 
     def wall_time_s(self) -> float:
         """Its training's wall time so far, the processes before a restart included (`resume`)."""
@@ -196,7 +197,8 @@ def resume(c: Any, t: Training) -> None:
     t.collections = t.iteration
     t.resumed_at = [*json.loads(payload.get("resumed_at_json", "[]")), t.iteration]
     t.last = {"env_steps": int(payload.get("env_steps", 0))}
-    t.started = time.monotonic() - float(payload.get("wall_time_s", 0.0))  # its wall time counts the time before
+    t.wall_before_s = float(payload.get("wall_time_s", 0.0))
+    t.started = time.monotonic() - t.wall_before_s  # its wall time counts the time before
     print(f"job {t.job_id}: the training goes on from update {t.iteration} ({path})", flush=True)
 
 
@@ -218,7 +220,8 @@ def training_done(c: Any, t: Training, result: dict[str, Any]) -> None:
         t.writer.close()
     jobs.finish(c.engine, t.job_id, c.name, {**result, "curve": t.curve, "stale_updates": t.stale_updates,
                                              "wall_time_s": t.wall_time_s(),
-                                             **({"resumed_at": t.resumed_at} if t.resumed_at else {})})
+                                             **({"resumed_at": t.resumed_at, "wall_time_before_s": t.wall_before_s}
+                                                if t.resumed_at else {})})
     resume_file(c, t.job_id).unlink(missing_ok=True)
     for ref in [r for r, (what, _, job) in c.pending.items() if what == "collect" and job == t.job_id]:
         del c.pending[ref]  # a collection begun beside the last update: the workers finish it unread

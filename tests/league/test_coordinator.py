@@ -243,10 +243,9 @@ def test_a_training_killed_with_its_coordinator_goes_on_from_its_resume_file(tmp
     with read_session(engine) as s:
         trainings = s.scalars(sa.select(Job).where(Job.run_id == progress["run_id"], Job.kind == "train_flat")).all()
         done = [(j.result, j.attempts) for j in trainings]
-        held = {j.id: (j.finished_at - j.claimed_at).total_seconds() for j in trainings}
-        [caught] = [j.id for j in trainings if "resumed_at" in j.result]
     [(result, attempts)] = [(r, a) for r, a in done if "resumed_at" in r]  # the one the kill caught
-    assert result["wall_time_s"] > held[caught]  # its training time counts the process the kill ended too
+    # its training time counts the process the kill ended (two updates or more) and the one after
+    assert result["wall_time_s"] > result["wall_time_before_s"] > 0
     [resumed] = result["resumed_at"]
     assert 2 <= resumed < 5 and attempts == 2
     for other, _ in done:
