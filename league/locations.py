@@ -68,6 +68,12 @@ def legacy(text: str) -> str:
     return _LEGACY_PREFIX.sub("", text)
 
 
+def found(location: str) -> str:
+    """A location as written, or, when no file is there (written absolute on another checkout),
+    `legacy`'s: relative from its league folder."""
+    return location if Path(location).is_file() else legacy(location)
+
+
 class PortablePath(TypeDecorator):
     """A location column (Text): stored by `stored`."""
 

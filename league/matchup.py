@@ -21,7 +21,7 @@ from typing import Any
 import sqlalchemy as sa
 
 from league import registry
-from league.locations import legacy
+from league.locations import found
 from league.outcomes import over_seeds, point_ends, side_summary
 from league.population_files import load_population_side
 from league.sides import member
@@ -68,7 +68,7 @@ def candidate_side(folder: str | Path) -> Contender:
     cache = folder.parent / "evaluation.json"
     frozen = json.loads(cache.read_text()).get(folder.name, {}).get("frozen", {}) if cache.is_file() else {}
     # written with absolute locations: one from another checkout is found from its league folder
-    frozen = {skill: path if Path(path).is_file() else legacy(path) for skill, path in frozen.items()}
+    frozen = {skill: found(path) for skill, path in frozen.items()}
     gone = sorted(path for path in frozen.values() if not Path(path).is_file())
     if gone:
         raise UserError(f"{folder}: the skills it played frozen are not there: {gone}")
@@ -98,8 +98,7 @@ def candidate_training(high_level: str | Path) -> int | None:
             return steps + int(population.get("training", {}).get("env_steps")
                                or sum(int(m.get("steps", 0)) for m in population["members"]))
         steps += int(meta.get("steps", 0))
-        parent = meta["parent"]
-        path = Path(parent if Path(parent).is_file() else legacy(parent))
+        path = Path(found(meta["parent"]))
         if not path.is_file():
             return None
     return None
