@@ -26,7 +26,11 @@ def register(add: AddCommand) -> None:
     show.set_defaults(func=show_command)
 
     export = add("league", "export", "write a population (population.json and its members' checkpoints) to a folder")
-    export.add_argument("population", help="population name (newest run first, or the run --run names)")
+    export.add_argument("population", nargs="?", help="population name (newest run first, or the run --run "
+                        "names), or a Stage III refinement's checkpoint folder (OUT/checkpoint-NNNNN), written as a "
+                        "population of its one candidate")
+    export.add_argument("--candidate", action="store_true", help="instead of a population: the candidate of the "
+                        "last refinement the run (--run) kept, its best checkpoint, as a population of one")
     export.add_argument("--out", required=True, help="folder to write population.json and the checkpoints into")
     export.add_argument("--run", help="run name")
     export.add_argument("--db", help="database URL (default: $HCSP_DATABASE_URL, else runs/league.db)")
@@ -105,11 +109,31 @@ CURVES_FILE = "learning_curves.png"  # beside an exported population.json, when 
 
 def export_command(args: argparse.Namespace) -> int:
     from league.db import READ_HINT, open_database
-    from league.population_files import FILE, export_population
+    from league.matchup import export_candidate, is_candidate_folder
+    from league.population_files import FILE, export_population, kept_candidate
     from league.report import run_learning_curves_png
     from sim.paths import output_folder
 
     output_folder(args.out, "--out")
+    if args.candidate == (args.population is not None):
+        raise UserError("hcsp league export takes a population (a name or a refinement's checkpoint folder) or "
+                        "--candidate with --run, not both and not neither")
+    if args.candidate:
+        if not args.run:
+            raise UserError("--candidate needs --run: the run whose last kept refinement's candidate to export")
+        engine = open_database(args.db, read_only=True, create_hint=READ_HINT)
+        try:
+            folder, started_from = kept_candidate(engine, args.run)
+        finally:
+            engine.dispose()
+        args.population = str(folder)
+    else:
+        started_from = None
+    if is_candidate_folder(args.population):
+        document = export_candidate(args.population, args.out, started_from)
+        print(f"wrote {Path(args.out) / FILE}: the Stage III candidate of {args.population} "
+              f"({document['training']['env_steps']:,} environment steps of training behind it)")
+        return 0
     engine = open_database(args.db, read_only=True, create_hint=READ_HINT)
     try:
         document = export_population(engine, args.population, args.out, run=args.run)

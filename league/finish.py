@@ -23,6 +23,7 @@ from league import registry
 from league.config import LeagueConfig
 from league.models import Job, Run, SkillPoolVersion
 from league.outcomes import point_ends_text
+from sim.options import REFINABLE
 
 SUMMARY = "summary.json"
 
@@ -131,8 +132,11 @@ def print_summary(summary: dict[str, Any], wall_s: float | None = None) -> None:
             print(f"  {m['name']:<34} {m['stage'] or '':>5} {m['weight']:>7.3f} {m['env_steps']:>12,} {joined:>9}")
     for r in summary["refinements"]:
         rates = ", ".join(f"{c['update']}: {c['win_rate']:.3f}" for c in r.get("checkpoints") or [])
-        print(f"\nrefined {'+'.join(r['skills'])}: checkpoints' win rates vs Stage II {{{rates}}}; best "
-              f"{r['best_win_rate']:.3f}, {'kept: the pool grew' if r['kept'] else 'not kept (below the threshold)'}")
+        grew = any(skill in REFINABLE for skill in r["skills"])
+        kept = ("kept: the pool grew" if grew else "kept: it replaces the team's network") if r["kept"] else \
+            "not kept (below the threshold)"
+        print(f"\nrefined {'+'.join(r['skills'])}: checkpoints' win rates vs its opponents {{{rates}}}; best "
+              f"{r['best_win_rate']:.3f}, {kept}")
     print(f"skill pool versions: {summary['skill_pool_versions']}")
     h = summary["head_to_head"]
     if h:

@@ -12,6 +12,8 @@ over all seeds, how the points ended and the rally statistics.
 
 from __future__ import annotations
 
+import json
+import shutil
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -51,8 +53,6 @@ def candidate_side(folder: str | Path) -> Contender:
     """A Stage III refinement's checkpoint folder (OUT/checkpoint-NNNNN: the high level copy and
     the skills it refined) as the candidate it saved: its drones run those skills, and the skills
     kept before that it played frozen (its entry in the refinement's OUT/evaluation.json)."""
-    import json
-
     from workers.stage3 import candidate_spec
 
     folder = Path(folder)
@@ -82,8 +82,24 @@ def candidate_training(high_level: str | Path) -> int | None:
     manifest's `parent`, back to the Stage II high level it started from), and the training of that
     high level's population (its population.json: the `training` it states, else its members'
     steps). None when the chain cannot be followed to a population file."""
-    import json
+    chain = candidate_chain(high_level)
+    if chain is None or not (chain[1].parent / "population.json").is_file():
+        return None
+    steps, root = chain
+    return steps + stated_training(json.loads((root.parent / "population.json").read_text()))
 
+
+def stated_training(population: dict[str, Any]) -> int:
+    """The environment steps a population.json states for all the training behind it, else the
+    sum of its members' steps (a file written before it stated them)."""
+    return int(population.get("training", {}).get("env_steps")
+               or sum(int(m.get("steps", 0)) for m in population["members"]))
+
+
+def candidate_chain(high_level: str | Path) -> tuple[int, Path] | None:
+    """(the refinements' environment steps, the high level they started from) of a Stage III
+    candidate's high level, following its manifest's `parent` back to a high level that is no
+    refinement's; None when a parent is missing."""
     from workers import highlevel
 
     steps, path = 0, Path(high_level)
@@ -91,17 +107,57 @@ def candidate_training(high_level: str | Path) -> int | None:
         _, manifest = highlevel.load(path)
         meta = manifest.get("meta", {})
         if meta.get("stage") != 3 or "parent" not in meta:
-            document = path.parent / "population.json"
-            if not document.is_file():
-                return None
-            population = json.loads(document.read_text())
-            return steps + int(population.get("training", {}).get("env_steps")
-                               or sum(int(m.get("steps", 0)) for m in population["members"]))
+            return steps, path
         steps += int(meta.get("steps", 0))
         path = Path(found(meta["parent"]))
         if not path.is_file():
             return None
     return None
+
+
+def export_candidate(folder: str | Path, out: str | Path, started_from: dict[str, Any] | None = None
+                     ) -> dict[str, Any]:
+    """Writes OUT/population.json for a Stage III refinement's checkpoint folder: one member, the
+    candidate it saved (its high level copy, its drones running the skills it refined and those it
+    played frozen), with the training behind it by part and the skill pool of the population its
+    chain started from. That population is the population.json beside the high level the chain
+    starts from, else `started_from` ({"run", "population", "env_steps", "skill_pool"}, from the
+    database). It then plays as the folder does."""
+    from league.population_files import FILE, FORMAT, copy_skill
+    from workers import highlevel
+
+    folder, out = Path(folder), Path(out)
+    [spec] = candidate_side(folder).states
+    chain = candidate_chain(spec["path"])
+    if chain is not None and (chain[1].parent / FILE).is_file():
+        document = json.loads((chain[1].parent / FILE).read_text())
+        started_from = {"run": document.get("run"), "population": document.get("population"),
+                        "skill_pool": document.get("skill_pool", []),
+                        "env_steps": stated_training(document)}
+    if chain is None or started_from is None:
+        raise UserError(f"{folder}: its chain of high levels does not lead back to a population file, so the "
+                        "training behind it is unknown; export it with --candidate --run NAME from its database")
+    refinements = chain[0]
+    _, manifest = highlevel.load(spec["path"])
+    meta = manifest.get("meta", {})
+    cache = folder.parent / "evaluation.json"
+    evaluated = json.loads(cache.read_text()).get(folder.name, {}) if cache.is_file() else {}
+    out.mkdir(parents=True, exist_ok=True)
+    sha = checkpoint.file_sha256(spec["path"])
+    shutil.copyfile(spec["path"], out / f"{sha}.pt")
+    entry = {"name": f"{folder.parent.name}-{folder.name}", "kind": "high_level", "stage": 3, "weight": 1.0,
+             "steps": int(meta.get("steps", 0)), "wall_time_s": float(meta.get("wall_time_s", 0.0)),
+             "win_rate_when_joining": evaluated.get("win_rate"), "checkpoint": f"{sha}.pt", "sha256": sha,
+             "skills": {key: copy_skill(path, out) for key, path in sorted(spec["skills"].items())}}
+    stage2 = int(started_from["env_steps"])
+    document = {"format": FORMAT, "run": None, "population": "stage3-candidate", "solver": "fsp",
+                "members": [entry], "source": str(folder),
+                "started_from": {"run": started_from.get("run"), "population": started_from.get("population")},
+                "training": {"env_steps": stage2 + refinements,
+                             "parts": {str(started_from.get("population")): stage2, "refinements": refinements}},
+                "meta_strategy_iteration": None, "skill_pool": started_from.get("skill_pool", [])}
+    (out / FILE).write_text(json.dumps(document, indent=2) + "\n")
+    return document
 
 
 def is_candidate_folder(ref: str | Path) -> bool:

@@ -18,7 +18,10 @@ left to do:
 6. refine (Stage III, when ``stage3.skills`` names any): the next group of skills without a
    finished `refine_skill` job, one job at a time, in the configured order.
 7. stage3_train: when a refinement kept a skill (the pool grew), a high level over the grown
-   pool, trained against the Stage II population (`train_high_level` with stage 3), once.
+   pool, trained against the Stage II population (`train_high_level` with stage 3), once. With
+   ``stage3.adopt_when_ungrown`` and no kept skill that grows the pool (only Serve or Receive
+   kept), stage3_adopt instead: the last kept candidate joins the Stage III population
+   (`adopt_candidate`, no training).
 8. done (also when no refinement passed its threshold: the pool did not grow).
 """
 
@@ -30,6 +33,7 @@ from typing import Any
 from league.config import LeagueConfig
 from league.matrix import MatchCounts
 from league.solvers import solve
+from sim.options import REFINABLE
 
 TRAIN_KIND = {"flat": "train_flat", "high_level": "train_high_level"}
 
@@ -102,6 +106,10 @@ def plan(config: LeagueConfig, snap: Snapshot) -> Decision:
         for group in c.stage3.groups():
             if group not in finished:
                 return Decision("refine", [JobSpec("refine_skill", {"skills": group})])
-        if any(result.get("kept") for _, result in snap.refined) and not snap.stage3_members:
+        kept = [result for _, result in snap.refined if result.get("kept")]
+        if kept and not snap.stage3_members:
+            grew = any(skill in REFINABLE for result in kept for skill in result.get("skills", []))
+            if c.stage3.adopt_when_ungrown and not grew:
+                return Decision("stage3_adopt", [JobSpec("adopt_candidate", {"stage": 3})])
             return Decision("stage3_train", [JobSpec("train_high_level", {"generation": 0, "stage": 3})])
     return Decision("done", status="done")

@@ -40,9 +40,6 @@ def export_population(engine: sa.Engine, name: str, out: str | Path, run: str | 
         if not members:
             raise UserError(f"population {name!r} has no members")
         strategy = registry.latest_meta_strategy(s, population.id)
-        # every skill the run's pool plays (its options' skills and the serve override's)
-        skill_rows = {p.skill: p for p in s.scalars(sa.select(Policy).where(
-            Policy.run_id == population.run_id, Policy.kind == "skill", Policy.stage != 3))}
         out.mkdir(parents=True, exist_ok=True)
         listed = []
         for policy, weight in zip(members, weights, strict=True):
@@ -63,11 +60,11 @@ def export_population(engine: sa.Engine, name: str, out: str | Path, run: str | 
                     raise UserError(f"{policy.checkpoint_path}: sha256 differs from the registered one")
                 entry.update({"checkpoint": target.name, "sha256": policy.checkpoint_sha256})
             # a Stage III high level's grown pool, and the networks its own drones run instead
-            refined = [{"skill": network["skill"], "key": network["key"], **_copy_skill(network["path"], out)}
+            refined = [{"skill": network["skill"], "key": network["key"], **copy_skill(network["path"], out)}
                        for network in policy.meta.get("refined", [])]
             if refined:
                 entry["refined"] = refined
-            own = {key: _copy_skill(path, out) for key, path in policy.meta.get("skills", {}).items()}
+            own = {key: copy_skill(path, out) for key, path in policy.meta.get("skills", {}).items()}
             if own:
                 entry["skills"] = own
             listed.append(entry)
@@ -75,10 +72,39 @@ def export_population(engine: sa.Engine, name: str, out: str | Path, run: str | 
                     "solver": population.solver, "members": listed,
                     "training": training_behind(s, population, members),
                     "meta_strategy_iteration": None if strategy is None else strategy.iteration,
-                    "skill_pool": sorted(({"skill": k, "sha256": p.checkpoint_sha256} for k, p in skill_rows.items()),
-                                         key=lambda e: e["skill"])}
+                    "skill_pool": skill_pool_listing(s, population.run_id)}
     (out / FILE).write_text(json.dumps(document, indent=2) + "\n")
     return document
+
+
+def skill_pool_listing(s: Any, run_id: int) -> list[dict[str, str]]:
+    """Every shipped skill the run's pool plays (its options' and the serve override's), by sha256."""
+    rows = {p.skill: p for p in s.scalars(sa.select(Policy).where(
+        Policy.run_id == run_id, Policy.kind == "skill", Policy.stage != 3))}
+    return sorted(({"skill": k, "sha256": p.checkpoint_sha256} for k, p in rows.items()), key=lambda e: e["skill"])
+
+
+def kept_candidate(engine: sa.Engine, run: str) -> tuple[Path, dict[str, Any]]:
+    """The checkpoint folder of the candidate the run's last kept refinement saved (its best), and
+    the Stage II population it started from as `export_candidate` takes it (from the database)."""
+    from league.db import read_session
+    from league.locations import found
+    from league.models import Run
+    from league.refinement import kept_candidates
+
+    with read_session(engine) as s:
+        row = s.scalars(sa.select(Run).where(Run.name == run)).first()
+        if row is None:
+            raise UserError(f"no run named {run!r} in this database")
+        run_id, stage2_name = row.id, (row.config.get("population") or {}).get("name")
+        stage2 = registry.find_population(s, stage2_name, run) if stage2_name else None
+        members = registry.members_and_weights(s, stage2)[0] if stage2 is not None else []
+        started_from = {"run": run, "population": stage2_name, "env_steps": registry.own_env_steps(members),
+                        "skill_pool": skill_pool_listing(s, run_id)}
+    kept = kept_candidates(engine, run_id)
+    if not kept:
+        raise UserError(f"run {run!r} has no kept Stage III refinement, so no candidate to export")
+    return Path(found(kept[-1]["path"])).parent, started_from
 
 
 def training_behind(s: Any, population: Any, members: list[Policy]) -> dict[str, Any]:
@@ -98,7 +124,7 @@ def training_behind(s: Any, population: Any, members: list[Policy]) -> dict[str,
     return {"env_steps": sum(parts.values()), "parts": parts}
 
 
-def _copy_skill(path: str, out: Path) -> dict[str, str]:
+def copy_skill(path: str, out: Path) -> dict[str, str]:
     """A skill network copied as OUT/skills/<sha256>.pt: its entry's checkpoint and sha256."""
     source = checkpoint_file(path)
     sha = file_sha256(source)

@@ -40,8 +40,22 @@ SNAPSHOT_EVERY_S = 300.0
 
 
 class Export(StrictModel):
-    population: str = Field(min_length=1)
+    """A population of the finished run written to `out`, or with `candidate` the candidate of its
+    last kept Stage III refinement (`hcsp league export --candidate`)."""
+
+    population: str | None = Field(None, min_length=1)
+    candidate: bool = False
     out: str = Field(min_length=1)
+
+    @model_validator(mode="after")
+    def _one(self) -> Export:
+        if self.candidate == (self.population is not None):
+            raise ValueError(f"an export names a population or sets candidate = true, not both and not neither "
+                             f"(population {self.population!r}, candidate {self.candidate})")
+        return self
+
+    def argv(self) -> list[str]:
+        return ["--candidate"] if self.candidate else [str(self.population)]
 
 
 class Step(StrictModel):
@@ -242,7 +256,7 @@ def commands(step: Step, name: str, db: str) -> list[list[str]]:
     """The `hcsp` command lines of one step."""
     if step.kind == "league":
         run = ["league", "run", step.preset, "--db", db, *(["--artifacts", step.artifacts] if step.artifacts else [])]
-        return [run, *(["league", "export", e.population, "--run", name, "--db", db, "--out", e.out]
+        return [run, *(["league", "export", *e.argv(), "--run", name, "--db", db, "--out", e.out]
                        for e in step.exports)]
     if step.kind == "experiment":
         return [["eval", "experiment", step.preset, "--db", db]]

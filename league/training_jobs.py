@@ -318,6 +318,38 @@ def seed_random(c: Any, job: Job) -> None:
     c.completed += 1
 
 
+def adopt_candidate(c: Any, job: Job) -> None:
+    """The Stage III population's member when no kept refinement grew the pool: the last kept
+    candidate as it is (its high level copy, stage 3, its drones running the skills kept), with
+    no training of its own; its parent is the Stage II leader the refinements started from."""
+    from league.refinement import kept_refinements
+    from workers import highlevel
+
+    kept = kept_refinements(c.engine, c.run_id)
+    with read_session(c.engine) as s:
+        members = registry.member_ids(s, c.population_id)
+        strategy = registry.latest_meta_strategy(s, c.population_id)
+        pool = registry.latest_skill_pool(s, c.run_id)
+    if not kept or strategy is None:
+        jobs.fail(c.engine, job.id, c.name, "no refinement kept a candidate to adopt")
+        return
+    source = kept[-1]
+    candidate = source.result["candidate"]
+    path = checkpoint.checkpoint_file(candidate["path"])
+    _, manifest = highlevel.load(path)
+    meta = {"run": c.config.run.name, "generation": 0, "env_steps": 0, "adopted_from_job": source.id,
+            "update": source.result.get("best_update"), "win_rate": source.result.get("best_win_rate"),
+            "skills": dict(candidate["skills"]), "skill_pool_version": None if pool is None else pool.version,
+            "refinement_steps": int(manifest.get("meta", {}).get("steps", 0))}
+    policy_id = register_member(c, f"{c.config.stage3.population}-0-job{job.id}",
+                                population_id=stage3_population_id(c), kind="high_level", stage=3,
+                                parent_id=stage2_leader(c, members, list(strategy.weights)),
+                                checkpoint_path=str(path), checkpoint_sha256=checkpoint.file_sha256(path), meta=meta)
+    jobs.finish(c.engine, job.id, c.name, {"policy_id": policy_id, "adopted_from_job": source.id,
+                                           "checkpoint": str(path)})
+    c.completed += 1
+
+
 def register_member(c: Any, name: str, population_id: int | None = None, **policy: Any) -> int:
     """Registers a policy (once: a redone job finds the policy its first attempt registered) and
     makes it a member of the population (the run's main one by default)."""

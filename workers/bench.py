@@ -36,13 +36,15 @@ def cores() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
-def loop_bound(steps: int, parts_cpu_s: dict[str, float], rates: dict[str, float]) -> dict:
+def loop_bound(steps: int, parts_cpu_s: dict[str, float], rates: dict[str, float], n_cores: int | None = None) -> dict:
     """A training loop against its bound: ``parts_cpu_s`` is the core time each part of the loop
     took over ``steps`` environment steps (serial, so each part's is its own), ``rates`` the
-    loops measured (steps/s). The bound is the cores over the core time per step."""
+    loops measured (steps/s). The bound is the cores (``n_cores``, else those this process may
+    run on now) over the core time per step."""
+    n_cores = n_cores or cores()
     per_step = sum(parts_cpu_s.values()) / steps
-    bound = cores() / per_step
-    return {"cores": cores(), "core_ms_per_1000_steps": round(1e6 * per_step, 2),
+    bound = n_cores / per_step
+    return {"cores": n_cores, "core_ms_per_1000_steps": round(1e6 * per_step, 2),
             "bound_steps_per_s": round(bound, 1),
             "parts": {name: round(cpu / sum(parts_cpu_s.values()), 4) for name, cpu in parts_cpu_s.items()},
             **{f"{name}_to_bound": round(rate / bound, 4) for name, rate in rates.items()}}

@@ -88,21 +88,25 @@ def bench_stage2(batch: int = 256, nthread: int | None = None, rollout_steps: in
 
 
 def interleaved(game: VolleyballGame, batch: int, rollout_steps: int, rounds: int, collect, update,
-                submit=None) -> dict:
+                submit=None, balanced=None) -> dict:
     """Rounds alternating bare `mujoco.rollout` of `game`'s world (hover actions) with the loop:
     `collect(k)` -> what `update(got, stale)` learns from (returning its transitions). First serial
     rounds (collect, then update), then overlapped ones (each update beside the next collection,
     one update stale): with `submit(k)` (a collection in other processes, `workers.shards`: its
     `.result()` waits) the update runs here while it collects; without, on a thread beside
-    `collect`. Median rates, and the loop against its bound on this machine's cores from each
-    part's core time (`workers.bench.loop_bound`, the shards' own included): the physics (bare
-    rollout's core time per step), the rest of the collection (skill inference, the game, the
-    referee) and the update."""
+    `collect`. With `balanced(share)` (the same collection in shards pinned one per core, the
+    first cut by `share`: the stale updates' core time in the even shards' overlapped rounds over
+    the serial rounds' collection's, `workers.shards.split`), overlapped rounds again in those
+    (`overlap`; the even shards' are `overlap_even`). Median rates, and the loop against its bound
+    on this machine's cores from each part's core time (`workers.bench.loop_bound`, the shards'
+    own included): the physics (bare rollout's core time per step), the rest of the collection
+    (skill inference, the game, the referee) and the update."""
     import time
     from concurrent.futures import ThreadPoolExecutor
 
-    from workers.bench import loop_bound
+    from workers.bench import cores, loop_bound
 
+    n_cores = cores()  # before any shards pin this process
     bare = BareRollout(game.sim, game.sim.state, prt_to_ctrl(np.full((batch, game.n, 4), HOVER_ACTION)))
     raw, serial, collecting, updating, overlapped = [], [], [], [], []
     cpu = {"physics": 0.0, "collection": 0.0, "update": 0.0}
@@ -125,15 +129,25 @@ def interleaved(game: VolleyballGame, batch: int, rollout_steps: int, rounds: in
         updating.append(rollout_steps / u)
         cpu["collection"] += c_core + got.get("cpu_s", 0.0)
         cpu["update"] += u_core
-    if submit is not None:
-        pending = submit(rounds)
+    def overlap_rounds(submit, first: int) -> tuple[list[float], float]:
+        """The rounds' rates, and the core time of their (stale) updates."""
+        rates, pending, update_core = [], submit(first), 0.0
         for k in range(rounds):
             start = time.perf_counter()
             got = pending.result()
-            pending = submit(rounds + 1 + k)  # beside the update of the collection just taken
-            update(got, True)
-            overlapped.append(rollout_steps / (time.perf_counter() - start))
+            pending = submit(first + 1 + k)  # beside the update of the collection just taken
+            _, _, core = timed(update, got, True)
+            update_core += core
+            rates.append(rollout_steps / (time.perf_counter() - start))
         pending.result()
+        return rates, update_core
+
+    even, share = [], None
+    if submit is not None:
+        overlapped, stale_core = overlap_rounds(submit, rounds)
+        if balanced is not None:  # the caller's load beside a collection: a stale update's core time
+            even, share = overlapped, stale_core / max(cpu["collection"], 1e-9)
+            overlapped, _ = overlap_rounds(balanced(share), 2 * rounds + 1)
     else:
         with ThreadPoolExecutor(1, thread_name_prefix="update") as learner:
             got = collect(rounds)
@@ -146,12 +160,12 @@ def interleaved(game: VolleyballGame, batch: int, rollout_steps: int, rounds: in
     bare.close()
     rate = {name: batch * float(np.median(v)) for name, v in
             (("raw", raw), ("serial", serial), ("collection", collecting), ("update", updating),
-             ("overlap", overlapped))}
+             ("overlap", overlapped), *((("overlap_even", even),) if even else ()))}
     steps = rounds * rollout_steps * batch
     physics = min(cpu["physics"], cpu["collection"])  # the collection's physics costs what bare rollout does
     bound = loop_bound(steps, {"physics": physics, "skills_and_game": cpu["collection"] - physics,
                                "update": cpu["update"]},
-                       {"serial": rate["serial"], "overlap": rate["overlap"]})
+                       {name: rate[name] for name in ("serial", "overlap", "overlap_even") if name in rate}, n_cores)
     return {"raw_steps_per_s": round(rate["raw"], 1), "steps_per_s": round(rate["serial"], 1),
             "ratio": round(rate["serial"] / rate["raw"], 4),
             "update_share": round(cpu["update"] / (cpu["collection"] + cpu["update"]), 4),
@@ -159,7 +173,8 @@ def interleaved(game: VolleyballGame, batch: int, rollout_steps: int, rounds: in
             "collect_alone_steps_per_s": round(rate["collection"], 1),
             "update_alone_steps_per_s": round(rate["update"], 1),
             "serial_steps_per_s": round(rate["serial"], 1), "overlap_steps_per_s": round(rate["overlap"], 1),
-            **bound}
+            **({"overlap_even_steps_per_s": round(rate["overlap_even"], 1), "caller_share": round(share, 4)}
+               if even else {}), **bound}
 
 
 def bench_stage3(batch: int = 256, nthread: int | None = None, rollout_steps: int = 100, updates: int = 3,
@@ -222,13 +237,26 @@ def bench_stage3(batch: int = 256, nthread: int | None = None, rollout_steps: in
         update_from_events(skill_learner, got["skill_events"][skill], stale=stale)
         return len(got["skill_events"][skill])
 
+    shards = []
+
+    def balanced(share: float):
+        """Overlapped rounds' collections in shards pinned one per core, the first cut by `share`."""
+        nonlocal rollouts
+        rollouts.close()
+        rollouts = ShardedRollouts(batch, processes, caller_share=share)
+        shards.extend(rollouts.sizes)
+        collect(-1, 20, True)  # warm-up of the new processes
+        return submit
+
     try:
         figures = interleaved(game, batch, rollout_steps, updates, collect, update,
-                              submit if processes > 1 else None)
+                              submit if processes > 1 else None, balanced if processes > 1 else None)
     finally:
         game.close()
         if processes > 1:
             rollouts.close()
+    if shards:
+        figures["balanced_games_per_shard"] = shards
     return {"batch": batch, "threads": nthread, "processes": processes, "rollout_steps": rollout_steps,
             "updates": updates, "skill": skill, "stage3_steps_per_s": figures["steps_per_s"],
             "skill_transitions_per_update": figures["transitions_per_update"], **figures}

@@ -46,10 +46,20 @@ class HighLevel:
     # networks (by pool key) its drones run instead of the pool's: Stage III's candidate plays its
     # refined skill this way, in the live game or under training
     skills: Mapping[str, SkillOverride] = {}
+    # per head, the index in the pool played of each option of the high level's own pool, where
+    # that pool is not a prefix of the one played (`pool_of`: sides whose pools grew apart)
+    remap: tuple[np.ndarray, ...] | None = None
 
     def choose(self, obs: np.ndarray, seats: np.ndarray) -> np.ndarray:
         """(N, heads) option indices for team observations obs (N, 100)."""
         raise NotImplementedError
+
+    def options(self, obs: np.ndarray, seats: np.ndarray) -> np.ndarray:
+        """`choose`'s picks as indices of the pool played (its own pool's, mapped by `remap`)."""
+        picks = np.asarray(self.choose(obs, seats), dtype=np.int64)
+        if self.remap is None:
+            return picks
+        return np.stack([m[picks[:, h]] for h, m in enumerate(self.remap)], -1)
 
     def new_points(self, seats: np.ndarray) -> None:
         """The points of these seats ended; new ones begin."""
@@ -242,9 +252,15 @@ def is_high_level(spec: Mapping[str, Any]) -> bool:
 
 def high_level_from_spec(spec: Mapping[str, Any], pool: SkillPool = DEFAULT_POOL, seed: int = 0) -> HighLevel:
     """The high level a spec names, to play in `pool` (which holds its own pool: a high level built
-    for a smaller pool plays its options, which keep their indices in a grown one). A spec's
-    "skills" ({pool key: skill checkpoint}) are networks its drones run instead of the pool's."""
+    for a smaller pool plays its options, which keep their indices in a grown one; one whose pool
+    grew apart from it, its "refined" not a prefix of the pool's, has its picks mapped, `remap`).
+    A spec's "skills" ({pool key: skill checkpoint}) are networks its drones run instead of the pool's."""
     kind = spec.get("kind")
+    own, remap = pool, None
+    if is_high_level(spec) and spec.get("refined") and kind not in ("bot", "paper_bot"):
+        own = grown_pool([(r["skill"], r["key"]) for r in spec["refined"]])
+        remap = _remap(own, pool)
+        pool = own
     if kind == "bot":
         player: HighLevel = Bot(DEFAULT_POOL, seed=seed)
     elif kind == "paper_bot":
@@ -261,7 +277,15 @@ def high_level_from_spec(spec: Mapping[str, Any], pool: SkillPool = DEFAULT_POOL
         raise UserError(f"unknown high-level kind {kind!r}; known: {list(HIGH_LEVEL_KINDS)}")
     if spec.get("skills"):
         player.skills = frozen_overrides(spec["skills"], pool)
+    player.remap = remap
     return player
+
+
+def _remap(own: SkillPool, played: SkillPool) -> tuple[np.ndarray, ...] | None:
+    """Per head, the index in `played` of each option of `own` (None where `own` is a prefix)."""
+    maps = tuple(np.array([played.index(role, o.name) for o in head], dtype=np.int64)
+                 for role, head in enumerate(own.heads))
+    return None if all((m == np.arange(m.size)).all() for m in maps) else maps
 
 
 def frozen_overrides(paths: Mapping[str, str], pool: SkillPool) -> dict[str, SkillOverride]:
@@ -280,16 +304,15 @@ def _frozen_override(key: str, path: str, pool: SkillPool) -> SkillOverride:
 def pool_of(specs: list[Mapping[str, Any]]) -> tuple[SkillPool, dict[str, str]]:
     """The skill pool in which every high-level side of `specs` plays, and the checkpoint of each
     refined network in it. A side's "refined" lists the networks its pool grew by ({"skill", "key",
-    "path"}, in joining order); the pools must be one grown from the other."""
-    longest: list[Mapping[str, str]] = []
+    "path"}, in joining order). The pool played holds every side's: the first side's networks, then
+    each later side's not held yet, in its order. Where the pools are one grown from the other, that
+    is the largest, and every side's options keep their indices; a side whose pool grew apart from
+    the first's plays its own options through `high_level_from_spec`'s index map."""
+    union: dict[str, Mapping[str, str]] = {}
     for spec in specs:
-        refined = list(spec.get("refined", ())) if is_high_level(spec) else []
-        short, long = sorted([refined, longest], key=len)
-        if [r["key"] for r in long[: len(short)]] != [r["key"] for r in short]:
-            raise UserError(f"the sides play in skill pools not grown one from the other: refined "
-                            f"{[r['key'] for r in short]} and {[r['key'] for r in long]}")
-        longest = long
-    return grown_pool([(r["skill"], r["key"]) for r in longest]), {r["key"]: r["path"] for r in longest}
+        for r in (spec.get("refined", ()) if is_high_level(spec) else ()):
+            union.setdefault(r["key"], r)
+    return grown_pool([(r["skill"], k) for k, r in union.items()]), {k: r["path"] for k, r in union.items()}
 
 
 def load_pool_skills(pool: SkillPool = DEFAULT_POOL, paths: Mapping[str, str] | None = None

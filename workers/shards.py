@@ -12,6 +12,7 @@ caller's own clock does not see.
 from __future__ import annotations
 
 import multiprocessing
+import os
 import time
 from typing import Any
 
@@ -22,10 +23,13 @@ from sim.errors import UserError, first_line
 SHARD_SEED = 1_000_003
 
 
-def _serve(conn: Any, games: int, nthread: int) -> None:
-    """A shard's loop: (method, kwargs) in, (ok, value, core seconds) out, until None."""
+def _serve(conn: Any, games: int, nthread: int, core: int | None = None) -> None:
+    """A shard's loop: (method, kwargs) in, (ok, value, core seconds) out, until None. With `core`
+    (also set by the parent as it starts), every thread the process makes runs on that core."""
     from workers.rollout import Rollouts
 
+    if core is not None:
+        os.sched_setaffinity(0, {core})
     rollouts = Rollouts(games, nthread=nthread)
     while (call := conn.recv()) is not None:
         method, kwargs = call
@@ -38,12 +42,26 @@ def _serve(conn: Any, games: int, nthread: int) -> None:
     conn.close()
 
 
-def split(games: int, shards: int) -> list[int]:
-    """Games per shard, as even as they go (the first ones take one more)."""
+def split(games: int, shards: int, caller_share: float = 0.0) -> list[int]:
+    """Games per shard, as even as they go (the first ones take one more). With `caller_share`
+    (the caller's work on the first shard's core, as a share of the whole collection's core time),
+    the first shard takes fewer, so that each core carries the same: (1 + s) / n of the collection
+    less s for the first, (1 + s) / n for each other (at least one game each)."""
     if shards < 1 or games < shards:
         raise UserError(f"{games} games in {shards} processes: give at least one game per process, "
                         "and at least one process")
-    return [games // shards + (k < games % shards) for k in range(shards)]
+    if caller_share <= 0.0 or shards == 1:
+        return [games // shards + (k < games % shards) for k in range(shards)]
+    first = max(1, min(games - (shards - 1), round(games * ((1.0 + caller_share) / shards - caller_share))))
+    return [first, *split(games - first, shards - 1)]
+
+
+def pinnable(processes: int) -> list[int] | None:
+    """The cores, one per shard, when this process may run on at least that many (else None)."""
+    if not hasattr(os, "sched_getaffinity"):
+        return None
+    allowed = sorted(os.sched_getaffinity(0))
+    return allowed[:processes] if len(allowed) >= processes else None
 
 
 def merge_high_level(outs: list[dict[str, Any]]) -> dict[str, Any]:
@@ -83,14 +101,28 @@ class ShardedRollouts:
 
     asynchronous = True
 
-    def __init__(self, games: int, processes: int = 2, nthread: int = 1) -> None:
-        self.batch, self.nthread, self.sizes = games, nthread, split(games, processes)
+    def __init__(self, games: int, processes: int = 2, nthread: int = 1, caller_share: float = 0.0) -> None:
+        """`caller_share` > 0: the caller updates beside each collection, taking that share of the
+        collection's core time. Then each shard runs on a core of its own, the caller on the first
+        shard's, and that shard plays fewer games (`split`), so that no core waits for another and
+        no two processes share a core unbalanced (where this process may run on fewer cores than
+        `processes`, nothing is pinned and the games stay even)."""
+        cores = pinnable(processes) if caller_share > 0.0 else None
+        self.batch, self.nthread = games, nthread
+        self.sizes = split(games, processes, caller_share if cores else 0.0)
+        self._affinity = None
+        if cores:  # the caller beside the first shard; its own affinity is given back at close
+            self._affinity = os.sched_getaffinity(0)
+            os.sched_setaffinity(0, {cores[0]})
         ctx = multiprocessing.get_context("spawn")
         self._conns, self._procs, self._waiting = [], [], False
-        for size in self.sizes:
+        for k, size in enumerate(self.sizes):
             parent, child = ctx.Pipe()
-            proc = ctx.Process(target=_serve, args=(child, size, nthread), daemon=True, name="hcsp-shard")
+            core = cores[k] if cores else None
+            proc = ctx.Process(target=_serve, args=(child, size, nthread, core), daemon=True, name="hcsp-shard")
             proc.start()
+            if core is not None:
+                os.sched_setaffinity(proc.pid, {core})
             child.close()
             self._conns.append(parent)
             self._procs.append(proc)
@@ -146,6 +178,9 @@ class ShardedRollouts:
             if proc.is_alive():
                 proc.kill()
         self._conns, self._procs = [], []
+        if self._affinity is not None:
+            os.sched_setaffinity(0, self._affinity)
+            self._affinity = None
 
     def __enter__(self) -> ShardedRollouts:
         return self

@@ -105,7 +105,7 @@ class TeamController:
             g = games[g]
             if obs is None:
                 obs = high_level_obs(view)
-            choices = np.asarray(player.choose(obs[g, t], g * 2 + t), dtype=np.int64)
+            choices = player.options(obs[g, t], g * 2 + t)
             if choices.shape != (g.size, TEAM) or (choices < 0).any() or (choices >= sizes).any():
                 raise UserError(f"{player.kind} high level chose {choices.shape} options outside heads {list(sizes)}")
             self.choice[g, t] = choices

@@ -60,7 +60,7 @@ def test_the_quickstart_runs_end_to_end_and_a_second_run_says_it_is_complete(tmp
     # the summary: what ran, the figures, where the files are, what to run next
     text = out.stdout
     assert "population stage2: 2 members" in text and "population stage3: 1 members" in text
-    assert "refined set: checkpoints' win rates vs Stage II" in text and "kept: the pool grew" in text
+    assert "refined set: checkpoints' win rates vs its opponents" in text and "kept: the pool grew" in text
     assert "stage3 vs stage2: win rate" in text and "next (" in text and "hcsp api" in text
     assert "source .venv/bin/activate" in text  # how to reach hcsp from the shell make run left
     summary = json.loads((artifacts / "summary.json").read_text())

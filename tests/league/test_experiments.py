@@ -396,6 +396,39 @@ def test_a_stage3_checkpoint_folder_plays_as_its_candidate_in_a_matchup_and_an_e
         assert row.meta["population_training_steps"] == 2000 + 7_628_800
 
 
+def test_a_stage3_checkpoint_folder_exports_as_a_population_of_its_candidate(tmp_path, capsys):
+    """`hcsp league export FOLDER --out DIR`: the candidate and every network its drones run are
+    copied, the training behind it is stated, and the file plays as the folder does."""
+    from league.matchup import candidate_side
+    from league.population_files import load_population_side
+
+    folder = refinement_folder(tmp_path)
+    out = tmp_path / "shipped"
+    assert main(["league", "export", str(folder), "--out", str(out)]) == 0
+    assert "7,630,800 environment steps of training behind it" in capsys.readouterr().out
+    document = json.loads((out / "population.json").read_text())
+    assert document["training"] == {"env_steps": 7_630_800, "parts": {"high-level": 7_628_800, "refinements": 2000}}
+    [entry] = document["members"]
+    assert entry["stage"] == 3 and entry["steps"] == 2000 and sorted(entry["skills"]) == ["attack", "set"]
+    _, [side], weights = load_population_side(out / "population.json")
+    [spec] = candidate_side(folder).states
+    assert weights == [1.0] and sorted(side["skills"]) == sorted(spec["skills"])
+    for key, path in side["skills"].items():  # the same networks, now from the exported folder
+        assert Path(path).parent == (out / "skills").resolve()
+        assert file_sha256(path) == file_sha256(spec["skills"][key])
+    assert main(["eval", "matchup", str(out / "population.json"), "paper_bot", "--episodes", "4", "--seeds", "1",
+                 "--games", "4", "--json"]) == 0
+    assert sum(json.loads(capsys.readouterr().out)["fault_counts"].values()) == 4
+    # a folder whose chain does not lead back to a population file is refused, naming it
+    from workers import highlevel
+    lone = tmp_path / "lone" / "checkpoint-00001"
+    lone.mkdir(parents=True)
+    highlevel.save(lone / "high_level.pt", highlevel.HighLevelPolicy((6, 3, 4)), {}, {"stage": 3, "steps": 1,
+                                                                                    "parent": str(tmp_path / "x.pt")})
+    assert main(["league", "export", str(lone), "--out", str(tmp_path / "none")]) == 2
+    assert "does not lead back to a population file" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("broken, message", [
     ("skill", "is a checkpoint of"),
     ("frozen", "the skills it played frozen are not there"),

@@ -69,10 +69,14 @@ def test_a_plan_runs_what_is_missing_once_writes_the_snapshot_and_resumes_from_i
 
 def test_a_league_step_runs_then_exports_each_population_and_is_done_only_when_exported(tmp_path):
     step = Step(kind="league", preset="presets/smoke.toml", artifacts="runs/x",
-                exports=[{"population": "flat", "out": str(tmp_path / "flat")}])
+                exports=[{"population": "flat", "out": str(tmp_path / "flat")},
+                         {"candidate": True, "out": str(tmp_path / "candidate")}])
     assert commands(step, "smoke", "sqlite:///db") == [
         ["league", "run", "presets/smoke.toml", "--db", "sqlite:///db", "--artifacts", "runs/x"],
-        ["league", "export", "flat", "--run", "smoke", "--db", "sqlite:///db", "--out", str(tmp_path / "flat")]]
+        ["league", "export", "flat", "--run", "smoke", "--db", "sqlite:///db", "--out", str(tmp_path / "flat")],
+        ["league", "export", "--candidate", "--run", "smoke", "--db", "sqlite:///db", "--out",
+         str(tmp_path / "candidate")]]
+    step.exports.pop()
     from league.config import load_config
     from league.reproduce import describe
 
@@ -98,6 +102,8 @@ def load_plan_text(tmp_path, step):
     ('[[steps]]\nkind = "league"\npreset = "presets/smoke.toml"\ncolour = 1\n', "steps.0.colour: unknown key"),
     ('[[steps]]\nkind = "league"\npreset = "presets/none.toml"\n', "preset files not found: presets/none.toml"),
     ('[[steps]]\nkind = "skill"\n', "names its skill"),
+    ('[[steps]]\nkind = "league"\npreset = "presets/smoke.toml"\nexports = [{ population = "a", candidate = true, '
+     'out = "x" }]\n', "names a population or sets candidate = true, not both"),
     ('[[steps]]\nkind = "race"\npreset = "presets/smoke.toml"\n', "steps.0.kind"),
 ])
 def test_a_bad_plan_is_refused_naming_what_is_wrong(tmp_path, capsys, text, message):

@@ -164,6 +164,42 @@ def test_a_kept_serve_replaces_the_teams_network_and_ships_with_the_stage3_high_
     engine.dispose()
 
 
+def test_a_kept_serve_that_grows_no_head_is_adopted_as_the_stage3_member_when_asked(tmp_path, sqlite_url):
+    """`adopt_when_ungrown`: no new high level is trained; the Stage III member is the refinement's
+    own candidate, its high level copy and refined Serve, exported and played as it is."""
+    from league.population_files import export_population, load_population_side
+    from workers import checkpoint
+
+    engine = open_database(sqlite_url)
+    config = stage3_config(tmp_path, "adopt", skills=["serve"], adopt_when_ungrown=True)
+    run_id = run_to_the_end(config, sqlite_url)["run_id"]
+    with read_session(engine) as s:
+        [refine] = s.scalars(sa.select(Job).where(Job.run_id == run_id, Job.kind == "refine_skill")).all()
+        kinds = sorted({j.kind for j in s.scalars(sa.select(Job).where(Job.run_id == run_id))})
+        [member] = member_ids(s, find_population(s, "stage3", run=config.run.name).id)
+        adopted = s.get(Policy, member)
+        adopted_meta, adopted_path = dict(adopted.meta), adopted.checkpoint_path
+    assert "adopt_candidate" in kinds and kinds.count("train_high_level") == 1  # Stage II's only
+    with read_session(engine) as s:
+        assert not s.scalars(sa.select(Job).where(Job.run_id == run_id, Job.kind == "train_high_level",
+                                                  Job.payload["stage"].as_integer() == 3)).all()
+    candidate = refine.result["candidate"]
+    assert checkpoint.file_sha256(adopted_path) == checkpoint.file_sha256(candidate["path"])
+    assert adopted_meta["skills"] == candidate["skills"] and adopted_meta["adopted_from_job"] == refine.id
+    assert adopted_meta["env_steps"] == 0 and adopted_meta["update"] == refine.result["best_update"]
+    document = export_population(engine, "stage3", tmp_path / "shipped", run=config.run.name)
+    assert document["training"]["parts"]["refinements"] == refine.result["env_steps"]
+    _, [side], _ = load_population_side(tmp_path / "shipped" / "population.json")
+    assert checkpoint.file_sha256(side["skills"]["serve"]) == checkpoint.file_sha256(candidate["skills"]["serve"])
+    # the same candidate by `hcsp league export --candidate`, with the training behind it at its checkpoint
+    from league.cli import main
+    assert main(["league", "export", "--candidate", "--run", config.run.name, "--db", sqlite_url,
+                 "--out", str(tmp_path / "candidate")]) == 0
+    [entry] = json.loads((tmp_path / "candidate" / "population.json").read_text())["members"]
+    assert entry["sha256"] == checkpoint.file_sha256(candidate["path"]) and sorted(entry["skills"]) == ["serve"]
+    engine.dispose()
+
+
 def test_the_planner_refines_in_order_then_trains_over_the_grown_pool():
     config = LeagueConfig.model_validate({
         "run": {"name": "plan"}, "population": {"kind": "high_level", "size": 2},
@@ -182,6 +218,15 @@ def test_the_planner_refines_in_order_then_trains_over_the_grown_pool():
                                                                       {"generation": 0, "stage": 3})
     done = plan(config, Snapshot(**base, refined=[(["set"], {"kept": True}), (["attack"], {})], stage3_members=[9]))
     assert done.stage == "done"
+    # asked to adopt: a kept Serve alone grows no head, and its candidate is adopted; a kept Set still trains
+    adopting = LeagueConfig.model_validate({**config.model_dump(), "stage3": {"skills": ["serve", "set"],
+                                                                               "adopt_when_ungrown": True}})
+    serve_kept = [(["serve"], {"kept": True, "skills": ["serve"]}), (["set"], {"kept": False, "skills": ["set"]})]
+    assert plan(adopting, Snapshot(**base, refined=serve_kept)).jobs[0].kind == "adopt_candidate"
+    training = LeagueConfig.model_validate({**config.model_dump(), "stage3": {"skills": ["serve", "set"]}})
+    assert plan(training, Snapshot(**base, refined=serve_kept)).jobs[0].kind == "train_high_level"
+    both_kept = [serve_kept[0], (["set"], {"kept": True, "skills": ["set"]})]
+    assert plan(adopting, Snapshot(**base, refined=both_kept)).jobs[0].kind == "train_high_level"
     together = LeagueConfig.model_validate({**config.model_dump(), "stage3": {"skills": ["set", "attack"],
                                                                                "all_at_once": True}})
     assert plan(together, Snapshot(**base)).jobs[0].payload == {"skills": ["set", "attack"]}

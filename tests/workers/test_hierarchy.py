@@ -1,6 +1,7 @@
 """Live 3v3 play with the skill pool: the team controller, its high levels, and eval matchup sides."""
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -445,3 +446,7 @@ def test_the_stage3_bench_counts_the_core_time_of_the_processes_it_collects_in()
     assert abs(sum(loop["parts"].values()) - 1.0) < 1e-3 and loop["parts"]["skills_and_game"] > 0.2
     # the bound counts both processes' collection, so even the serial loop stays under it
     assert 0.0 < loop["serial_to_bound"] <= 1.0 and loop["overlap_to_bound"] > 0
+    # overlapped twice: in even shards, then in shards cut by the stale update's measured share
+    # (pinned one per core where this process may run on two), the bound on the cores it had
+    assert loop["overlap_even_to_bound"] > 0 and loop["caller_share"] > 0.0
+    assert sum(loop["balanced_games_per_shard"]) == 8 and loop["cores"] == len(os.sched_getaffinity(0))

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import copy
 import json
+import os
 
 import numpy as np
 import pytest
@@ -38,6 +39,26 @@ def test_games_split_as_evenly_as_they_go_and_too_few_are_refused():
     assert split(5, 2) == [3, 2] and split(64, 2) == [32, 32] and split(3, 3) == [1, 1, 1]
     with pytest.raises(UserError, match="2 games in 3 processes"):
         split(2, 3)
+
+
+def test_a_caller_updating_beside_the_first_shard_cuts_its_games_so_each_core_carries_the_same():
+    # 2 cores, the update 10% of the collection: core 0 carries 115 games and the update, core 1 141
+    assert split(256, 2, caller_share=0.1) == [115, 141] and split(64, 2, caller_share=0.1) == [29, 35]
+    assert split(90, 3, caller_share=0.2) == [18, 36, 36] and split(4, 2, caller_share=0.99) == [1, 3]
+    assert split(6, 1, caller_share=0.5) == [6]
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="pinning two shards needs two cores")
+def test_balanced_shards_run_pinned_one_per_core_and_give_the_callers_cores_back():
+    before = os.sched_getaffinity(0)
+    with ShardedRollouts(6, processes=2, caller_share=0.2) as rollouts:
+        first, second = sorted(before)[:2]
+        assert os.sched_getaffinity(0) == {first} and rollouts.sizes == [2, 4]
+        cores = [os.sched_getaffinity(p.pid) for p in rollouts._procs]
+        assert cores == [{first}, {second}]
+        got = rollouts.play([{"kind": "bot"}], [1.0], [{"kind": "random"}], [1.0], 2, 0)
+        assert got["wins"] + got["draws"] + got["losses"] == 2
+    assert os.sched_getaffinity(0) == before
 
 
 def test_each_shard_plays_its_games_as_this_process_would_and_the_merge_joins_them(shards):
