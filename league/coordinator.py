@@ -33,6 +33,7 @@ from typing import Any
 import ray
 import sqlalchemy as sa
 from ray.exceptions import RayError
+from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
 from league import evaluation_jobs, jobs, liveness, refinement, registry, training_jobs
 from league.config import COORDINATOR_PREFIX, LeagueConfig
@@ -47,11 +48,13 @@ from sim.errors import UserError
 from workers.rollout_worker import remote_worker
 
 NAMESPACE = "hcsp"
-KINDS = ("train_flat", "train_high_level", "seed_random", "refine_skill", "matchup", "nash_average")
+KINDS = ("train_flat", "train_high_level", "seed_random", "refine_skill", "adopt_candidate", "matchup",
+         "nash_average")
 # how each kind of job starts: `league.training_jobs`, `league.refinement`, `league.evaluation_jobs`
 STARTS = {"matchup": evaluation_jobs.start_matchup, "train_flat": training_jobs.start_flat,
           "train_high_level": training_jobs.start_high_level, "seed_random": training_jobs.seed_random,
-          "refine_skill": refinement.start_refine, "nash_average": evaluation_jobs.nash_average}
+          "refine_skill": refinement.start_refine, "adopt_candidate": training_jobs.adopt_candidate,
+          "nash_average": evaluation_jobs.nash_average}
 
 
 def coordinator_name(run_name: str) -> str:
@@ -285,10 +288,13 @@ class Coordinator:
 
 def start(config: LeagueConfig, db_url: str) -> Any:
     """The run's Coordinator actor (named; restarted when its process dies, and calls to it are
-    retried on the new one). It takes no CPU: the workers get the cores."""
+    retried on the new one). It takes no CPU: the workers get the cores. It is placed on the node
+    that starts it (the head, under `ray job submit`), so that losing a worker node costs the run
+    only that node's workers; where that node is gone, a restart goes to any node."""
+    here = NodeAffinitySchedulingStrategy(node_id=ray.get_runtime_context().get_node_id(), soft=True)
     actor = ray.remote(num_cpus=0, max_restarts=-1, max_task_retries=-1)(Coordinator)
-    return actor.options(name=coordinator_name(config.run.name), namespace=NAMESPACE).remote(
-        config.model_dump(mode="json"), db_url)
+    return actor.options(name=coordinator_name(config.run.name), namespace=NAMESPACE,
+                         scheduling_strategy=here).remote(config.model_dump(mode="json"), db_url)
 
 
 def absolute_url(url: str | None) -> str:

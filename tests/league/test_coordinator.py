@@ -13,6 +13,7 @@ import os
 import signal
 import sqlite3
 import threading
+import time
 import uuid
 from typing import Any
 
@@ -51,12 +52,19 @@ def step(coordinator: Any, timeout_s: float = 0.5) -> dict[str, Any]:
     return ray.get(coordinator.step.remote(timeout_s))
 
 
-def drive(coordinator: Any, until=lambda p: p["done"], max_steps: int = 2000) -> dict[str, Any]:
-    for _ in range(max_steps):
+def drive(coordinator: Any, until=lambda p: p["done"], max_steps: int = 2000,
+          max_s: float | None = None) -> dict[str, Any]:
+    """Steps until `until` holds or the run is done; fails after `max_steps` steps or, where
+    `max_s` is given, after `max_s` seconds instead (a step with nothing in flight returns at
+    once, so a count of steps does not bound a wait for workers to start)."""
+    deadline = None if max_s is None else time.monotonic() + max_s
+    steps = 0
+    while (steps < max_steps) if deadline is None else (time.monotonic() < deadline):
         progress = step(coordinator)
+        steps += 1
         if until(progress) or progress["done"]:
             return progress
-    raise AssertionError(f"no end after {max_steps} steps: {progress}")
+    raise AssertionError(f"no end after {steps} steps: {progress}")
 
 
 def kill_while(coordinator: Any, engine: sa.Engine, kind: str, until) -> dict[str, Any]:
@@ -316,8 +324,9 @@ def test_a_node_lost_for_good_leaves_the_run_to_the_workers_left(tmp_path, sqlit
     coordinator = start(config, sqlite_url)
     try:
         lose_node_mid_matchups(ray_cluster, node, coordinator, engine)
-        progress = drive(coordinator, max_steps=240)  # each step waits at most 0.5 s for a result
+        progress = drive(coordinator, max_s=180.0)
         assert progress["stage"] == "done"
+        assert progress["requeued_at_start"] == []  # the Coordinator lives on the head: not restarted
         placed = ray.get(coordinator.worker_nodes.remote(timeout_s=2.0))
         assert sum(w["node_id"] is None for w in placed) == 1  # still waiting for a CPU
     finally:
