@@ -145,7 +145,16 @@ class Stage3Section(_Strict):
     (by its Nash weights) and each candidate an earlier refinement kept, as K + 1 members of
     equal weight. `build_on_kept` starts each refinement from the last kept candidate (its high
     level copy, its drones running every skill kept so far, frozen) instead of the Stage II
-    leader and the shipped skills."""
+    leader and the shipped skills.
+
+    `adopt_when_ungrown`: when no kept refinement grew the pool (a kept Serve or Receive replaces
+    the team's network and adds no option), no new high level is trained: the last kept candidate
+    (its jointly refined high level copy, its drones running every skill kept) joins the Stage III
+    population as its member.
+
+    `refine_high_level = false`: the high level copy does not learn beside the skills (it stays the
+    Stage II leader's, or the kept candidate's it starts from); only the skills are refined, and a
+    candidate is that unchanged high level with the refined skills."""
 
     skills: list[str] = []
     all_at_once: bool = False
@@ -172,6 +181,8 @@ class Stage3Section(_Strict):
     high_level_init: Literal["scratch", "copy_average"] = "scratch"
     opponents: Literal["stage2", "league"] = "stage2"
     build_on_kept: bool = False
+    adopt_when_ungrown: bool = False
+    refine_high_level: bool = True
     population: str = Field("stage3", min_length=1, max_length=POPULATION_NAME_MAX)
 
     @model_validator(mode="after")

@@ -63,20 +63,29 @@ def start_refine(c: Any, job: Job) -> None:
               "high_level_ppo": {"lr": h.lr, "epochs": h.epochs, "minibatches": h.minibatches, "gamma": h.gamma},
               "win_reward": h.win_reward, "hit_reward": h.hit_reward, "eval_episodes": r.eval_episodes,
               "eval_seeds": r.eval_seeds, "threshold": r.threshold, "processes": r.processes, "overlap": r.overlap,
-              "flat_after": r.flat_after, "stage1_episodes": r.stage1_episodes}
+              "flat_after": r.flat_after, "stage1_episodes": r.stage1_episodes,
+              "refine_high_level": r.refine_high_level}
     c.pending[c.workers[k].refine.remote(r.games, kwargs)] = ("refine", k, job.id)
     c.refining = {"job_id": job.id, "worker": k, "out": out, "skills": skills, "parent": leader,
                   "opponents": [{"kind": o["kind"], "path": o.get("path"), "skills": sorted(o.get("skills") or {}),
                                  "weight": w} for o, w in zip(opponents, weights, strict=True)]}
 
 
+def kept_refinements(engine: sa.Engine, run_id: int) -> list[Job]:
+    """The run's finished refinement jobs that passed their threshold and saved a candidate, in
+    the order they finished (detached rows)."""
+    with read_session(engine) as s:
+        done = s.scalars(sa.select(Job).where(Job.run_id == run_id, Job.kind == "refine_skill", Job.state == "done")
+                         .order_by(Job.finished_at, Job.id)).all()
+        kept = [j for j in done if (j.result or {}).get("kept") and "candidate" in j.result]
+        s.expunge_all()
+        return kept
+
+
 def kept_candidates(engine: sa.Engine, run_id: int) -> list[dict[str, Any]]:
     """The candidates (high-level sides: the copy and the skills its drones ran) of the run's
     finished refinements that passed their threshold, in the order they finished."""
-    with read_session(engine) as s:
-        done = s.scalars(sa.select(Job).where(Job.run_id == run_id, Job.kind == "refine_skill", Job.state == "done")
-                         .order_by(Job.finished_at, Job.id))
-        return [dict(j.result["candidate"]) for j in done if (j.result or {}).get("kept") and "candidate" in j.result]
+    return [dict(j.result["candidate"]) for j in kept_refinements(engine, run_id)]
 
 
 def replaced_skills(engine: sa.Engine, run_id: int) -> dict[str, str]:

@@ -95,7 +95,7 @@ def refine_skill(skills: list[str], high_level: str | Path, opponents: list[dict
                  hit_reward: float = 2.0, eval_episodes: int = 200, eval_seeds: int = 1, threshold: float = 0.7,
                  nthread: int = 1, rollouts: Any = None, overlap: bool = False,
                  frozen: Mapping[str, str] | None = None, flat_after: int = 0, stage1_episodes: int = 0,
-                 log=print) -> dict:
+                 refine_high_level: bool = True, log=print) -> dict:
     """Algorithm 1 for `skills` (one, or several at once for the ablation): `updates` joint updates
     of the skills and a copy of `high_level` against `opponents` (high-level specs with
     `weights`), a checkpoint every `checkpoint_every` updates, then each checkpoint against the
@@ -106,6 +106,8 @@ def refine_skill(skills: list[str], high_level: str | Path, opponents: list[dict
     when the window is full) has not reached a new best for that many updates, the refinement
     stops early with a checkpoint: its curve has flattened. `stage1_episodes` (0: none): the best
     checkpoint's skills are measured on their Stage I tasks beside the shipped ones (`stage1_figures`).
+    `refine_high_level = False`: the copy of `high_level` does not learn (no update of it); only
+    the skills do, and each checkpoint's candidate runs that unchanged high level.
 
     With `overlap` and rollouts that collect in other processes (`workers.shards`), each update
     runs beside the next collection, which acts one update behind (the updates then weight each
@@ -171,7 +173,8 @@ def refine_skill(skills: list[str], high_level: str | Path, opponents: list[dict
     def meta() -> dict:
         return {"updates": done, "steps": steps, "wall_time_s": wall_before + time.perf_counter() - start,
                 "checkpoints": saved, "skills": skills, "high_level": str(high_level), "kl_coef": kl_coef,
-                "frozen": frozen, "best_rate": best_rate, "best_at": best_at, "stopped_early": stopped}
+                "frozen": frozen, "best_rate": best_rate, "best_at": best_at, "stopped_early": stopped,
+                "refine_high_level": refine_high_level}
 
     def save_last() -> None:
         checkpoint.atomic_torch_save({
@@ -218,8 +221,10 @@ def refine_skill(skills: list[str], high_level: str | Path, opponents: list[dict
                 pending = collection(done + 1) if done + 1 < updates else None
             else:
                 got, stale = collection(done), False
-            hl_policy.train()
-            stats = hl_learner.update(got["events"], stale=stale)
+            stats = {}
+            if refine_high_level:
+                hl_policy.train()
+                stats = hl_learner.update(got["events"], stale=stale)
             for s in skills:
                 trainees[s][0].train()
                 skill_stats = update_from_events(learners[s], got["skill_events"][s], stale=stale)

@@ -94,9 +94,6 @@ def test_an_old_high_level_plays_in_a_grown_pool_and_a_grown_one_only_there(tmp_
     assert high_level_from_spec({"kind": "high_level", "path": str(old_path)}).policy.head_sizes == (6, 3, 4)
     with pytest.raises(UserError, match="does not hold"):
         high_level_from_spec({"kind": "high_level", "path": str(grown_path)})  # the shipped pool: SecPass has 3
-    with pytest.raises(UserError, match="not grown one from the other"):
-        pool_of([{"kind": "high_level", "refined": refined},
-                 {"kind": "high_level", "refined": [{**refined[0], "key": "set@ffffffff"}]}])
     skills, identities = load_pool_skills(pool, paths)
     assert identities[-1]["key"] == "set@1234abcd" and identities[-1]["sha256"] == checkpoint.file_sha256(refined_set)
     # the refined option runs its own network: it acts differently from the shipped Set on the same input
@@ -220,3 +217,51 @@ def test_a_refinement_whose_curve_flattened_stops_early_and_stays_stopped(tmp_pa
     again = refine_skill(**kwargs)  # resumed: it stays stopped and plays nothing new
     assert again["stopped_early"] and again["updates"] == first["updates"]
     assert (tmp_path / "refine" / "progress.jsonl").read_text().count("\n") == len(lines)
+
+
+def test_a_refinement_with_its_high_level_frozen_trains_the_skill_alone(tmp_path):
+    document = json.loads((SHIPPED_STAGE2 / "population.json").read_text())
+    leader = max(document["members"], key=lambda m: m["weight"])
+    parent, _ = highlevel.load(SHIPPED_STAGE2 / leader["checkpoint"])
+    got = refine_skill(skills=["set"], high_level=str(SHIPPED_STAGE2 / leader["checkpoint"]),
+                       opponents=[{"kind": "bot"}], weights=[1.0], updates=2, checkpoint_every=2,
+                       out=tmp_path / "refine", rollout_steps=150, eval_episodes=4, threshold=0.0,
+                       rollouts=Rollouts(4), refine_high_level=False, log=lambda _: None)
+    [saved] = got["checkpoints"]
+    copy, _ = highlevel.load(saved["high_level"])
+    assert all(torch.equal(a, b) for a, b in zip(copy.state_dict().values(), parent.state_dict().values(),
+                                                 strict=True))  # the high level did not learn
+    refined, _, _ = checkpoint.load(saved["skills"]["set"], skill="set")
+    shipped, _, _ = checkpoint.load(checkpoint.shipped_checkpoint("set"), skill="set")
+    assert any(not torch.equal(a, b) for a, b in zip(refined.actor.parameters(), shipped.actor.parameters(),
+                                                     strict=True))  # the skill did
+    lines = [json.loads(x) for x in (tmp_path / "refine" / "progress.jsonl").read_text().splitlines()]
+    assert all(line["set/skill_transitions"] > 1 for line in lines)
+
+
+def test_sides_whose_pools_grew_apart_play_in_one_pool_each_choosing_its_own_options(tmp_path, refined_set):
+    """Two Stage III policies of independent runs: each grew the shipped pool by its own Set. The
+    pool played holds both networks, and the second side's picks map to its own option."""
+    mine, theirs = tmp_path / "mine.pt", tmp_path / "theirs.pt"
+    highlevel.save(mine, HighLevelPolicy((6, 4, 4)), {})
+    highlevel.save(theirs, HighLevelPolicy((6, 4, 4)), {})
+    a = {"kind": "high_level", "path": str(mine),
+         "refined": [{"skill": "set", "key": "set@aaaaaaaa", "path": refined_set}]}
+    b = {"kind": "high_level", "path": str(theirs),
+         "refined": [{"skill": "set", "key": "set@bbbbbbbb", "path": refined_set}]}
+    pool, paths = pool_of([a, b])
+    assert pool.head_sizes == (6, 5, 4) and list(paths) == ["set@aaaaaaaa", "set@bbbbbbbb"]
+    first, second = high_level_from_spec(a, pool), high_level_from_spec(b, pool)
+    assert first.remap is None  # its pool is a prefix of the one played
+    picks = np.array([[0, 3, 1], [5, 2, 3]])
+    second.choose = lambda obs, seats: picks
+    mapped = second.options(np.zeros((2, 100)), np.arange(2))
+    assert mapped.tolist() == [[0, 4, 1], [5, 2, 3]]  # its refined Set is the played pool's last SecPass option
+    assert pool.heads[1][4].policy == "set@bbbbbbbb" and pool.heads[1][3].policy == "set@aaaaaaaa"
+    big = tmp_path / "big.pt"
+    highlevel.save(big, HighLevelPolicy((6, 5, 4)), {})
+    with pytest.raises(UserError, match="does not hold"):  # its own pool, not the one played, bounds its heads
+        high_level_from_spec({**b, "path": str(big)}, pool)
+    # and they play each other in the live game, both networks loaded
+    out = Rollouts(2).play([a], [1.0], [b], [1.0], 2, 0)
+    assert out["wins"] + out["draws"] + out["losses"] == 2
