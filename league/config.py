@@ -150,7 +150,9 @@ class Stage3Section(_Strict):
     `adopt_when_ungrown`: when no kept refinement grew the pool (a kept Serve or Receive replaces
     the team's network and adds no option), no new high level is trained: the last kept candidate
     (its jointly refined high level copy, its drones running every skill kept) joins the Stage III
-    population as its member.
+    population as its member. `adopt_when_grown`: the same when a kept refinement did grow the pool
+    (the candidate plays its refined skills in place of the pool's networks, under its own high
+    level copy): no high level is trained over the grown pool.
 
     `refine_high_level = false`: the high level copy does not learn beside the skills (it stays the
     Stage II leader's, or the kept candidate's it starts from); only the skills are refined, and a
@@ -182,6 +184,7 @@ class Stage3Section(_Strict):
     opponents: Literal["stage2", "league"] = "stage2"
     build_on_kept: bool = False
     adopt_when_ungrown: bool = False
+    adopt_when_grown: bool = False
     refine_high_level: bool = True
     population: str = Field("stage3", min_length=1, max_length=POPULATION_NAME_MAX)
 

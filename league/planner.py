@@ -20,8 +20,8 @@ left to do:
 7. stage3_train: when a refinement kept a skill (the pool grew), a high level over the grown
    pool, trained against the Stage II population (`train_high_level` with stage 3), once. With
    ``stage3.adopt_when_ungrown`` and no kept skill that grows the pool (only Serve or Receive
-   kept), stage3_adopt instead: the last kept candidate joins the Stage III population
-   (`adopt_candidate`, no training).
+   kept), or ``stage3.adopt_when_grown`` and one that does, stage3_adopt instead: the last kept
+   candidate joins the Stage III population (`adopt_candidate`, no training).
 8. done (also when no refinement passed its threshold: the pool did not grow).
 """
 
@@ -109,7 +109,7 @@ def plan(config: LeagueConfig, snap: Snapshot) -> Decision:
         kept = [result for _, result in snap.refined if result.get("kept")]
         if kept and not snap.stage3_members:
             grew = any(skill in REFINABLE for result in kept for skill in result.get("skills", []))
-            if c.stage3.adopt_when_ungrown and not grew:
+            if c.stage3.adopt_when_grown if grew else c.stage3.adopt_when_ungrown:
                 return Decision("stage3_adopt", [JobSpec("adopt_candidate", {"stage": 3})])
             return Decision("stage3_train", [JobSpec("train_high_level", {"generation": 0, "stage": 3})])
     return Decision("done", status="done")

@@ -319,9 +319,9 @@ def seed_random(c: Any, job: Job) -> None:
 
 
 def adopt_candidate(c: Any, job: Job) -> None:
-    """The Stage III population's member when no kept refinement grew the pool: the last kept
-    candidate as it is (its high level copy, stage 3, its drones running the skills kept), with
-    no training of its own; its parent is the Stage II leader the refinements started from."""
+    """The Stage III population's member by `adopt_when_ungrown` or `adopt_when_grown`: the last
+    kept candidate as it is (its high level copy, stage 3, its drones running the skills kept),
+    with no training of its own; its parent is the Stage II leader the refinements started from."""
     from league.refinement import kept_refinements
     from workers import highlevel
 

@@ -200,6 +200,34 @@ def test_a_kept_serve_that_grows_no_head_is_adopted_as_the_stage3_member_when_as
     engine.dispose()
 
 
+def test_a_kept_set_that_grows_the_pool_is_adopted_when_asked_and_plays_in_the_grown_pool(tmp_path, sqlite_url):
+    """`adopt_when_grown`: the pool grew, yet no high level is trained over it; the member is the
+    candidate (its high level copy of the shipped pool's heads, its drones running the refined Set),
+    and it plays the Stage II population in the grown pool."""
+    from league.population_files import export_population, load_population_side
+    from workers import checkpoint
+    from workers.rollout import Rollouts
+
+    engine = open_database(sqlite_url)
+    config = stage3_config(tmp_path, "adopt-grown", skills=["set"], adopt_when_grown=True)
+    run_id = run_to_the_end(config, sqlite_url)["run_id"]
+    with read_session(engine) as s:
+        [refine] = s.scalars(sa.select(Job).where(Job.run_id == run_id, Job.kind == "refine_skill")).all()
+        stage3_training = s.scalars(sa.select(Job).where(Job.run_id == run_id, Job.kind == "train_high_level",
+                                                         Job.payload["stage"].as_integer() == 3)).all()
+        adopting = s.scalars(sa.select(Job).where(Job.run_id == run_id, Job.kind == "adopt_candidate")).all()
+    assert refine.result["kept"] and len(pool_versions(engine, run_id)) == 2  # the pool grew
+    assert len(adopting) == 1 and not stage3_training
+    export_population(engine, "stage3", tmp_path / "shipped", run=config.run.name)
+    _, [side], _ = load_population_side(tmp_path / "shipped" / "population.json")
+    assert checkpoint.file_sha256(side["skills"]["set"]) == checkpoint.file_sha256(refine.result["candidate"]["skills"]["set"])
+    export_population(engine, "stage2", tmp_path / "stage2", run=config.run.name)
+    _, stage2, weights = load_population_side(tmp_path / "stage2" / "population.json")
+    got = Rollouts(4).play([side], [1.0], stage2, weights, 4, seed=0)
+    assert got["wins"] + got["draws"] + got["losses"] == 4
+    engine.dispose()
+
+
 def test_the_planner_refines_in_order_then_trains_over_the_grown_pool():
     config = LeagueConfig.model_validate({
         "run": {"name": "plan"}, "population": {"kind": "high_level", "size": 2},
@@ -227,6 +255,10 @@ def test_the_planner_refines_in_order_then_trains_over_the_grown_pool():
     assert plan(training, Snapshot(**base, refined=serve_kept)).jobs[0].kind == "train_high_level"
     both_kept = [serve_kept[0], (["set"], {"kept": True, "skills": ["set"]})]
     assert plan(adopting, Snapshot(**base, refined=both_kept)).jobs[0].kind == "train_high_level"
+    always = LeagueConfig.model_validate({**config.model_dump(), "stage3": {"skills": ["serve", "set"],
+                                                                             "adopt_when_grown": True}})
+    assert plan(always, Snapshot(**base, refined=both_kept)).jobs[0].kind == "adopt_candidate"
+    assert plan(always, Snapshot(**base, refined=serve_kept)).jobs[0].kind == "train_high_level"
     together = LeagueConfig.model_validate({**config.model_dump(), "stage3": {"skills": ["set", "attack"],
                                                                                "all_at_once": True}})
     assert plan(together, Snapshot(**base)).jobs[0].payload == {"skills": ["set", "attack"]}
