@@ -220,7 +220,8 @@ def test_a_kept_set_that_grows_the_pool_is_adopted_when_asked_and_plays_in_the_g
     assert len(adopting) == 1 and not stage3_training
     export_population(engine, "stage3", tmp_path / "shipped", run=config.run.name)
     _, [side], _ = load_population_side(tmp_path / "shipped" / "population.json")
-    assert checkpoint.file_sha256(side["skills"]["set"]) == checkpoint.file_sha256(refine.result["candidate"]["skills"]["set"])
+    refined_set = refine.result["candidate"]["skills"]["set"]
+    assert checkpoint.file_sha256(side["skills"]["set"]) == checkpoint.file_sha256(refined_set)
     export_population(engine, "stage2", tmp_path / "stage2", run=config.run.name)
     _, stage2, weights = load_population_side(tmp_path / "stage2" / "population.json")
     got = Rollouts(4).play([side], [1.0], stage2, weights, 4, seed=0)
