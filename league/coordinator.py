@@ -163,6 +163,10 @@ class Coordinator:
         """Matchup jobs in flight: job id -> the index of the worker playing it."""
         return {job_id: worker for what, worker, job_id in self.pending.values() if what == "matchup"}
 
+    def node(self) -> str:
+        """The id of the node this Coordinator runs on."""
+        return ray.get_runtime_context().get_node_id()
+
     def worker_nodes(self, timeout_s: float = 30.0) -> list[dict[str, Any]]:
         """Where each worker runs (`RolloutWorker.node`); a worker that does not answer within
         `timeout_s`, or is restarting (waiting for a node with a free CPU), has node_id and pid None."""
@@ -288,10 +292,11 @@ class Coordinator:
 
 def start(config: LeagueConfig, db_url: str) -> Any:
     """The run's Coordinator actor (named; restarted when its process dies, and calls to it are
-    retried on the new one). It takes no CPU: the workers get the cores. It is placed on the node
+    retried on the new one). It takes no CPU: the workers get the cores. It is pinned to the node
     that starts it (the head, under `ray job submit`), so that losing a worker node costs the run
-    only that node's workers; where that node is gone, a restart goes to any node."""
-    here = NodeAffinitySchedulingStrategy(node_id=ray.get_runtime_context().get_node_id(), soft=True)
+    only that node's workers. (A soft affinity is not enough: Ray placed a zero-CPU actor on other
+    nodes of a local cluster in 9 of 12 tries.)"""
+    here = NodeAffinitySchedulingStrategy(node_id=ray.get_runtime_context().get_node_id(), soft=False)
     actor = ray.remote(num_cpus=0, max_restarts=-1, max_task_retries=-1)(Coordinator)
     return actor.options(name=coordinator_name(config.run.name), namespace=NAMESPACE,
                          scheduling_strategy=here).remote(config.model_dump(mode="json"), db_url)

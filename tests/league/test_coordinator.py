@@ -284,6 +284,7 @@ def lose_node_mid_matchups(ray_cluster, node, coordinator: Any, engine: sa.Engin
 
     placed = ray.get(coordinator.worker_nodes.remote())
     assert node.node_id in {w["node_id"] for w in placed}  # 3 one-CPU workers fill both nodes
+    assert ray.get(coordinator.node.remote()) == ray_cluster.head_node.node_id  # where it was started
     drive(coordinator, until=lambda p: len(running_jobs(engine, p["run_id"], "matchup")) >= 2)
     ray_cluster.remove_node(node, allow_graceful=False)
 
