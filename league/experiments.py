@@ -95,6 +95,12 @@ class ExperimentConfig(StrictModel):
     runs: dict[Label, list[Label]] = {}
     # the paper's figure beside ours in the report, by opponent or group label (and "average")
     paper: dict[Label, str] = {}
+    # head_to_head: the opponents the report's average is over, as the paper averages them (empty:
+    # every opponent); the average is shown when `paper` has an "average"
+    average_of: list[Label] = []
+    # the report's name for a side where it differs from its label: a label is part of what was
+    # played, so a side renamed after its games (its files moved) keeps its label and shows this
+    shown: dict[Label, str] = {}
     # sentences for the report's list of budgets against the paper's
     notes: list[str] = []
     # the report's summary table for this experiment's rows (`league.report.TABLES`), and per
@@ -114,6 +120,10 @@ class ExperimentConfig(StrictModel):
                 raise ValueError("policies, groups, scored and runs belong to a nash_averaging experiment")
             if self.subject_label in self.opponents:
                 raise ValueError(f"subject_label {self.subject_label!r} is also an opponent's label")
+            unknown = [x for x in self.average_of if x not in self.opponents]
+            if unknown:
+                raise ValueError(f"average_of names {', '.join(map(repr, unknown))}, no opponent; opponents are "
+                                 f"{', '.join(self.opponents)}")
         else:
             if self.draw is not None:
                 self._drawn(self.draw)
@@ -135,6 +145,10 @@ class ExperimentConfig(StrictModel):
                 if unknown or len(labels) < 2:
                     raise ValueError(f"runs.{name} names {unknown or labels}; it needs at least 2 of the groups "
                                      f"(given or drawn) and scored sides, which are {', '.join(known) or 'none'}")
+        labels = self.sides()
+        unknown = [x for x in self.shown if x not in labels]
+        if unknown:
+            raise ValueError(f"shown names {', '.join(map(repr, unknown))}, no side; sides are {', '.join(labels)}")
         return self
 
     def _drawn(self, draw: Draw) -> None:
@@ -308,7 +322,7 @@ def register(engine: sa.Engine, config: ExperimentConfig, entrants: list[Entrant
 
 
 # keys that change the report, not what is played
-PRESENTATION = ("paper", "notes", "runs", "table", "tables", "conclusions")
+PRESENTATION = ("paper", "notes", "runs", "table", "tables", "conclusions", "average_of", "shown")
 
 
 def _played(config: dict[str, Any]) -> dict[str, Any]:

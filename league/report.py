@@ -12,6 +12,7 @@ table the dashboard shows.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
@@ -34,11 +35,12 @@ TRAIN_KINDS = ("train_flat", "train_high_level", "refine_skill")
 # The report's summary tables, in order: where an experiment's rows go (its preset's `table`, and
 # `tables` per opponent), each with its title and a sentence on what it holds
 TABLES = {
-    "headline": ("Headline", "Like with like, as the paper measures: the headline HCSP policy against the paper's "
-                             "one-exchange Bot, against the flat baselines trained at its budget, and against "
-                             "Stage II; Nash averaging over trained populations."),
+    "headline": ("Headline", "As the paper measures: HCSP against the paper's one-exchange Bot, against Stage II "
+                             "and against the flat baselines, each row with both sides' training budgets (like "
+                             "with like where they are equal); Nash averaging over trained populations."),
     "beyond": ("Beyond the paper", "Against our full-rally `bot`, which plays every possession of a rally and is "
-                                   "much stronger than the paper's Bot; the paper has no such row."),
+                                   "much stronger than the paper's Bot (the paper has no such row), and the Stage "
+                                   "III policies that refine skills beyond Set."),
     "ablations": ("Ablations", "Each component against its ablation, at the budget each row's section states."),
     "other": ("Other comparisons", "Earlier or smaller measurements, kept for comparison (for example the "
                                    "baselines at a quarter of HCSP's budget)."),
@@ -166,7 +168,8 @@ def _experiment_section(engine: sa.Engine, run: Run, out: Path, stem: str, files
         _nash(report, paper, out, stem, files, section, headline)
     section.lines += ["", "| side | what | members | budget: all its training (environment steps) | "
                       "its members' own training | their wall time |", "|---|---|---|---|---|---|"]
-    section.lines += [f"| {x['label']} | `{x['side']}` | {x['members']} | {x['training_steps']:,} | "
+    shown = _shown(config)
+    section.lines += [f"| {shown(x['label'])} | `{x['side']}` | {x['members']} | {x['training_steps']:,} | "
                       f"{x['env_steps']:,} | {x['wall_time_s']:.0f} s |" for x in report["sides"]]
     section.lines.append("\n(The budget is all the training behind a side, as its population file states it: a "
                          "Stage III policy's counts the Stage II population it refined and the refinements. A "
@@ -213,10 +216,17 @@ def _sides_curves(engine: sa.Engine, report: dict[str, Any], out: Path, stem: st
                       "mixture it trained against, per update."]
 
 
+def _shown(config: dict[str, Any]) -> Callable[[str], str]:
+    """A side's name in the report: its label, or the experiment's `shown` name for it."""
+    shown = config.get("shown") or {}
+    return lambda label: shown.get(label, label)
+
+
 def _head_to_head(report: dict[str, Any], paper: dict[str, str], section: Section,
                   headline: list[dict[str, str]]) -> None:
     config = report["config"]
-    subject = config["subject_label"]
+    label, name = config["subject_label"], _shown(config)
+    subject = name(label)
     sides = {x["label"]: x for x in report["sides"]}
 
     def steps(label: str) -> str:
@@ -225,28 +235,29 @@ def _head_to_head(report: dict[str, Any], paper: dict[str, str], section: Sectio
     section.lines += [f"| {subject} against | wins / draws / losses | draws as half [95%] | decisive [95%] | "
                       "over seeds (draws as half) | the paper |", "|---|---|---|---|---|---|"]
     for m in report["matchups"]:
-        section.lines.append(f"| {m['b']} | {m['wins']} / {m['draws']} / {m['losses']} | {_pct(m['win_rate'])} "
+        section.lines.append(f"| {name(m['b'])} | {m['wins']} / {m['draws']} / {m['losses']} | {_pct(m['win_rate'])} "
                              f"{_interval(m['ci95'])} | {_pct(m['decisive_rate'])} {_interval(m['decisive_ci95'])} | "
                              f"{_pct(m['win_rate_mean'])} +- {100 * m['win_rate_std']:.1f} | "
                              f"{paper.get(m['b'], '-')} |")
         opponent = sides[m["b"]]["side"] if m["b"] in sides else m["b"]
-        headline.append(_row(report, m["b"], f"{subject} against {m['b']}", f"{_pct(m['win_rate'])} "
+        headline.append(_row(report, m["b"], f"{subject} against {name(m['b'])}", f"{_pct(m['win_rate'])} "
                              f"{_interval(m['ci95'])}", f"`{opponent}`",
                              f"{_pct(m['decisive_rate'])} {_interval(m['decisive_ci95'])}",
-                             f"{steps(subject)} / {steps(m['b'])}"))
-    played = [m for m in report["matchups"] if m["win_rate"] is not None]
+                             f"{steps(label)} / {steps(m['b'])}"))
+    averaged = config.get("average_of") or [m["b"] for m in report["matchups"]]
+    played = [m for m in report["matchups"] if m["win_rate"] is not None and m["b"] in averaged]
     if len(played) > 1 and "average" in paper:  # an average over opponents the paper averages too
         average = sum(m["win_rate"] for m in played) / len(played)
         decisive = sum(m["decisive_rate"] for m in played) / len(played)
         section.lines.append(f"| average of {len(played)} | | {_pct(average)} | {_pct(decisive)} | | "
                              f"{paper.get('average', '-')} |")
         headline.append(_row(report, "average", f"{subject}'s average against {len(played)} opponents",
-                             _pct(average), ", ".join(m["b"] for m in played), _pct(decisive)))
+                             _pct(average), ", ".join(name(m["b"]) for m in played), _pct(decisive)))
     section.lines += ["", f"How points ended ({subject} or its opponent lost them so; draws by name):", "",
                       "| against | points ended |", "|---|---|"]
-    section.lines += [f"| {m['b']} | {point_ends_text(m['point_ends'], subject, m['b'])} |"
+    section.lines += [f"| {name(m['b'])} | {point_ends_text(m['point_ends'], subject, name(m['b']))} |"
                       for m in report["matchups"]]
-    rally = [(m["b"], m["rally"]) for m in report["matchups"] if m["rally"]]
+    rally = [(name(m["b"]), m["rally"]) for m in report["matchups"] if m["rally"]]
     if rally:
         section.lines += ["", "| against | hits per point | net crossings per point | points lost by a drone fault |",
                           "|---|---|---|---|"]

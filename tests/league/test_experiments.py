@@ -129,6 +129,29 @@ def test_an_ablations_report_draws_the_curves_of_the_runs_that_made_its_sides(en
     assert "![h2h learning curves](results-h2h-curves.png)" in written.path.read_text()
 
 
+def test_the_average_is_over_the_opponents_the_paper_averages_and_changes_without_replaying(engine, files, tmp_path):
+    opponents = {"beta": str(files["b"]), "bot": "bot", "random": "random"}
+    report = run_experiment(head_to_head(files, seeds=1, opponents=opponents), engine)
+    rates = {m["b"]: m["win_rate"] for m in report["matchups"]}
+
+    def average_line(path) -> str:
+        [line] = [x for x in path.read_text().splitlines() if x.startswith("| average of")]
+        return line
+
+    written = write_report(engine, ["h2h"], tmp_path / "all.md")
+    assert average_line(written.path).startswith(f"| average of 3 | | {100 * sum(rates.values()) / 3:.1f}%")
+    # only what the report shows changed: nothing is played again
+    config = head_to_head(files, seeds=1, opponents=opponents, average_of=["beta", "random"],
+                          shown={"alpha": "first_alpha", "beta": "old_beta"})
+    run_experiment(config, engine, lambda r: pytest.fail(f"played {r} again"))
+    written = write_report(engine, ["h2h"], tmp_path / "two.md")
+    assert average_line(written.path).startswith(f"| average of 2 | | {50 * (rates['beta'] + rates['random']):.1f}%")
+    # a side the report names otherwise (its files renamed after the games) keeps its label in the database
+    text = written.path.read_text()
+    assert "first_alpha's average against 2 opponents" in text and "| first_alpha against old_beta (h2h) |" in text
+    assert "alpha against" not in text.replace("first_alpha against", "")
+
+
 def test_the_same_name_with_another_configuration_is_refused(engine, files):
     run_experiment(head_to_head(files, seeds=1, opponents={"beta": str(files["b"])}), engine)
     with pytest.raises(UserError, match="already has a run named 'h2h' with another configuration"):
@@ -141,6 +164,8 @@ def test_the_same_name_with_another_configuration_is_refused(engine, files):
     ({"policies": {"x": "bot"}}, "belong to a nash_averaging experiment"),
     ({"episodes": 2}, "episodes"),
     ({"kind": "league"}, "kind"),
+    ({"average_of": ["beta", "nobody"]}, "average_of names 'nobody', no opponent; opponents are beta, bot"),
+    ({"shown": {"gamma": "g"}}, "shown names 'gamma', no side; sides are alpha, beta, bot"),
 ])
 def test_a_bad_experiment_is_refused_naming_the_key(files, change, message):
     with pytest.raises(UserError, match=message):
