@@ -1,4 +1,4 @@
-"""`hcsp replay inspect`, `hcsp replay plot` and `hcsp bench replay`."""
+"""`hcsp replay inspect`, `hcsp replay plot`, `hcsp replay chain` and `hcsp bench replay`."""
 
 from __future__ import annotations
 
@@ -41,6 +41,21 @@ def _plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _chain(args: argparse.Namespace) -> int:
+    from workers.replay_chain import hit_chain
+
+    result = hit_chain(args.folder, args.side)
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    print(f"{result['folder']}: {result['points']} points, side {result['side']}'s hits but the serve")
+    for role, entry in result["roles"].items():
+        print(f"{role}: {entry['hits']} hits")
+        for what, n in entry["next"].items():
+            print(f"  {n:6d} ({n / entry['hits']:4.0%})  {what}")
+    return 0
+
+
 def _bench(args: argparse.Namespace) -> int:
     from workers.replay_bench import bench_replay
 
@@ -60,6 +75,13 @@ def register(add) -> None:
     p.add_argument("file", help="the MCAP replay to draw")
     p.add_argument("--out", required=True, help="PNG file to write")
     p.set_defaults(func=_plot)
+
+    p = add("replay", "chain", "over a folder of replays, what came after each hit of a side's FirstPass, "
+                                "SecPass and attacker (its team's skills as the game measures them)")
+    p.add_argument("folder", help="a folder of MCAP replays (hcsp eval matchup A B --replays DIR)")
+    p.add_argument("--side", default="a", help="the matchup's side whose team is counted: a (default) or b")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_chain)
 
     p = add("bench", "replay", "cost of MCAP logging at a sampling rate, and file size per simulated minute")
     p.add_argument("--batch", type=cli_args.worlds, default=256, help="games stepped together (default 256)")

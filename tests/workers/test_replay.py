@@ -211,3 +211,32 @@ def test_a_matchup_replay_file_is_named_by_the_episode_its_metadata_gives(tmp_pa
     assert len(set(numbers)) == len(numbers) and set(numbers) <= set(range(6))
     if rate == 1.0:
         assert sorted(numbers) == list(range(6))
+
+
+def test_the_chain_counts_every_hit_of_a_side_but_the_serve_by_role(tmp_path, capsys):
+    folder = tmp_path / "replays"
+    assert main(["eval", "matchup", "bot", "bot", "--episodes", "8", "--seeds", "1", "--games", "8",
+                 "--replays", str(folder)]) == 0
+    capsys.readouterr()
+    files = sorted(folder.glob("*.mcap"))
+    assert len(files) == 8
+    counted = {"a": 0, "b": 0}
+    for path in files:
+        replay = inspect_replay(path)
+        ours = int(replay["metadata"]["side_a_team"])
+        hits = [e for e in replay["timeline"] if e["type"] == "hit"][1:]  # the serve left out
+        counted["a"] += sum(int(e["team"]) == ours for e in hits)
+        counted["b"] += sum(int(e["team"]) != ours for e in hits)
+    for side in ("a", "b"):
+        assert main(["replay", "chain", str(folder), "--side", side, "--json"]) == 0
+        chain = json.loads(capsys.readouterr().out)
+        roles = chain["roles"]
+        assert chain["points"] == 8 and list(roles) == ["FirstPass", "SecPass", "Att"]
+        assert sum(r["hits"] for r in roles.values()) == counted[side] > 0
+        assert all(sum(r["next"].values()) == r["hits"] for r in roles.values())
+        # the rule-based team passes to its setter, and its setter to its attacker
+        assert roles["FirstPass"]["next"].get("to SecPass", 0) > 0 and roles["SecPass"]["next"].get("to Att", 0) > 0
+    assert main(["replay", "chain", str(tmp_path / "nothing")]) == 2
+    assert "no MCAP replays (*.mcap) in" in capsys.readouterr().err
+    assert main(["replay", "chain", str(folder), "--side", "c"]) == 2
+    assert "side 'c': one of a, b" in capsys.readouterr().err
