@@ -57,6 +57,21 @@ def test_the_headline_hcsp_policy_loads_and_its_manifest_says_how_to_remeasure_e
     assert "decisive" in manifest and "draws as half" in manifest
 
 
+def test_the_headline_experiment_plays_the_headline_files():
+    """`hcsp_headline.toml` plays the headline policy's own folder (its figures stay with those
+    files when another policy replaces checkpoints/league/hcsp): the two hold the same networks."""
+    import tomllib
+
+    preset = tomllib.loads((checkpoint.REPO / "presets" / "experiments" / "hcsp_headline.toml").read_text())
+    played = json.loads((checkpoint.REPO / preset["subject"]).read_text())
+    shipped = json.loads((HEADLINE / "population.json").read_text())
+
+    def networks(document: dict) -> list[tuple[str, dict[str, str]]]:
+        return [(m["sha256"], {k: v["sha256"] for k, v in m.get("skills", {}).items()}) for m in document["members"]]
+
+    assert networks(played) == networks(shipped) and shipped["training"] == played["training"]
+
+
 def test_the_shipped_copy_average_stage3_plays_its_grown_pool_against_stage2(capsys):
     from workers.hierarchy import high_level_from_spec, pool_of
 
