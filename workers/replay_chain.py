@@ -19,7 +19,7 @@ from mcap.reader import make_reader
 from sim.errors import UserError
 from sim.spec import ROLES, WorldSpec
 from workers.replay import METADATA_NAME
-from workers.replay_read import DECODE_ERRORS
+from workers.replay_read import DECODE_ERRORS, unreadable
 
 SIDES = ("a", "b")
 
@@ -35,8 +35,7 @@ def _events(path: Path) -> tuple[dict[str, str], list[dict]]:
                     metadata.update(record.metadata)
             events = [json.loads(m.data) for _s, _c, m in reader.iter_messages(topics=["/events"])]
     except DECODE_ERRORS as exc:
-        raise UserError(f"{path} is not a readable hcsp MCAP replay (truncated or corrupted?): "
-                        f"{type(exc).__name__}: {exc}") from None
+        raise unreadable(path, exc) from None
     return metadata, events
 
 

@@ -51,6 +51,12 @@ DECODE_ERRORS = (McapError, struct.error, EOFError, ValueError, KeyError, Runtim
                  ZstdError, OverflowError, MemoryError)
 
 
+def unreadable(path: Path, exc: BaseException) -> UserError:
+    """The error for a replay file that does not decode (one of `DECODE_ERRORS`)."""
+    return UserError(f"{path} is not a readable hcsp MCAP replay (truncated or corrupted?): "
+                     f"{type(exc).__name__}: {exc}")
+
+
 def read_replay(path: str | Path) -> Replay:
     path = Path(path)
     if not path.is_file():
@@ -58,8 +64,7 @@ def read_replay(path: str | Path) -> Replay:
     try:
         return _read(path)
     except DECODE_ERRORS as exc:
-        raise UserError(f"{path} is not a readable hcsp MCAP replay (truncated or corrupted?): "
-                        f"{type(exc).__name__}: {exc}") from None
+        raise unreadable(path, exc) from None
 
 
 def _read(path: Path) -> Replay:

@@ -240,3 +240,6 @@ def test_the_chain_counts_every_hit_of_a_side_but_the_serve_by_role(tmp_path, ca
     assert "no MCAP replays (*.mcap) in" in capsys.readouterr().err
     assert main(["replay", "chain", str(folder), "--side", "c"]) == 2
     assert "side 'c': one of a, b" in capsys.readouterr().err
+    (folder / "zz-cut.mcap").write_bytes(files[0].read_bytes()[:100])  # a file cut short among good ones
+    assert main(["replay", "chain", str(folder)]) == 2
+    assert "zz-cut.mcap is not a readable hcsp MCAP replay" in capsys.readouterr().err
