@@ -54,9 +54,13 @@ def test_reading_commands_leave_the_shipped_database_as_it_is(before, tmp_path):
     shown = _hcsp("league", "show", "--db", URL, "--json")
     assert shown.returncode == 0, shown.stderr
     assert json.loads(shown.stdout)["run"]["name"]
-    report = _hcsp("report", "hcsp-headline", "--db", URL, "--out", str(tmp_path / "results.md"))
+    report = _hcsp("report", "stage3-league-set-headline", "hcsp-headline", "--db", URL, "--out",
+                   str(tmp_path / "results.md"))
     assert report.returncode == 0, report.stderr
-    assert "hcsp against paper_bot" in (tmp_path / "results.md").read_text() and "in the database" not in report.stdout
+    written = (tmp_path / "results.md").read_text()
+    assert "stage3_league_set against paper_bot" in written and "in the database" not in report.stdout
+    # the previous headline's games, played under the label hcsp, are shown by the name of its folder now
+    assert "stage3_copy_average against paper_bot (hcsp-headline)" in written
     exported = _hcsp("league", "export", "sp", "--run", "baseline-sp", "--db", URL, "--out", str(tmp_path / "sp"))
     assert exported.returncode == 0, exported.stderr
     assert len(json.loads((tmp_path / "sp" / "population.json").read_text())["members"]) == 8
