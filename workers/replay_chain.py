@@ -45,10 +45,18 @@ def _result(point: dict, team: int) -> str:
     return "won" if int(point["winner"]) == team else "lost"
 
 
-def point_chain(events: list[dict], team: int, spec: WorldSpec) -> list[tuple[str, str]]:
-    """(role, what came next) for each of `team`'s hits in one point's events, the serve left out."""
-    roles = {d: ROLES[[k for k, t in enumerate(spec.teams) if t == spec.teams[d]].index(d)]
-             for d in range(spec.n_drones)}
+def drone_roles(spec: WorldSpec) -> dict[int, str]:
+    """Each drone's role: its place among its team's drones, in body order."""
+    seen: Counter = Counter()
+    roles = {}
+    for drone, team in enumerate(spec.teams):
+        roles[drone], seen[team] = ROLES[seen[team]], seen[team] + 1
+    return roles
+
+
+def point_chain(events: list[dict], team: int, roles: dict[int, str]) -> list[tuple[str, str]]:
+    """(role, what came next) for each of `team`'s hits in one point's events, the serve left out;
+    `roles`: each drone's (`drone_roles`)."""
     points = [e for e in events if e.get("type") == "point"]
     if not points:
         return []
@@ -71,10 +79,10 @@ def point_chain(events: list[dict], team: int, spec: WorldSpec) -> list[tuple[st
         elif rest[0]["type"] == "hit":
             out.append((role, f"touched by the other team at once, point {result}"))
         else:  # over the net
-            theirs = next((x for x in rest[1:] if x["type"] == "hit"), None)
-            back = any(x["type"] == "hit" and int(x["team"]) == team for x in rest[1:])
+            later = [x for x in rest[1:] if x["type"] == "hit"]
+            back = any(int(x["team"]) == team for x in later)
             out.append((role, "over the net, came back" if back else
-                        f"over the net, {'touched' if theirs else 'untouched'}, point {result}"))
+                        f"over the net, {'touched' if later else 'untouched'}, point {result}"))
     return out
 
 
@@ -86,7 +94,7 @@ def hit_chain(folder: str | Path, side: str = "a") -> dict:
     files = sorted(folder.glob("*.mcap")) if folder.is_dir() else []
     if not files:
         raise UserError(f"no MCAP replays (*.mcap) in {folder}; `hcsp eval matchup A B --replays DIR` writes them")
-    spec = WorldSpec()
+    roles = drone_roles(WorldSpec())
     counts = {role: Counter() for role in ROLES}
     points = 0
     for path in files:
@@ -94,7 +102,7 @@ def hit_chain(folder: str | Path, side: str = "a") -> dict:
         if "side_a_team" not in metadata:
             raise UserError(f"{path}: its metadata names no side_a_team, so the side's team is unknown")
         team = int(metadata["side_a_team"]) if side == "a" else 1 - int(metadata["side_a_team"])
-        for role, what in point_chain(events, team, spec):
+        for role, what in point_chain(events, team, roles):
             counts[role][what] += 1
         points += 1
     return {"folder": str(folder), "side": side, "points": points,

@@ -8,12 +8,18 @@ import json
 from sim import cli_args
 
 
+def _as_json(result: dict, args: argparse.Namespace) -> bool:
+    """With --json, prints `result` as one JSON object and says so; the command then prints nothing more."""
+    if args.json:
+        print(json.dumps(result))
+    return args.json
+
+
 def _inspect(args: argparse.Namespace) -> int:
     from workers.replay_read import inspect_replay
 
     result = inspect_replay(args.file)
-    if args.json:
-        print(json.dumps(result))
+    if _as_json(result, args):
         return 0
     print(f"{result['file']}: {result['control_steps']} control steps, {result['duration_s']:.2f} s")
     for key, value in result["metadata"].items():
@@ -45,8 +51,7 @@ def _chain(args: argparse.Namespace) -> int:
     from workers.replay_chain import hit_chain
 
     result = hit_chain(args.folder, args.side)
-    if args.json:
-        print(json.dumps(result))
+    if _as_json(result, args):
         return 0
     print(f"{result['folder']}: {result['points']} points, side {result['side']}'s hits but the serve")
     for role, entry in result["roles"].items():
@@ -60,7 +65,8 @@ def _bench(args: argparse.Namespace) -> int:
     from workers.replay_bench import bench_replay
 
     result = bench_replay(batch=args.batch, rate=args.rate, seconds=args.seconds)
-    print(json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items()))
+    if not _as_json(result, args):
+        print("\n".join(f"{k}: {v}" for k, v in result.items()))
     return 0
 
 
