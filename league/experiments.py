@@ -18,14 +18,22 @@ The experiment is a run in the database named by the preset's ``name``: each sid
 is a job whose result holds its rally figures, and every result is recorded once under the job's
 id and seed. Run again, it skips what was recorded, so a killed experiment resumes where it
 stopped; run with another configuration under the same name, it refuses.
+
+An experiment that names others in ``reuse`` takes their recorded result for a matchup seed they
+played the same way rather than playing it again: the same two sides in the same order by content
+(`fingerprint`: every file a side loads, by its sha256, and the shipped skills), the same episodes,
+seed and games. The result is copied under this experiment's own job and sides and says where it
+came from; the code that played it is not compared, so reuse within one database and one version.
 """
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import json
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any, Literal
 
@@ -103,6 +111,9 @@ class ExperimentConfig(StrictModel):
     shown: dict[Label, str] = {}
     # sentences for the report's list of budgets against the paper's
     notes: list[str] = []
+    # experiments in the same database whose matchup seeds played the same way are taken, not
+    # played again (the module's docstring)
+    reuse: list[str] = []
     # the report's summary table for this experiment's rows (`league.report.TABLES`), and per
     # opponent, group or "average" where it differs
     table: Literal["headline", "beyond", "ablations", "other"] = "headline"
@@ -212,6 +223,39 @@ class Entrant:
     solver: str
     group: str
 
+    @cached_property
+    def fingerprint(self) -> str:
+        return fingerprint(self.contender)
+
+
+def fingerprint(contender: Contender) -> str:
+    """The sha256 of what a side plays: its members' specs and weights, every file they name
+    replaced by the file's sha256 (so a side moved to another folder keeps it), the weights of a
+    flat policy by their tensors, and the shipped skills its drones run unless it names others."""
+    import torch
+
+    from workers.checkpoint import file_sha256, shipped_manifest
+
+    def canonical(value: Any) -> Any:
+        if isinstance(value, dict):
+            return {str(k): canonical(v) for k, v in sorted(value.items())}
+        if isinstance(value, list | tuple):
+            return [canonical(v) for v in value]
+        if isinstance(value, torch.Tensor):
+            array = value.detach().cpu().contiguous().numpy()
+            return f"tensor {array.dtype} {list(array.shape)} {hashlib.sha256(array.tobytes()).hexdigest()}"
+        if isinstance(value, str) and len(value) < 4096 and Path(value).is_file():
+            return f"file {file_sha256(value)}"
+        if value is None or isinstance(value, bool | int | float | str):
+            return value
+        return repr(value)
+
+    skills = {name: entry.get("sha256") for name, entry in shipped_manifest()["skills"].items()}
+    weights = [round(float(w), 12) for w in contender.weights]
+    text = json.dumps({"states": canonical(contender.states), "weights": weights, "shipped_skills": skills},
+                      sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
 
 def single_policy(ref: str) -> tuple[str, str | None]:
     """``FILE#NAME`` -> (FILE, NAME); anything else -> (ref, None)."""
@@ -302,6 +346,8 @@ def register(engine: sa.Engine, config: ExperimentConfig, entrants: list[Entrant
         with write_session(engine) as s:
             run = _stored_run(s, config) or registry.create_run(s, config.name,
                                                                  {"experiment": config.model_dump(mode="json")})
+            if "fingerprints" not in run.config:  # what each side played, for experiments that reuse its games
+                run.config = {**run.config, "fingerprints": {e.label: e.fingerprint for e in entrants}}
             registry.set_run_status(s, run.id, "running")
             found = {p.name: p for p in s.scalars(sa.select(Population).where(Population.run_id == run.id))}
             out = Registered(run.id, {}, {}, {})
@@ -323,12 +369,14 @@ def register(engine: sa.Engine, config: ExperimentConfig, entrants: list[Entrant
 
 # keys that change the report, not what is played
 PRESENTATION = ("paper", "notes", "runs", "table", "tables", "conclusions", "average_of", "shown")
+# ... and those that change where a result comes from, not what it is
+NOT_PLAYED = (*PRESENTATION, "reuse")
 
 
 def _played(config: dict[str, Any]) -> dict[str, Any]:
     """What decides the games. A key left empty (None, {} or []) is the same as one absent, so an
     experiment stored before a key existed resumes."""
-    return {k: v for k, v in config.items() if k not in PRESENTATION and v not in (None, {}, [])}
+    return {k: v for k, v in config.items() if k not in NOT_PLAYED and v not in (None, {}, [])}
 
 
 def _stored_run(s: Any, config: ExperimentConfig) -> Run | None:
@@ -405,20 +453,26 @@ def run_experiment(config: ExperimentConfig, engine: sa.Engine,
         return Side(population_id=reg.populations[label], weights=reg.weights[label])
 
     todo = [(a, b, config.seed + k) for a, b in config.matchups() for k in range(config.seeds)]
+    played = _reusable(engine, config, reg.run_id)
     for n, (a, b, seed) in enumerate(todo, 1):
         payload = {"a": a, "b": b, "seed": seed, "episodes": config.episodes}
         job = _job_for(engine, reg.run_id, payload)
         if job is None:
             continue
-        report = play_matchup(entrants[a].contender, entrants[b].contender, config.episodes, 1, seed, config.games,
-                              nthread=config.threads)
-        row = report["seeds"][0]
-        w, d, l = (row["a"][k] for k in ("wins", "draws", "losses"))
+        found = played.get((entrants[a].fingerprint, entrants[b].fingerprint, seed))
+        if found is not None:
+            result = {**found, **payload}
+            w, d, l = (result[k] for k in ("wins", "draws", "losses"))
+        else:
+            report = play_matchup(entrants[a].contender, entrants[b].contender, config.episodes, 1, seed,
+                                  config.games, nthread=config.threads)
+            row = report["seeds"][0]
+            w, d, l = (row["a"][k] for k in ("wins", "draws", "losses"))
+            result = {**payload, "wins": w, "draws": d, "losses": l, "win_rate": row["a"]["win_rate"],
+                      "ci95": row["a"]["ci95"], "rally": row["rally"], "env_steps": row["env_steps"],
+                      "wall_s": row["wall_s"], "fault_counts": report["fault_counts"]}
         record_result(engine, side(a), side(b), seed=seed, wins=w, draws=d, losses=l,
-                      fault_counts=report["fault_counts"], job_id=job.id, run_id=reg.run_id)
-        result = {**payload, "wins": w, "draws": d, "losses": l, "win_rate": row["a"]["win_rate"],
-                  "ci95": row["a"]["ci95"], "rally": row["rally"], "env_steps": row["env_steps"],
-                  "wall_s": row["wall_s"], "fault_counts": report["fault_counts"]}
+                      fault_counts=result["fault_counts"], job_id=job.id, run_id=reg.run_id)
         jobs.finish(engine, job.id, WORKER, result)
         on_result({**result, "done": n, "of": len(todo)})
     if per_policy:
@@ -426,6 +480,45 @@ def run_experiment(config: ExperimentConfig, engine: sa.Engine,
     with write_session(engine) as s:
         registry.set_run_status(s, reg.run_id, "done")
     return summary(engine, config.name)
+
+
+def _reusable(engine: sa.Engine, config: ExperimentConfig, run_id: int) -> dict[tuple[str, str, int], dict[str, Any]]:
+    """The results this experiment may take from those its ``reuse`` names, by (the two sides'
+    fingerprints, seed): matchup seeds they played themselves at the same episodes and games,
+    each result with its figures of compute moved under ``reused_from`` (this experiment spent
+    none on it). An experiment named there that the database lacks is refused."""
+    if not config.reuse:
+        return {}
+
+    def attempt() -> dict[tuple[str, str, int], dict[str, Any]]:
+        out: dict[tuple[str, str, int], dict[str, Any]] = {}
+        with read_session(engine) as s:
+            for name in config.reuse:
+                source = s.scalars(sa.select(Run).where(Run.name == name)).first()
+                if source is None or "experiment" not in source.config:
+                    raise UserError(f"reuse names {name!r}, no experiment in this database; run it first or "
+                                    "leave it out of reuse")
+                if source.id == run_id:
+                    continue
+                theirs = source.config["experiment"]
+                prints = source.config.get("fingerprints", {})
+                if (theirs.get("episodes"), theirs.get("games")) != (config.episodes, config.games):
+                    continue
+                for job in s.scalars(sa.select(Job).where(Job.run_id == source.id, Job.kind == JOB_KIND,
+                                                          Job.state == "done").order_by(Job.id)):
+                    a, b = job.payload["a"], job.payload["b"]
+                    if a not in prints or b not in prints:
+                        continue  # a side registered before fingerprints were kept
+                    result = dict(job.result or {})
+                    # where the games were played: this source, or the one it took them from
+                    result.setdefault("reused_from", {"experiment": name, "job_id": job.id, "a": a, "b": b,
+                                                      "env_steps": result.get("env_steps", 0),
+                                                      "wall_s": result.get("wall_s", 0.0)})
+                    out.setdefault((prints[a], prints[b], int(job.payload["seed"])),
+                                   {**result, "env_steps": 0, "wall_s": 0.0})
+        return out
+
+    return with_retry(attempt)
 
 
 def _nash_evaluation(engine: sa.Engine, config: ExperimentConfig, reg: Registered,
@@ -480,6 +573,7 @@ def summary(engine: sa.Engine, name: str) -> dict[str, Any]:
             matchups.append({"a": a, "b": b, "seeds": len(rows), **over_seeds(rows),
                              "env_steps": sum(r["env_steps"] for r in rows),
                              "wall_s": round(sum(r["wall_s"] for r in rows), 1),
+                             "reused": sum("reused_from" in r for r in rows),
                              "rally": _mean_rally([r["rally"] for r in rows])})
         populations = {p.name: p for p in s.scalars(sa.select(Population).where(Population.run_id == run.id))}
         sides = []

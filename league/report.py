@@ -178,8 +178,11 @@ def _experiment_section(engine: sa.Engine, run: Run, out: Path, stem: str, files
     steps = sum(m["env_steps"] for m in report["matchups"])
     wall = sum(m["wall_s"] for m in report["matchups"])
     threads = int(config["threads"])
+    reused = sum(m.get("reused", 0) for m in report["matchups"])
+    taken = (f" A further {reused} matchup seeds were taken from {', '.join(config.get('reuse', []))}, which played "
+             "them the same way, not played again." if reused else "")
     section.lines += ["", f"Evaluation compute: {steps:,} environment steps in {wall / 60:.1f} minutes on {threads} "
-                          f"MuJoCo thread{'s' if threads > 1 else ''} ({wall * threads / 3600:.2f} CPU hours)."]
+                          f"MuJoCo thread{'s' if threads > 1 else ''} ({wall * threads / 3600:.2f} CPU hours).{taken}"]
     return section
 
 

@@ -15,6 +15,8 @@ or a move to another machine with what was committed, loses at most the step's u
 
 from __future__ import annotations
 
+import itertools
+import json
 import os
 import shutil
 import sqlite3
@@ -115,31 +117,46 @@ def league_estimate(config: Any) -> tuple[int, float]:
     return steps, cpu_s / 3600
 
 
-def experiment_estimate(config: Any) -> tuple[int, float]:
-    """(points, CPU hours) of an experiment: its matchups x episodes x seeds."""
-    points = len(config.matchups()) * config.episodes * config.seeds
-    return points, points / EPISODES_PER_CPU_S / 3600
-
-
-def planned_experiment(path: str, load: Any) -> tuple[str, int, float]:
+def planned_experiment(path: str, load: Any, earlier: dict[str, set] | None = None) -> tuple[str, int, float]:
     """(name, points, CPU hours) of an experiment preset; one that draws its policies from
-    populations earlier steps export is planned from its draw's count before they exist."""
-    from math import comb
+    populations earlier steps export is planned from its draw's count before they exist. Matchups
+    that an experiment its ``reuse`` names plans with the same sides (in ``earlier``: each planned
+    experiment's matchup keys, which this adds to) are not counted."""
+    name, keys, how = planned_matchups(path, load)
+    if earlier is not None:
+        taken = set().union(*(earlier.get(str(x), set()) for x in how["reuse"]))
+        earlier[name] = set(keys)
+        keys = [k for k in keys if k not in taken]
+    points = len(keys) * how["episodes"] * how["seeds"]
+    return name, points, points / EPISODES_PER_CPU_S / 3600
 
+
+def planned_matchups(path: str, load: Any) -> tuple[str, list[tuple], dict[str, Any]]:
+    """(name, a key per matchup: its two sides, episodes and games, and its episodes, seeds and
+    reuse). A draw whose populations are not exported yet stands for its policies by the draw and
+    their place in it."""
+    raw = read_toml(path)
     try:
         config = load(path)
     except UserError:
-        raw = read_toml(path)
         draw = raw.get("draw") if isinstance(raw.get("draw"), dict) else None
         sources = draw.get("from", {}) if draw else {}
         if not sources or all(Path(str(f)).is_file() for f in sources.values()):
             raise  # not a draw waiting for its populations: the preset's own error
-        n = int(draw.get("count", 0)) + len(raw.get("policies", {}))
-        matchups = comb(n, 2) + len(raw.get("scored", {})) * n  # every pair, and each scored side against the set
-        points = matchups * int(raw.get("episodes", 500)) * int(raw.get("seeds", 3))
-        return str(raw.get("name")), points, points / EPISODES_PER_CPU_S / 3600
-    points, hours = experiment_estimate(config)
-    return config.name, points, hours
+        drawn = json.dumps({k: draw.get(k) for k in ("count", "seed", "from")}, sort_keys=True)
+        policies = [str(v) for v in raw.get("policies", {}).values()]
+        policies += [f"drawn {k} of {drawn}" for k in range(int(draw.get("count", 0)))]
+        pairs = [*itertools.combinations(policies, 2),
+                 *((str(x), p) for x in raw.get("scored", {}).values() for p in policies)]
+        name = str(raw.get("name"))
+        how = {"episodes": int(raw.get("episodes", 500)), "seeds": int(raw.get("seeds", 3)),
+               "games": int(raw.get("games", 64)), "reuse": [str(x) for x in raw.get("reuse", [])]}
+    else:
+        sides = config.sides()
+        pairs = [(sides[a], sides[b]) for a, b in config.matchups()]
+        name = config.name
+        how = {"episodes": config.episodes, "seeds": config.seeds, "games": config.games, "reuse": config.reuse}
+    return name, [(*pair, how["episodes"], how["games"]) for pair in pairs], how
 
 
 # ------------------------------------------------------------------------------ state
@@ -165,13 +182,14 @@ def describe(plan: Plan, engine: sa.Engine | None) -> list[dict[str, Any]]:
     from league.experiments import load_experiment
 
     rows = []
+    planned: dict[str, set] = {}  # each experiment's matchups, for those that reuse its games
     for step in plan.steps:
         if step.kind == "league":
             config = load_config(step.preset)
             name, (work, hours) = config.run.name, league_estimate(config)
             unit = "environment steps"
         elif step.kind == "experiment":
-            name, work, hours = planned_experiment(step.preset, load_experiment)
+            name, work, hours = planned_experiment(step.preset, load_experiment, planned)
             unit = "points"
         else:
             name, work, unit = f"skill-{step.skill}", step.steps, "environment steps"

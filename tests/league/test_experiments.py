@@ -470,3 +470,45 @@ def test_a_broken_stage3_checkpoint_folder_is_refused_by_name(tmp_path, capsys, 
     code = main(["eval", "matchup", str(folder), "bot", "--episodes", "4", "--seeds", "1"])
     err = capsys.readouterr().err
     assert code == 2 and message in err and "Traceback" not in err, err
+
+
+def test_an_experiment_takes_the_games_another_played_the_same_way_and_plays_only_the_rest(engine, files, tmp_path):
+    def nash(name, policies, **extra):
+        return parse_experiment({"name": name, "kind": "nash_averaging", "episodes": EPISODES, "seeds": 2,
+                                 "games": 4, "policies": policies, **extra}, "test")
+
+    first = run_experiment(nash("first", {"a0": f"{files['a']}#alpha-0", "b": str(files["b"])}), engine)
+    # the same two sides under other labels, moved to another folder, and a third: only its pairs play
+    moved = tmp_path / "moved"
+    shutil.copytree(files["a"].parent, moved)
+    played = []
+    config = nash("second", {"random": "random", "x": f"{moved / 'population.json'}#alpha-0", "y": str(files["b"])},
+                  reuse=["first"])
+    second = run_experiment(config, engine, lambda r: played.append(r) if "reused_from" not in r else None)
+    assert sorted((r["a"], r["b"]) for r in played) == [("random", "x")] * 2 + [("random", "y")] * 2
+    ours = {(m["a"], m["b"]): m for m in second["matchups"]}
+    theirs = first["matchups"][0]
+    assert ours[("x", "y")]["reused"] == 2 and ours[("random", "x")]["reused"] == 0
+    for k in ("wins", "draws", "losses", "point_ends"):
+        assert ours[("x", "y")][k] == theirs[k]
+    assert ours[("x", "y")]["env_steps"] == 0 and theirs["env_steps"] > 0  # this experiment spent nothing on it
+    with read_session(engine) as s:
+        [job, _] = [j for j in s.scalars(sa.select(Job).where(Job.run_id == second["run_id"], Job.kind == JOB_KIND))
+                    if j.payload["a"] == "x"]
+        results = s.scalars(sa.select(MatchResult).where(MatchResult.run_id == second["run_id"])).all()
+    assert job.result["reused_from"]["experiment"] == "first" and job.result["reused_from"]["env_steps"] > 0
+    assert len(results) == 6  # every matchup seed recorded under this experiment's own sides
+    assert second["nash"]["labels"] == ["random", "x", "y"]
+    text = write_report(engine, ["second"], tmp_path / "results.md").path.read_text()
+    assert "A further 2 matchup seeds were taken from first" in text
+
+    # a side whose files changed is played again, though its path and label are the same
+    changed = flat_population(tmp_path / "b2", "beta", [9], [1.0])
+    shutil.copy(changed, files["b"])
+    third = nash("third", {"a0": f"{files['a']}#alpha-0", "b": str(files["b"])}, reuse=["first"])
+    again = []
+    shutil.copy(changed.parent / json.loads(changed.read_text())["members"][0]["checkpoint"], files["b"].parent)
+    run_experiment(third, engine, again.append)
+    assert len(again) == 2 and not any("reused_from" in r for r in again)
+    with pytest.raises(UserError, match="reuse names 'nowhere', no experiment in this database"):
+        run_experiment(nash("fourth", {"a0": "random", "b": "bot"}, reuse=["nowhere"]), engine)

@@ -158,3 +158,22 @@ def test_an_experiment_drawing_from_populations_not_exported_yet_is_planned_from
     preset.write_text('name = "broken"\nkind = "nash_averaging"\nepisodes = 2\n')  # no draw: its own error
     with pytest.raises(UserError, match="episodes"):
         planned_experiment(str(preset), load_experiment)
+
+
+def test_an_experiment_that_reuses_another_is_planned_without_the_matchups_that_one_plays(tmp_path):
+    from league.experiments import load_experiment
+    from league.reproduce import planned_experiment
+
+    draw = f'[draw]\ncount = 4\nseed = 7\n[draw.from]\na = "{tmp_path}/later/population.json"\n'
+    first, second = tmp_path / "first.toml", tmp_path / "second.toml"
+    first.write_text('name = "first"\nkind = "nash_averaging"\nepisodes = 100\nseeds = 2\n' + draw)
+    second.write_text('name = "second"\nkind = "nash_averaging"\nepisodes = 100\nseeds = 2\nreuse = ["first"]\n'
+                      '[policies]\nbot = "bot"\n' + draw)
+    planned: dict = {}
+    assert planned_experiment(str(first), load_experiment, planned)[1] == 6 * 100 * 2  # 4 drawn: 6 pairs
+    # 5 policies: 10 pairs, 6 of them the first's (the same draw), so the 4 with the Bot are left
+    assert planned_experiment(str(second), load_experiment, planned)[1] == 4 * 100 * 2
+    assert planned_experiment(str(second), load_experiment)[1] == 10 * 100 * 2  # alone, it plays them all
+    other = tmp_path / "other.toml"  # another episode count is not the same games
+    other.write_text(second.read_text().replace("episodes = 100", "episodes = 50").replace('"second"', '"other"'))
+    assert planned_experiment(str(other), load_experiment, planned)[1] == 10 * 50 * 2
