@@ -70,10 +70,13 @@ class Draw(StrictModel):
     """Policies of a Nash averaging drawn at random from trained populations, as the paper draws
     its ten: ``count`` members, without replacement and each equally likely, from every member of
     the population files ``from`` names (built-in members, the random high level, are never drawn),
-    by ``seed``. A drawn member is the policy ``LABEL:MEMBER`` of the group ``LABEL``."""
+    by ``seed``; with ``at_least``, that many are first drawn from each file and the rest from
+    all the members left, so that every population is among them. A drawn member is the policy
+    ``LABEL:MEMBER`` of the group ``LABEL``."""
 
     count: int = Field(ge=2, le=100)
     seed: Seed = 0
+    at_least: int = Field(0, ge=0)
     from_: dict[Label, str] = Field(alias="from", min_length=1)
 
 
@@ -176,12 +179,25 @@ class ExperimentConfig(StrictModel):
                 _, members = read_population_file(path)
             except UserError as exc:
                 raise ValueError(f"draw.from.{label}: {exc}") from None
-            pool += [(label, m["name"]) for m in members if "builtin" not in m]
+            trained = [(label, m["name"]) for m in members if "builtin" not in m]
+            if len(trained) < draw.at_least:
+                raise ValueError(f"draw.from.{label}: {len(trained)} trained members, fewer than draw.at_least "
+                                 f"{draw.at_least}")
+            pool += trained
         if draw.count > len(pool):
             raise ValueError(f"draw.count {draw.count} is more than the {len(pool)} trained members of "
                              f"{', '.join(draw.from_)}")
-        picked = np.random.default_rng(draw.seed).choice(len(pool), size=draw.count, replace=False)
-        for k in sorted(int(i) for i in picked):
+        if draw.count < draw.at_least * len(draw.from_):
+            raise ValueError(f"draw.count {draw.count} is fewer than draw.at_least {draw.at_least} from each of the "
+                             f"{len(draw.from_)} populations")
+        rng = np.random.default_rng(draw.seed)
+        picked: list[int] = []
+        for label in draw.from_ if draw.at_least else []:  # at_least from each, then the rest from all left
+            own = [k for k, (x, _) in enumerate(pool) if x == label]
+            picked += [own[int(i)] for i in rng.choice(len(own), size=draw.at_least, replace=False)]
+        left = [k for k in range(len(pool)) if k not in picked]
+        picked += [left[int(i)] for i in rng.choice(len(left), size=draw.count - len(picked), replace=False)]
+        for k in sorted(picked):
             label, member = pool[k]
             name = f"{label}:{member}"
             if name in self.policies:

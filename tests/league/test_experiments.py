@@ -339,11 +339,11 @@ def test_changing_only_the_papers_figures_or_notes_updates_the_stored_experiment
     assert "| Beta is weak. |" in beyond  # each row's conclusion, its last column
 
 
-def _drawn(files, tmp_path, count, seed, **extra):
+def _drawn(files, tmp_path, count, seed, draw_at_least=0, **extra):
     many = flat_population(tmp_path / "c", "gamma", [4, 5, 6, 7], [0.25] * 4)
     return parse_experiment({"name": "drawn", "kind": "nash_averaging", "episodes": EPISODES, "seeds": 1,
                              "games": 4, **extra,
-                             "draw": {"count": count, "seed": seed,
+                             "draw": {"count": count, "seed": seed, "at_least": draw_at_least,
                                       "from": {"a": str(files["a"]), "b": str(files["b"]), "c": str(many)}}}, "test")
 
 
@@ -512,3 +512,15 @@ def test_an_experiment_takes_the_games_another_played_the_same_way_and_plays_onl
     assert len(again) == 2 and not any("reused_from" in r for r in again)
     with pytest.raises(UserError, match="reuse names 'nowhere', no experiment in this database"):
         run_experiment(nash("fourth", {"a0": "random", "b": "bot"}, reuse=["nowhere"]), engine)
+
+
+def test_a_draw_can_take_at_least_so_many_from_every_population(files, tmp_path):
+    for seed in range(6):
+        config = _drawn(files, tmp_path, 4, seed=seed, draw_at_least=1)
+        assert {label.split(":")[0] for label in config.policies} == {"a", "b", "c"} and len(config.policies) == 4
+    assert _drawn(files, tmp_path, 4, seed=3, draw_at_least=1).policies == _drawn(
+        files, tmp_path, 4, seed=3, draw_at_least=1).policies
+    with pytest.raises(UserError, match=r"draw.from.b: 1 trained members, fewer than draw.at_least 2"):
+        _drawn(files, tmp_path, 6, seed=0, draw_at_least=2)
+    with pytest.raises(UserError, match=r"draw.count 2 is fewer than draw.at_least 1 from each of the 3"):
+        _drawn(files, tmp_path, 2, seed=0, draw_at_least=1)
