@@ -188,7 +188,6 @@ def bench_stage3(batch: int = 256, nthread: int | None = None, rollout_steps: in
     MuJoCo thread each (`workers.shards`; default one per core, the `[stage3] processes` of a
     two-core machine), each update here beside the next collection. `processes = 1` collects in
     this process on `nthread` MuJoCo threads, the update on a thread beside it."""
-    import json
 
     from workers import checkpoint, highlevel
     from workers.bench import cores
@@ -203,9 +202,7 @@ def bench_stage3(batch: int = 256, nthread: int | None = None, rollout_steps: in
     nthread = nthread or os.cpu_count() or 1
     processes = processes or cores()
     torch.set_num_threads(1)
-    shipped = checkpoint.REPO / "checkpoints" / "league" / "stage2"
-    leader = max(json.loads((shipped / "population.json").read_text())["members"], key=lambda m: m["weight"])
-    policy, _ = highlevel.load(shipped / leader["checkpoint"])
+    policy, _ = highlevel.load(checkpoint.shipped_stage2_leader())
     hl_learner = HighLevelPPO(policy.train())
     trainee, reference, config = start_trainee(skill, PPOConfig(**REFINE_DEFAULTS))
     skill_learner = PPO(trainee, config)

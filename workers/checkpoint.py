@@ -279,6 +279,15 @@ def shipped_checkpoint(skill: str) -> Path:
     return REPO / entry["checkpoint"]
 
 
+def shipped_stage2_leader() -> Path:
+    """The high-level checkpoint of the shipped Stage II population's member of the largest weight
+    (the newest on a tie): the network the benches and Stage III's tests refine from."""
+    folder = REPO / "checkpoints" / "league" / "stage2"
+    members = json.loads((folder / "population.json").read_text())["members"]
+    k = max(range(len(members)), key=lambda i: (float(members[i]["weight"]), i))
+    return folder / members[k]["checkpoint"]
+
+
 def record_shipped(skill: str, checkpoint: Path, entry: dict) -> None:
     """Adds or replaces the manifest entry of a shipped skill (atomic write)."""
     manifest = shipped_manifest()

@@ -20,7 +20,6 @@ from sim.errors import UserError
 from workers import checkpoint
 from workers.stage3 import refine_skill
 
-SHIPPED_STAGE2 = checkpoint.REPO / "checkpoints" / "league" / "stage2"
 FOREIGN = {
     # the bytes test_malformed_checkpoints calls garbage: a pickle-protocol-4 header, then nonsense
     "garbage": b"\x80\x04not a checkpoint at all" * 10,
@@ -95,9 +94,7 @@ RESUME_CASES = ("garbage", "pickle of a dict", "random bytes", "truncated", "a t
 
 @pytest.mark.parametrize("how", RESUME_CASES)
 def test_a_corrupt_refinement_resume_file_is_one_line_naming_it(tmp_path, how):
-    document = json.loads((SHIPPED_STAGE2 / "population.json").read_text())
-    leader = max(document["members"], key=lambda m: m["weight"])  # as test_stage3's resumed refinement
-    stage2 = SHIPPED_STAGE2 / leader["checkpoint"]
+    stage2 = checkpoint.shipped_stage2_leader()  # as test_stage3's resumed refinement
     last = corrupt_resume_file(tmp_path / "refine", how)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

@@ -21,12 +21,9 @@ from workers.shards import SHARD_SEED, ShardedRollouts, merge_high_level, split
 from workers.stage3 import REFINE_DEFAULTS, refine_skill, start_trainee
 from workers.trainee import trainee_state
 
-SHIPPED_STAGE2 = checkpoint.REPO / "checkpoints" / "league" / "stage2"
-
 
 def stage2_leader() -> str:
-    document = json.loads((SHIPPED_STAGE2 / "population.json").read_text())
-    return str(SHIPPED_STAGE2 / max(document["members"], key=lambda m: m["weight"])["checkpoint"])
+    return str(checkpoint.shipped_stage2_leader())
 
 
 @pytest.fixture(scope="module")

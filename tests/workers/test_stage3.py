@@ -19,8 +19,6 @@ from workers.stage3 import refine_skill, start_trainee
 from workers.team_controller import TeamController
 from workers.trainee import SkillTrainee, gaussian_kl, trainee_state
 
-SHIPPED_STAGE2 = checkpoint.REPO / "checkpoints" / "league" / "stage2"
-
 
 def test_the_kl_penalty_matches_hand_computed_gaussians():
     # dim 1: log(2/1) + (1 + (0-1)^2) / (2*4) - 1/2 = ln 2 - 1/4; dim 2: log(2/2) + (4 + 0) / 8 - 1/2 = 0
@@ -135,9 +133,7 @@ def start_trainee_defaults():
 
 def test_a_refinement_killed_after_its_first_update_resumes_and_evaluates_its_checkpoints(tmp_path):
     # the shipped Stage II leader: it plays pass, set, attack, so Set runs within a few seconds
-    document = json.loads((SHIPPED_STAGE2 / "population.json").read_text())
-    leader = max(document["members"], key=lambda m: m["weight"])
-    stage2 = SHIPPED_STAGE2 / leader["checkpoint"]
+    stage2 = checkpoint.shipped_stage2_leader()
     opponents, weights = [{"kind": "random"}, {"kind": "bot"}], [0.5, 0.5]
     rollouts = Rollouts(4)
     kwargs = dict(skills=["set"], high_level=str(stage2), opponents=opponents, weights=weights,
@@ -180,9 +176,7 @@ def test_the_shipped_stage3_candidate_plays_its_refined_set():
 def test_the_learners_drones_run_the_frozen_skills_an_earlier_refinement_kept():
     from league.population_files import load_population_side
 
-    document = json.loads((SHIPPED_STAGE2 / "population.json").read_text())
-    leader = max(document["members"], key=lambda m: m["weight"])
-    policy, _ = highlevel.load(SHIPPED_STAGE2 / leader["checkpoint"])
+    policy, _ = highlevel.load(checkpoint.shipped_stage2_leader())
     learner = {"head_sizes": list(policy.head_sizes), "weights": policy.state_dict()}
     _, [side], _ = load_population_side(checkpoint.REPO / "checkpoints" / "league" / "stage3" / "population.json")
 
@@ -202,9 +196,7 @@ def test_a_refinement_whose_curve_flattened_stops_early_and_stays_stopped(tmp_pa
     from workers import stage3
 
     monkeypatch.setattr(stage3, "WINDOW", 2)  # the training win rate over the last 2 updates
-    document = json.loads((SHIPPED_STAGE2 / "population.json").read_text())
-    leader = max(document["members"], key=lambda m: m["weight"])
-    kwargs = dict(skills=["set"], high_level=str(SHIPPED_STAGE2 / leader["checkpoint"]), opponents=[{"kind": "bot"}],
+    kwargs = dict(skills=["set"], high_level=str(checkpoint.shipped_stage2_leader()), opponents=[{"kind": "bot"}],
                   weights=[1.0], updates=12, checkpoint_every=100, out=tmp_path / "refine", rollout_steps=60,
                   eval_episodes=4, threshold=0.0, rollouts=Rollouts(4), flat_after=1, log=lambda _: None)
     first = refine_skill(**kwargs)
@@ -220,10 +212,8 @@ def test_a_refinement_whose_curve_flattened_stops_early_and_stays_stopped(tmp_pa
 
 
 def test_a_refinement_with_its_high_level_frozen_trains_the_skill_alone(tmp_path):
-    document = json.loads((SHIPPED_STAGE2 / "population.json").read_text())
-    leader = max(document["members"], key=lambda m: m["weight"])
-    parent, _ = highlevel.load(SHIPPED_STAGE2 / leader["checkpoint"])
-    got = refine_skill(skills=["set"], high_level=str(SHIPPED_STAGE2 / leader["checkpoint"]),
+    parent, _ = highlevel.load(checkpoint.shipped_stage2_leader())
+    got = refine_skill(skills=["set"], high_level=str(checkpoint.shipped_stage2_leader()),
                        opponents=[{"kind": "bot"}], weights=[1.0], updates=2, checkpoint_every=2,
                        out=tmp_path / "refine", rollout_steps=150, eval_episodes=4, threshold=0.0,
                        rollouts=Rollouts(4), refine_high_level=False, log=lambda _: None)
