@@ -39,7 +39,7 @@ from typing import Any, Literal
 
 import numpy as np
 import sqlalchemy as sa
-from pydantic import Field, ValidationError, model_validator
+from pydantic import ConfigDict, Field, ValidationError, ValidationInfo, model_validator
 
 from league import jobs, registry
 from league.db import read_session, with_retry, write_session
@@ -73,6 +73,9 @@ class Draw(StrictModel):
     by ``seed``; with ``at_least``, that many are first drawn from each file and the rest from
     all the members left, so that every population is among them. A drawn member is the policy
     ``LABEL:MEMBER`` of the group ``LABEL``."""
+
+    # a preset says ``from``; a stored configuration (its dump) says ``from_``
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, populate_by_name=True)
 
     count: int = Field(ge=2, le=100)
     seed: Seed = 0
@@ -126,7 +129,7 @@ class ExperimentConfig(StrictModel):
     conclusions: dict[Label, str] = {}
 
     @model_validator(mode="after")
-    def _sides_for_the_kind(self) -> ExperimentConfig:
+    def _sides_for_the_kind(self, info: ValidationInfo) -> ExperimentConfig:
         if self.kind == "head_to_head":
             if self.subject is None or not self.opponents:
                 raise ValueError("a head_to_head experiment needs a subject and at least one opponent")
@@ -139,7 +142,8 @@ class ExperimentConfig(StrictModel):
                 raise ValueError(f"average_of names {', '.join(map(repr, unknown))}, no opponent; opponents are "
                                  f"{', '.join(self.opponents)}")
         else:
-            if self.draw is not None:
+            # a stored configuration holds its drawn policies: drawn again, they would be twice
+            if self.draw is not None and not (info.context or {}).get("stored"):
                 self._drawn(self.draw)
             if len(self.policies) < 2:
                 raise ValueError(f"a nash_averaging experiment needs at least 2 policies, got {len(self.policies)}")
@@ -214,6 +218,12 @@ class ExperimentConfig(StrictModel):
         if self.kind == "head_to_head":
             return {self.subject_label: str(self.subject), **self.opponents}
         return {**self.policies, **self.scored}
+
+
+def stored_experiment(data: dict[str, Any]) -> ExperimentConfig:
+    """An experiment's configuration as the database stores it (`ExperimentConfig.model_dump`):
+    its draw already made, so no population file is read again."""
+    return ExperimentConfig.model_validate(data, context={"stored": True})
 
 
 def load_experiment(path: str | Path) -> ExperimentConfig:
@@ -580,7 +590,7 @@ def summary(engine: sa.Engine, name: str) -> dict[str, Any]:
         run = s.scalars(sa.select(Run).where(Run.name == name)).first()
         if run is None or "experiment" not in run.config:
             raise UserError(f"no experiment named {name!r} in this database")
-        config = ExperimentConfig.model_validate(run.config["experiment"])
+        config = stored_experiment(run.config["experiment"])
         done = [j for j in s.scalars(sa.select(Job).where(Job.run_id == run.id, Job.kind == JOB_KIND)
                                      .order_by(Job.id)) if j.state == "done"]
         matchups = []

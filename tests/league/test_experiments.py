@@ -524,3 +524,16 @@ def test_a_draw_can_take_at_least_so_many_from_every_population(files, tmp_path)
         _drawn(files, tmp_path, 6, seed=0, draw_at_least=2)
     with pytest.raises(UserError, match=r"draw.count 2 is fewer than draw.at_least 1 from each of the 3"):
         _drawn(files, tmp_path, 2, seed=0, draw_at_least=1)
+
+
+def test_a_drawn_nash_averaging_plays_resumes_and_is_read_back_without_its_files(engine, files, tmp_path):
+    config = _drawn(files, tmp_path, 3, seed=5, draw_at_least=1)
+    report = run_experiment(config, engine)
+    assert report["complete"] and report["nash"]["labels"] == list(config.policies)
+    assert sorted(report["nash"]["groups"]) == ["a", "b", "c"]  # one drawn member each, its population's group
+    again = run_experiment(_drawn(files, tmp_path, 3, seed=5, draw_at_least=1), engine,
+                           lambda r: pytest.fail(f"played {r} again"))
+    assert again["nash"]["labels"] == report["nash"]["labels"]
+    for folder in ("a", "b", "c"):  # the stored configuration holds its draw: no population file is read
+        shutil.rmtree(tmp_path / folder)
+    assert summary(engine, "drawn")["nash"]["labels"] == report["nash"]["labels"]
