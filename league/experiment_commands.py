@@ -102,10 +102,13 @@ def _run(config, args: argparse.Namespace) -> int:
     progress = Progress()
 
     def on_result(r: dict[str, Any]) -> None:
+        taken = r.get("reused_from", {}).get("experiment")
         progress.show({"stage": "experiment", **{k: r[k] for k in ("a", "b", "seed", "wins", "draws", "losses",
-                                                                  "done", "of")}},
+                                                                  "done", "of")},
+                       **({"taken_from": taken} if taken else {})},
                       f"{config.name}: {r['done']}/{r['of']}  {r['a']} vs {r['b']} seed {r['seed']}: "
-                      f"{r['wins']}/{r['draws']}/{r['losses']} (w/d/l), win rate {r['win_rate']:.3f}", force=True)
+                      f"{r['wins']}/{r['draws']}/{r['losses']} (w/d/l), win rate {r['win_rate']:.3f}"
+                      + (f" (taken from {taken})" if taken else ""), force=True)
 
     try:
         report = run_experiment(config, engine, on_result)

@@ -537,3 +537,17 @@ def test_a_drawn_nash_averaging_plays_resumes_and_is_read_back_without_its_files
     for folder in ("a", "b", "c"):  # the stored configuration holds its draw: no population file is read
         shutil.rmtree(tmp_path / folder)
     assert summary(engine, "drawn")["nash"]["labels"] == report["nash"]["labels"]
+
+
+def test_the_experiment_command_says_which_matchup_seeds_it_took_from_another(engine, files, tmp_path, capsys):
+    def preset(name, extra=""):
+        path = tmp_path / f"{name}.toml"
+        path.write_text(f'name = "{name}"\nkind = "nash_averaging"\nepisodes = {EPISODES}\nseeds = 1\ngames = 4\n'
+                        f'{extra}[policies]\na0 = "{files["a"]}#alpha-0"\nb = "{files["b"]}"\n')
+        return str(path)
+
+    assert main(["eval", "experiment", preset("first"), "--db", str(engine.url)]) == 0
+    capsys.readouterr()
+    assert main(["eval", "experiment", preset("second", 'reuse = ["first"]\n'), "--db", str(engine.url)]) == 0
+    shown = capsys.readouterr()
+    assert "\"taken_from\": \"first\"" in shown.err  # a JSON progress line where stderr is not a terminal
