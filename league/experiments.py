@@ -74,8 +74,8 @@ class Draw(StrictModel):
     all the members left, so that every population is among them. A drawn member is the policy
     ``LABEL:MEMBER`` of the group ``LABEL``."""
 
-    # a preset says ``from``; a stored configuration (its dump) says ``from_``
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, populate_by_name=True)
+    # a preset says ``from``; a stored configuration (its dump) says ``from_`` (merged with StrictModel's)
+    model_config = ConfigDict(populate_by_name=True)
 
     count: int = Field(ge=2, le=100)
     seed: Seed = 0
@@ -212,12 +212,17 @@ class ExperimentConfig(StrictModel):
     def matchups(self) -> list[tuple[Label, Label]]:
         if self.kind == "head_to_head":
             return [(self.subject_label, b) for b in self.opponents]
-        return [*itertools.combinations(self.policies, 2), *((s, p) for s in self.scored for p in self.policies)]
+        return nash_matchups(list(self.policies), list(self.scored))
 
     def sides(self) -> dict[Label, str]:
         if self.kind == "head_to_head":
             return {self.subject_label: str(self.subject), **self.opponents}
         return {**self.policies, **self.scored}
+
+
+def nash_matchups(policies: list[Any], scored: list[Any]) -> list[tuple[Any, Any]]:
+    """A Nash averaging's matchups: every pair of its policies, then each scored side against each policy."""
+    return [*itertools.combinations(policies, 2), *((s, p) for s in scored for p in policies)]
 
 
 def stored_experiment(data: dict[str, Any]) -> ExperimentConfig:
@@ -485,7 +490,7 @@ def run_experiment(config: ExperimentConfig, engine: sa.Engine,
         job = _job_for(engine, reg.run_id, payload)
         if job is None:
             continue
-        found = played.get((entrants[a].fingerprint, entrants[b].fingerprint, seed))
+        found = played.get((entrants[a].fingerprint, entrants[b].fingerprint, seed)) if played else None
         if found is not None:
             result = {**found, **payload}
             w, d, l = (result[k] for k in ("wins", "draws", "losses"))

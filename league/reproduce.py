@@ -15,7 +15,6 @@ or a move to another machine with what was committed, loses at most the step's u
 
 from __future__ import annotations
 
-import itertools
 import json
 import os
 import shutil
@@ -135,6 +134,8 @@ def planned_matchups(path: str, load: Any) -> tuple[str, list[tuple], dict[str, 
     """(name, a key per matchup: its two sides, episodes and games, and its episodes, seeds and
     reuse). A draw whose populations are not exported yet stands for its policies by the draw and
     their place in it."""
+    from league.experiments import ExperimentConfig, nash_matchups
+
     raw = read_toml(path)
     try:
         config = load(path)
@@ -143,14 +144,14 @@ def planned_matchups(path: str, load: Any) -> tuple[str, list[tuple], dict[str, 
         sources = draw.get("from", {}) if draw else {}
         if not sources or all(Path(str(f)).is_file() for f in sources.values()):
             raise  # not a draw waiting for its populations: the preset's own error
-        drawn = json.dumps({k: draw.get(k) for k in ("count", "seed", "from")}, sort_keys=True)
+        drawn = json.dumps({k: draw.get(k) for k in ("count", "seed", "at_least", "from")}, sort_keys=True)
         policies = [str(v) for v in raw.get("policies", {}).values()]
         policies += [f"drawn {k} of {drawn}" for k in range(int(draw.get("count", 0)))]
-        pairs = [*itertools.combinations(policies, 2),
-                 *((str(x), p) for x in raw.get("scored", {}).values() for p in policies)]
+        pairs = nash_matchups(policies, [str(x) for x in raw.get("scored", {}).values()])
         name = str(raw.get("name"))
-        how = {"episodes": int(raw.get("episodes", 500)), "seeds": int(raw.get("seeds", 3)),
-               "games": int(raw.get("games", 64)), "reuse": [str(x) for x in raw.get("reuse", [])]}
+        field = ExperimentConfig.model_fields  # the preset's value, else the experiment's default
+        how = {k: int(raw.get(k, field[k].default)) for k in ("episodes", "seeds", "games")}
+        how["reuse"] = [str(x) for x in raw.get("reuse", [])]
     else:
         sides = config.sides()
         pairs = [(sides[a], sides[b]) for a, b in config.matchups()]
