@@ -32,6 +32,24 @@ def summary_path(config: LeagueConfig) -> Path:
     return config.artifact_dir() / SUMMARY
 
 
+def exported_population_file(artifacts: Path, population: str) -> Path:
+    """Where a finished run's population is exported: ARTIFACTS/populations/NAME/population.json."""
+    return artifacts / "populations" / population / "population.json"
+
+
+def finish_experiment(config: LeagueConfig, artifacts: Path) -> dict[str, Any] | None:
+    """The head-to-head experiment a finished Stage III run plays (its Stage III population against
+    its Stage II one, exported under ``artifacts``), as an experiment preset's keys; None for a run
+    that refines no skill. An experiment preset that names it in ``reuse`` copies its games."""
+    if not config.stage3.skills:
+        return None
+    f, stage2, stage3 = config.finish, config.population.name, config.stage3.population
+    return {"name": f"{config.run.name}-{stage3}-vs-{stage2}", "kind": "head_to_head", "episodes": f.episodes,
+            "seeds": f.seeds, "seed": config.run.seed, "games": f.games,
+            "subject": str(exported_population_file(artifacts, stage3)), "subject_label": stage3,
+            "opponents": {stage2: str(exported_population_file(artifacts, stage2))}, "paper": {stage2: "71.5 +- 8.0%"}}
+
+
 def finish_run(config: LeagueConfig, url: str, db_arg: str | None, config_path: str) -> dict[str, Any]:
     """Exports, heatmaps, the Stage III vs Stage II head-to-head and its replays; returns the summary."""
     from league.db import open_database, read_session
@@ -72,20 +90,16 @@ def finish_run(config: LeagueConfig, url: str, db_arg: str | None, config_path: 
             SkillPoolVersion.run_id == run.id))]
     for name in names:
         if populations[name]["members"]:
-            folder = artifacts / "populations" / name
-            export_population(engine, name, folder, run=config.run.name)
-            populations[name]["population_file"] = str(folder / "population.json")
+            file = exported_population_file(artifacts, name)
+            export_population(engine, name, file.parent, run=config.run.name)
+            populations[name]["population_file"] = str(file)
     head_to_head = None
     stage2, stage3 = config.population.name, config.stage3.population
-    if config.stage3.skills and populations.get(stage3, {}).get("members"):
+    planned = finish_experiment(config, artifacts)
+    if planned is not None and populations.get(stage3, {}).get("members"):
         # an experiment run of its own in the database (`league.experiments`), so that the report
         # and the API see it and a killed finish resumes it
-        experiment = parse_experiment({
-            "name": f"{config.run.name}-{stage3}-vs-{stage2}", "kind": "head_to_head", "episodes": f.episodes,
-            "seeds": f.seeds, "seed": config.run.seed, "games": f.games,
-            "subject": populations[stage3]["population_file"], "subject_label": stage3,
-            "opponents": {stage2: populations[stage2]["population_file"]}, "paper": {stage2: "71.5 +- 8.0%"}},
-            f"{config_path} [finish]")
+        experiment = parse_experiment(planned, f"{config_path} [finish]")
         report = run_experiment(experiment, engine)
         [matchup] = report["matchups"]
         replays = artifacts / "replays" / "head_to_head"

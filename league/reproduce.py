@@ -157,7 +157,17 @@ def planned_matchups(path: str, load: Any) -> tuple[str, list[tuple], dict[str, 
         pairs = [(sides[a], sides[b]) for a, b in config.matchups()]
         name = config.name
         how = {"episodes": config.episodes, "seeds": config.seeds, "games": config.games, "reuse": config.reuse}
-    return name, [(*pair, how["episodes"], how["games"]) for pair in pairs], how
+    return name, [matchup_key(a, b, how["episodes"], how["games"]) for a, b in pairs], how
+
+
+def matchup_key(a: str, b: str, episodes: int, games: int) -> tuple:
+    """A planned matchup's key: its two sides (a population file by its absolute path, so that a
+    relative and an absolute name of one file agree), episodes and games."""
+    def side(ref: str) -> str:
+        path, _, member = ref.partition("#")
+        return str(Path(path).resolve()) + (f"#{member}" if member else "") if path.endswith(".json") else ref
+
+    return side(a), side(b), episodes, games
 
 
 # ------------------------------------------------------------------------------ state
@@ -181,6 +191,7 @@ def describe(plan: Plan, engine: sa.Engine | None) -> list[dict[str, Any]]:
     """Each step with its run name, planned work and state (done, started, to do)."""
     from league.config import load_config
     from league.experiments import load_experiment
+    from league.finish import finish_experiment
 
     rows = []
     planned: dict[str, set] = {}  # each experiment's matchups, for those that reuse its games
@@ -189,6 +200,10 @@ def describe(plan: Plan, engine: sa.Engine | None) -> list[dict[str, Any]]:
             config = load_config(step.preset)
             name, (work, hours) = config.run.name, league_estimate(config)
             unit = "environment steps"
+            finish = finish_experiment(config, Path(step.artifacts) if step.artifacts else config.artifact_dir())
+            if config.finish.enabled and finish is not None:  # its Stage III against Stage II, for `reuse`
+                planned[finish["name"]] = {matchup_key(finish["subject"], b, finish["episodes"], finish["games"])
+                                           for b in finish["opponents"].values()}
         elif step.kind == "experiment":
             name, work, hours = planned_experiment(step.preset, load_experiment, planned)
             unit = "points"

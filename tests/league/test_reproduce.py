@@ -139,7 +139,9 @@ def test_the_shipped_plan_loads_and_every_step_it_names_parses(capsys, monkeypat
     assert {"baseline-sp-equal", "hcsp-headline", "hcsp-equal-budget", "stage2-seed3", "stage3-seed3",
             "ablation-reallocation-equal-transitions"} <= set(names)
     assert len(set(names)) == len(names)
-    assert all(r["cpu_hours"] > 0 for r in rows)
+    # every step costs something, but the rows that take the games a league run's finish played
+    free = {r["name"] for r in rows if r["cpu_hours"] == 0}
+    assert free and all(name.endswith("-against-stage2") for name in free), free
 
 
 def test_an_experiment_drawing_from_populations_not_exported_yet_is_planned_from_its_draw(tmp_path):
@@ -177,3 +179,29 @@ def test_an_experiment_that_reuses_another_is_planned_without_the_matchups_that_
     other = tmp_path / "other.toml"  # another episode count is not the same games
     other.write_text(second.read_text().replace("episodes = 100", "episodes = 50").replace('"second"', '"other"'))
     assert planned_experiment(str(other), load_experiment, planned)[1] == 10 * 50 * 2
+
+
+def test_an_experiment_that_reuses_a_league_runs_finish_is_planned_without_its_games(tmp_path, monkeypatch):
+    import os
+    from pathlib import Path
+
+    from league.reproduce import Plan, describe
+
+    monkeypatch.chdir(Path(__file__).resolve().parents[2])
+    art = tmp_path / "art"  # the league step's artifacts; the preset names one side's file relative to here
+    preset = tmp_path / "row.toml"
+    preset.write_text(f'name = "row"\nkind = "head_to_head"\ngames = 128\nsubject = '
+                      f'"{os.path.relpath(art)}/populations/stage3/population.json"\nsubject_label = "s3"\n'
+                      f'reuse = ["stage3-stage3-vs-stage2"]\n'
+                      f'[opponents]\nstage2 = "{art}/populations/stage2/population.json"\n')
+
+    def planned() -> int:
+        steps = [Step(kind="league", preset="presets/stage3.toml", artifacts=str(art)),
+                 Step(kind="experiment", preset=str(preset))]
+        [_, row] = describe(Plan(db=f"sqlite:///{tmp_path}/league.db", snapshot=None, steps=steps), None)
+        assert row["name"] == "row"
+        return row["work"]
+
+    assert planned() == 0  # the run's finish plays its Stage III against its Stage II so
+    preset.write_text(preset.read_text().replace("games = 128", "games = 64"))  # not the games it plays
+    assert planned() == 500 * 3
