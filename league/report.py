@@ -84,7 +84,7 @@ def write_report(engine: sa.Engine, runs: list[str], out: str | Path, record: bo
             if "experiment" in run.config:
                 sections.append(_experiment_section(engine, run, out, stem, files, headline, budgets))
             else:
-                sections.append(_league_section(s, run, out, stem, files, budgets))
+                sections.append(_league_section(engine, s, run, out, stem, files, budgets))
     headline = _named_by_run(headline)
     text = _markdown(runs, headline, sections, budgets)
     out.write_text(text)
@@ -308,7 +308,8 @@ def _nash(report: dict[str, Any], paper: dict[str, str], out: Path, stem: str, f
 
 
 # ------------------------------------------------------------------------------ league runs
-def _league_section(s: Any, run: Run, out: Path, stem: str, files: list[Path], budgets: list[str]) -> Section:
+def _league_section(engine: sa.Engine, s: Any, run: Run, out: Path, stem: str, files: list[Path],
+                    budgets: list[str]) -> Section:
     from league.heatmap import render_heatmap
     from league.matrix import load_counts
     from league.registry import members_and_weights
@@ -353,6 +354,8 @@ def _league_section(s: Any, run: Run, out: Path, stem: str, files: list[Path], b
         section.lines += [_refinement_sentence(j), ""]
     if refinements:
         section.lines += [*_refinement_table(refinements), "", *_pool_table(s, run.id, refinements), ""]
+    if finished := _finish_sentence(engine, s, run):
+        section.lines += [finished, ""]
     curves = learning_curves_png(run.name, train_jobs)
     if curves:
         png = out.parent / f"{stem}-{run.name}-curves.png"
@@ -364,6 +367,31 @@ def _league_section(s: Any, run: Run, out: Path, stem: str, files: list[Path], b
     else:
         section.lines.append("No learning curves in the database for this run.")
     return section
+
+
+def _finish_sentence(engine: sa.Engine, s: Any, run: Run) -> str | None:
+    """The run's Stage III population against its own Stage II, as its ``[finish]`` played it
+    (`league.finish.finish_experiment`), when the database holds that experiment."""
+    from league.config import parse_config
+    from league.experiments import summary
+    from league.finish import finish_experiment
+
+    try:
+        planned = finish_experiment(parse_config(run.config, f"run {run.name!r}"), Path("."))
+    except UserError:  # a configuration this version no longer reads
+        return None
+    if planned is None or s.scalars(sa.select(Run.id).where(Run.name == planned["name"])).first() is None:
+        return None
+    report = summary(engine, planned["name"])
+    played = [m for m in report["matchups"] if m["win_rate"] is not None]
+    if not played:
+        return None
+    [m] = played
+    what = "" if report["complete"] else f" (incomplete: {m['seeds']} of {planned['seeds']} seeds)"
+    return (f"Its Stage III against its own Stage II ({m['a']} against {m['b']}, experiment {planned['name']!r}, "
+            f"{planned['episodes']} episodes x {planned['seeds']} seeds{what}): {m['wins']} / {m['draws']} / "
+            f"{m['losses']}, {_pct(m['win_rate'])} {_interval(m['ci95'])} draws as half, "
+            f"{_pct(m['decisive_rate'])} {_interval(m['decisive_ci95'])} decisive.")
 
 
 def _refinement_table(refinements: list[Job]) -> list[str]:

@@ -103,6 +103,10 @@ def test_the_quickstart_runs_end_to_end_and_a_second_run_says_it_is_complete(tmp
     text = (tmp_path / "docs" / "results.md").read_text()
     assert "## Training run: quickstart" in text and "## Head-to-head: quickstart-stage3-vs-stage2" in text
     assert f"| stage2 | {h['wins']} / {h['draws']} / {h['losses']} |" in text
+    # ... and the run's own section says what its finish played, from that experiment
+    assert ("Its Stage III against its own Stage II (stage3 against stage2, experiment "
+            f"'quickstart-stage3-vs-stage2', 4 episodes x 1 seeds): {h['wins']} / {h['draws']} / {h['losses']}, "
+            f"{100 * h['win_rate']:.1f}% [") in text
     assert "Stage III refinement of set" in text and "learning curves" in text
     # the refined skill before and after (Set sends no ball over the net: no in-court figure)
     assert re.search(r"\| set \| \d+ \| [\d,]+ \(\d+(, stopped early)?\) \| \d+, [\d.]+% \| (yes|no) \| "
