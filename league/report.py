@@ -199,16 +199,8 @@ def _row(report: dict[str, Any], label: str, what: str, ours: str, opponent: str
 
 def _sides_curves(engine: sa.Engine, report: dict[str, Any], out: Path, stem: str, files: list[Path],
                   section: Section) -> None:
-    """An ablation's sides' learning curves on one plot: each finished training of the runs that
-    made each side, by the side's label."""
-    series: dict[str, list[tuple[float, float]]] = {}
-    with read_session(engine) as s:
-        for side in report["sides"]:
-            runs = list(s.scalars(sa.select(Run).where(Run.name.in_(side.get("source_runs", [])))))
-            for job in s.scalars(sa.select(Job).where(Job.run_id.in_([r.id for r in runs]), Job.state == "done",
-                                                      Job.kind.in_(TRAIN_KINDS)).order_by(Job.id)):
-                if points := _curve_points(job):
-                    series[f"{side['label']}: {job.kind} (job {job.id})"] = points
+    """An ablation's sides' learning curves on one plot (`sides_series`)."""
+    series = sides_series(engine, report["sides"])
     if not series:
         return
     png = out.parent / f"{stem}-{report['name']}-curves.png"
@@ -217,6 +209,24 @@ def _sides_curves(engine: sa.Engine, report: dict[str, Any], out: Path, stem: st
     section.lines += ["", f"![{report['name']} learning curves]({png.name})", "",
                       "The sides' learning curves: each training that made a side, its win rate against the "
                       "mixture it trained against, per update."]
+
+
+def sides_series(engine: sa.Engine, sides: list[dict[str, Any]]) -> dict[str, list[tuple[float, float]]]:
+    """Each finished training of the runs that made each side (its ``source_runs``), by the side's
+    label and the job. A training is drawn once, under the first side whose runs hold it (the
+    subject first): a Stage III run's export of its Stage II names that run too, though those
+    members were trained before it."""
+    series: dict[str, list[tuple[float, float]]] = {}
+    drawn: set[int] = set()
+    with read_session(engine) as s:
+        for side in sides:
+            runs = list(s.scalars(sa.select(Run).where(Run.name.in_(side.get("source_runs", [])))))
+            for job in s.scalars(sa.select(Job).where(Job.run_id.in_([r.id for r in runs]), Job.state == "done",
+                                                      Job.kind.in_(TRAIN_KINDS)).order_by(Job.id)):
+                if job.id not in drawn and (points := _curve_points(job)):
+                    series[f"{side['label']}: {job.kind} (job {job.id})"] = points
+                    drawn.add(job.id)
+    return series
 
 
 def _shown(config: dict[str, Any]) -> Callable[[str], str]:

@@ -18,7 +18,7 @@ from league.cli import main
 from league.db import open_database, read_session
 from league.experiments import JOB_KIND, parse_experiment, run_experiment, summary
 from league.models import Job, MatchResult, NashEvaluation, Report
-from league.report import write_report
+from league.report import sides_series, write_report
 from sim.errors import UserError
 from tests.api.conftest import TestClient
 from workers import flat
@@ -127,6 +127,10 @@ def test_an_ablations_report_draws_the_curves_of_the_runs_that_made_its_sides(en
     [png] = [f for f in written.files if f.name == "results-h2h-curves.png"]
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "![h2h learning curves](results-h2h-curves.png)" in written.path.read_text()
+    # a training both sides' runs hold (a Stage III run's own Stage II export) is drawn once, the subject's
+    both = [{"label": "alpha", "source_runs": ["alpha-run"]}, {"label": "beta", "source_runs": ["alpha-run"]}]
+    assert list(sides_series(engine, both)) == [f"alpha: train_flat (job {job_id})"]
+    assert sides_series(engine, both)[f"alpha: train_flat (job {job_id})"] == [(100, 0.5), (300, 0.7)]
 
 
 def test_the_average_is_over_the_opponents_the_paper_averages_and_changes_without_replaying(engine, files, tmp_path):
