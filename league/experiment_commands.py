@@ -126,6 +126,18 @@ def print_summary(report: dict[str, Any]) -> None:
     from league.outcomes import point_ends_text
 
     c = report["config"]
+    if report["kind"] == "over_runs":
+        r = report["over_runs"]
+        print(f"experiment {report['name']!r} (over_runs): {c['subject_label']} against its own {r['opponent']} "
+              f"in {len(r['parts'])} independent runs")
+        for p in r["parts"]:
+            print(f"  {p['experiment']}: " + (p["problem"] if "problem" in p else
+                  f"{p['wins']}/{p['draws']}/{p['losses']} w/d/l  win rate {p['win_rate']:.3f} "
+                  f"[{p['ci95'][0]:.3f}, {p['ci95'][1]:.3f}] draws as half, {p['decisive_rate']:.3f} decisive"))
+        if r["runs"]:
+            print(f"  over {r['runs']} runs: {r['mean']:.3f} +- {r['spread']:.3f} draws as half, "
+                  f"{r['decisive_mean']:.3f} +- {r['decisive_spread']:.3f} decisive")
+        return
     print(f"experiment {report['name']!r} ({report['kind']}): {c['episodes']} episodes x {c['seeds']} seeds "
           f"per matchup")
     if report["kind"] == "head_to_head":

@@ -1,7 +1,7 @@
 """Evaluation experiments kept in the league database: `hcsp eval experiment PRESET` and
 `hcsp eval nash-averaging --policies ...`.
 
-An experiment is one TOML preset (presets/experiments/) of one of two kinds:
+An experiment is one TOML preset (presets/experiments/) of one of three kinds:
 
 - ``head_to_head``: the ``subject`` side against each of the ``opponents``, ``episodes`` x
   ``seeds`` per matchup, with the head-to-head protocol of `league.matchup`. A side is a
@@ -12,6 +12,10 @@ An experiment is one TOML preset (presets/experiments/) of one of two kinds:
   of the payoff and each group's win rate against it (`league.nash_averaging`). A policy is one
   network: a checkpoint, ``bot`` or ``random``, or a member of a population.json:
   ``FILE#NAME`` names it, a bare ``FILE`` is its member of the largest weight.
+- ``over_runs``: the same comparison made by independent runs, each a head-to-head experiment in
+  the database (``of``), taken together: each one's matchup against the ``opponent`` label and the
+  win rates' mean and spread over the runs, as the paper reports a figure over seeds. It plays
+  nothing; each experiment it names must be finished first.
 
 The experiment is a run in the database named by the preset's ``name``: each side is registered
 (a population of its members, with the file's weights as its meta-strategy), every matchup seed
@@ -60,7 +64,7 @@ from sim.errors import UserError
 from sim.tomlfiles import Seed, StrictModel, problems, read_toml
 from workers.sides import BUILT_IN_HELP
 
-KINDS = ("head_to_head", "nash_averaging")
+KINDS = ("head_to_head", "nash_averaging", "over_runs")
 JOB_KIND = "eval_matchup"
 WORKER = "experiment"
 Label = str
@@ -87,7 +91,7 @@ class ExperimentConfig(StrictModel):
     """One experiment preset (the module's docstring). Labels name the sides in every table."""
 
     name: str = Field(min_length=1, max_length=200)
-    kind: Literal["head_to_head", "nash_averaging"]
+    kind: Literal["head_to_head", "nash_averaging", "over_runs"]
     episodes: int = Field(500, ge=4)  # per matchup and seed
     seeds: int = Field(3, ge=1)
     seed: Seed = 0  # the first seed
@@ -107,6 +111,10 @@ class ExperimentConfig(StrictModel):
     # nash_averaging: independent runs, by the groups or scored labels that stand for them: the
     # report shows their win rates against the mixture as a mean with its spread over the runs
     runs: dict[Label, list[Label]] = {}
+    # over_runs: the head-to-head experiments of independent runs, and the opponent label whose
+    # matchup each holds (the subject is each one's own)
+    of: list[str] = []
+    opponent: Label | None = None
     # the paper's figure beside ours in the report, by opponent or group label (and "average")
     paper: dict[Label, str] = {}
     # head_to_head: the opponents the report's average is over, as the paper averages them (empty:
@@ -130,7 +138,17 @@ class ExperimentConfig(StrictModel):
 
     @model_validator(mode="after")
     def _sides_for_the_kind(self, info: ValidationInfo) -> ExperimentConfig:
-        if self.kind == "head_to_head":
+        if self.kind != "over_runs" and (self.of or self.opponent is not None):
+            raise ValueError("of and opponent belong to an over_runs experiment")
+        if self.kind == "over_runs":
+            if len(set(self.of)) < 2 or len(set(self.of)) < len(self.of) or self.opponent is None:
+                raise ValueError("an over_runs experiment needs `of`, at least 2 different experiments, and the "
+                                 f"`opponent` label of their matchup; got of = {self.of}, opponent = {self.opponent}")
+            played = ("subject", "opponents", "policies", "groups", "scored", "runs", "draw", "reuse")
+            if given := [k for k in played if getattr(self, k) not in (None, {}, [])]:
+                raise ValueError(f"an over_runs experiment takes {', '.join(given)} from the experiments it "
+                                 "names (`of`); leave them out of it")
+        elif self.kind == "head_to_head":
             if self.subject is None or not self.opponents:
                 raise ValueError("a head_to_head experiment needs a subject and at least one opponent")
             if self.policies or self.groups or self.scored or self.runs:
@@ -210,11 +228,15 @@ class ExperimentConfig(StrictModel):
             self.groups.setdefault(label, []).append(name)
 
     def matchups(self) -> list[tuple[Label, Label]]:
+        if self.kind == "over_runs":  # it plays none: its experiments did
+            return []
         if self.kind == "head_to_head":
             return [(self.subject_label, b) for b in self.opponents]
         return nash_matchups(list(self.policies), list(self.scored))
 
     def sides(self) -> dict[Label, str]:
+        if self.kind == "over_runs":
+            return {}
         if self.kind == "head_to_head":
             return {self.subject_label: str(self.subject), **self.opponents}
         return {**self.policies, **self.scored}
@@ -471,7 +493,10 @@ def _job_for(engine: sa.Engine, run_id: int, payload: dict[str, Any]) -> Job | N
 def run_experiment(config: ExperimentConfig, engine: sa.Engine,
                    on_result: Callable[[dict[str, Any]], None] = lambda _: None) -> dict[str, Any]:
     """Plays what the database lacks, then (Nash averaging) solves; returns `summary`. A finished
-    experiment loads no side and plays nothing: only what changes the report is updated."""
+    experiment loads no side and plays nothing: only what changes the report is updated. An
+    over_runs experiment checks that the experiments it names are finished, and records itself."""
+    if config.kind == "over_runs":
+        return _record_over_runs(engine, config)
     if _finished(engine, config):
         return summary(engine, config.name)
     entrants = {label: entrant(label, ref, config.kind) for label, ref in config.sides().items()}
@@ -508,6 +533,19 @@ def run_experiment(config: ExperimentConfig, engine: sa.Engine,
         on_result({**result, "done": n, "of": len(todo)})
     if per_policy:
         _nash_evaluation(engine, config, reg, entrants)
+    with write_session(engine) as s:
+        registry.set_run_status(s, reg.run_id, "done")
+    return summary(engine, config.name)
+
+
+def _record_over_runs(engine: sa.Engine, config: ExperimentConfig) -> dict[str, Any]:
+    """An over_runs experiment's run, once every experiment it names is finished and holds a
+    matchup against its opponent; refused, naming them, while one is not."""
+    parts = independent_runs(engine, config)
+    if problems := [f"{p['experiment']!r} {p['problem']}" for p in parts if "problem" in p]:
+        raise UserError(f"{config.name}: {'; '.join(problems)}; run each first (`hcsp eval experiment`, or the "
+                        "league run whose [finish] plays it)")
+    reg = register(engine, config, [])
     with write_session(engine) as s:
         registry.set_run_status(s, reg.run_id, "done")
     return summary(engine, config.name)
@@ -638,7 +676,48 @@ def summary(engine: sa.Engine, name: str) -> dict[str, Any]:
                 "win_rates": ((payoff + 1.0) / 2.0).tolist(), "against_mixture": against.tolist(),
                 "groups": scored, "runs": over_runs(config.runs, scored),
             }
+    if config.kind == "over_runs":
+        parts = independent_runs(engine, config)
+        out["over_runs"] = {"opponent": config.opponent, "parts": parts, **_mean_and_spread(parts)}
+        out["complete"] = not any("problem" in p for p in parts)
     return out
+
+
+def independent_runs(engine: sa.Engine, config: ExperimentConfig) -> list[dict[str, Any]]:
+    """An over_runs experiment's parts, one per experiment it names: that experiment's matchup
+    against the opponent label (its figures and both sides' budgets), or a ``problem`` saying
+    why there is none yet."""
+    parts: list[dict[str, Any]] = []
+    for name in config.of:
+        try:
+            theirs = summary(engine, name)
+        except UserError:
+            parts.append({"experiment": name, "problem": "is no experiment in this database"})
+            continue
+        found = [m for m in theirs["matchups"] if m["b"] == config.opponent]
+        sides = {x["label"]: x for x in theirs["sides"]}
+        if theirs["kind"] != "head_to_head" or not found:
+            parts.append({"experiment": name, "problem": f"has no matchup against {config.opponent!r}"})
+        elif not theirs["complete"]:
+            parts.append({"experiment": name, "problem": "is not finished"})
+        else:
+            m = found[0]
+            parts.append({"experiment": name, **{k: m[k] for k in (
+                "a", "b", "wins", "draws", "losses", "win_rate", "ci95", "decisive_rate", "decisive_ci95",
+                "episodes")}, "seeds": m["seeds"], "sides": {"a": sides[m["a"]], "b": sides[m["b"]]}})
+    return parts
+
+
+def _mean_and_spread(parts: list[dict[str, Any]]) -> dict[str, Any]:
+    """The parts' win rates (draws as half, and decisive): mean and spread (the standard deviation
+    over the runs) of those with figures."""
+    played = [p for p in parts if "problem" not in p]
+    if not played:
+        return {"runs": 0}
+    rates = [p["win_rate"] for p in played]
+    decisive = [p["decisive_rate"] for p in played]
+    return {"runs": len(played), "mean": float(np.mean(rates)), "spread": _std(rates),
+            "decisive_mean": float(np.mean(decisive)), "decisive_spread": _std(decisive)}
 
 
 def _training_in_file(ref: str) -> int | None:

@@ -148,6 +148,9 @@ def _experiment_section(engine: sa.Engine, run: Run, out: Path, stem: str, files
     report = summary(engine, run.name)
     config = report["config"]
     paper: dict[str, str] = config.get("paper", {})
+    budgets += [f"{run.name}: {note}" for note in config.get("notes", [])]
+    if report["kind"] == "over_runs":
+        return _over_runs(report, paper, headline)
     episodes, seeds = config["episodes"], config["seeds"]
     section = Section(f"{'Head-to-head' if report['kind'] == 'head_to_head' else 'Nash averaging'}: {run.name}")
     if not report["complete"]:
@@ -155,7 +158,6 @@ def _experiment_section(engine: sa.Engine, run: Run, out: Path, stem: str, files
                              f"{len(report['matchups']) * seeds} matchup seeds are recorded.")
     section.lines.append(f"{episodes} episodes x {seeds} seeds per matchup (`hcsp eval experiment`, run "
                          f"{run.name!r}).")
-    budgets += [f"{run.name}: {note}" for note in config.get("notes", [])]
     if episodes * seeds < PAPER_EPISODES * PAPER_SEEDS:
         budgets.append(f"{run.name}: {episodes} episodes x {seeds} seeds per matchup, where the paper plays "
                        f"{PAPER_EPISODES} x {PAPER_SEEDS}.")
@@ -276,6 +278,44 @@ def _head_to_head(report: dict[str, Any], paper: dict[str, str], section: Sectio
                           "|---|---|---|---|"]
         section.lines += [f"| {b} | {r.get('hits_per_point', 0):.2f} | {r.get('net_crossings_per_point', 0):.2f} | "
                           f"{_pct(r.get('drone_fault_share'))} |" for b, r in rally]
+
+
+def _over_runs(report: dict[str, Any], paper: dict[str, str], headline: list[dict[str, str]]) -> Section:
+    """Independent runs' head-to-heads taken together: each run's row and the mean +- spread."""
+    config, r = report["config"], report["over_runs"]
+    subject, opponent = config["subject_label"], r["opponent"]
+    section = Section(f"Over independent runs: {report['name']}")
+    section.lines += [f"The same comparison made by {len(config['of'])} independent runs: each run's {subject} against "
+                      f"its own {opponent}, as its experiment played it; then the mean and spread (the standard "
+                      "deviation) over the runs.", "",
+                      "| experiment | matchup | episodes | wins / draws / losses | draws as half [95%] | "
+                      "decisive [95%] | budget: environment steps of training, ours / theirs |",
+                      "|---|---|---|---|---|---|---|"]
+    for p in r["parts"]:
+        if "problem" in p:
+            section.lines.append(f"| {p['experiment']} | {p['problem']} | | | | | |")
+            continue
+        section.lines.append(
+            f"| {p['experiment']} | {p['a']} against {p['b']} | {p['episodes']:,} ({p['seeds']} seeds) | {p['wins']} / "
+            f"{p['draws']} / {p['losses']} | {_pct(p['win_rate'])} {_interval(p['ci95'])} | "
+            f"{_pct(p['decisive_rate'])} {_interval(p['decisive_ci95'])} | {p['sides']['a']['training_steps']:,} / "
+            f"{p['sides']['b']['training_steps']:,} |")
+    if not r["runs"]:
+        return section
+    ours = f"{_pct(r['mean'])} +- {100 * r['spread']:.1f}"
+    decisive = f"{_pct(r['decisive_mean'])} +- {100 * r['decisive_spread']:.1f}"
+    section.lines.append(f"| mean +- spread over {r['runs']} runs | | | | {ours} | {decisive} | |")
+    opponents = ", ".join(f"`{p['sides']['b']['side']}`" for p in r["parts"] if "problem" not in p)
+    headline.append(_row(report, opponent, f"{subject} against its own {opponent}, over {r['runs']} independent runs",
+                         ours, f"each run's own: {opponents}", decisive,
+                         f"{_steps_over(r['parts'], 'a')} / {_steps_over(r['parts'], 'b')}"))
+    return section
+
+
+def _steps_over(parts: list[dict[str, Any]], side: str) -> str:
+    """The training budget of one side over several runs: one figure, or their range."""
+    steps = sorted({p["sides"][side]["training_steps"] for p in parts if "problem" not in p})
+    return "-" if not steps else f"{steps[0]:,}" if len(steps) == 1 else f"{steps[0]:,}-{steps[-1]:,}"
 
 
 def _nash(report: dict[str, Any], paper: dict[str, str], out: Path, stem: str, files: list[Path],

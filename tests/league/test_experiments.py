@@ -168,12 +168,62 @@ def test_the_same_name_with_another_configuration_is_refused(engine, files):
     ({"policies": {"x": "bot"}}, "belong to a nash_averaging experiment"),
     ({"episodes": 2}, "episodes"),
     ({"kind": "league"}, "kind"),
+    ({"of": ["a", "b"]}, "of and opponent belong to an over_runs experiment"),
     ({"average_of": ["beta", "nobody"]}, "average_of names 'nobody', no opponent; opponents are beta, bot"),
     ({"shown": {"gamma": "g"}}, "shown names 'gamma', no side; sides are alpha, beta, bot"),
 ])
 def test_a_bad_experiment_is_refused_naming_the_key(files, change, message):
     with pytest.raises(UserError, match=message):
         head_to_head(files, **change)
+
+
+def test_independent_runs_head_to_heads_are_taken_together_once_each_is_finished(engine, files, tmp_path, capsys):
+    runs = [head_to_head(files, name=f"run{k}-h2h", seed=10 * k, seeds=1, opponents={"beta": str(files["b"])})
+            for k in (1, 2)]
+    together = {"name": "over", "kind": "over_runs", "of": ["run1-h2h", "run2-h2h"], "opponent": "beta",
+                "subject_label": "alpha", "paper": {"beta": "71.5 +- 8.0%"}, "conclusions": {"beta": "As the paper."}}
+    run_experiment(runs[0], engine)
+    with pytest.raises(UserError, match="'run2-h2h' is no experiment in this database; run each first"):
+        run_experiment(parse_experiment(together, "test"), engine)
+    played = [run_experiment(c, engine)["matchups"][0] for c in runs]
+    wrong = parse_experiment({**together, "name": "wrong", "opponent": "bot"}, "test")
+    with pytest.raises(UserError, match="'run1-h2h' has no matchup against 'bot'"):
+        run_experiment(wrong, engine)
+    report = run_experiment(parse_experiment(together, "test"), engine, lambda r: pytest.fail(f"played {r}"))
+    r = report["over_runs"]
+    assert report["complete"] and report["status"] == "done" and r["runs"] == 2
+    rates = [m["win_rate"] for m in played]
+    assert [p["win_rate"] for p in r["parts"]] == rates
+    assert [p["wins"] for p in r["parts"]] == [m["wins"] for m in played]
+    assert r["mean"] == pytest.approx(np.mean(rates)) and r["spread"] == pytest.approx(np.std(rates, ddof=1))
+    assert r["decisive_mean"] == pytest.approx(np.mean([m["decisive_rate"] for m in played]))
+    # the report's headline row is the mean and spread, beside the paper's figure, with the conclusion
+    written = write_report(engine, ["over"], tmp_path / "results.md")
+    [row] = written.headline
+    assert row["ours"] == f"{100 * r['mean']:.1f}% +- {100 * r['spread']:.1f}" and row["paper"] == "71.5 +- 8.0%"
+    assert row["what"] == "alpha against its own beta, over 2 independent runs (over)" and row["table"] == "headline"
+    assert row["conclusion"] == "As the paper." and row["budget"] == "3,000 / 1,000"
+    text = written.path.read_text()
+    assert "## Over independent runs: over" in text and "| run2-h2h | alpha against beta |" in text
+    preset = tmp_path / "over.toml"
+    preset.write_text('name = "over"\nkind = "over_runs"\nof = ["run1-h2h", "run2-h2h"]\nopponent = "beta"\n'
+                      'subject_label = "alpha"\npaper = { beta = "71.5 +- 8.0%" }\n'
+                      'conclusions = { beta = "As the paper." }\n')
+    assert main(["eval", "experiment", str(preset), "--db", str(engine.url)]) == 0
+    out = capsys.readouterr().out
+    assert f"over 2 runs: {r['mean']:.3f} +- {r['spread']:.3f} draws as half" in out
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"of": ["one"]}, "needs `of`, at least 2 different experiments"),
+    ({"of": ["one", "one"]}, "at least 2 different experiments"),
+    ({"opponent": None}, "and the `opponent` label of their matchup"),
+    ({"subject": "bot"}, "takes subject from the experiments it names"),
+])
+def test_a_bad_over_runs_experiment_is_refused_naming_the_key(change, message):
+    with pytest.raises(UserError, match=message):
+        parse_experiment({"name": "over", "kind": "over_runs", "of": ["one", "two"], "opponent": "beta", **change},
+                         "test")
 
 
 def test_a_side_that_is_neither_file_checkpoint_nor_builtin_is_refused(engine, files, tmp_path):
@@ -322,7 +372,8 @@ def test_every_experiment_preset_loads(path, monkeypatch):
     monkeypatch.chdir(REPO)
     # a preset that draws from populations `hcsp reproduce` has not exported yet is planned from its draw
     name, points, _ = planned_experiment(str(path), load_experiment)
-    assert name and points > 0
+    # an over_runs experiment takes the games its experiments played; every other plays some
+    assert name and (points == 0 if load_experiment(path).kind == "over_runs" else points > 0)
 
 
 def test_changing_only_the_papers_figures_or_notes_updates_the_stored_experiment(engine, files, tmp_path):

@@ -140,8 +140,10 @@ def test_the_shipped_plan_loads_and_every_step_it_names_parses(capsys, monkeypat
             "ablation-reallocation-equal-transitions"} <= set(names)
     assert len(set(names)) == len(names)
     # every step costs something, but the rows that take the games a league run's finish played
+    # (the ablations' rows, and the independent runs' taken together)
     free = {r["name"] for r in rows if r["cpu_hours"] == 0}
     assert free and all(name.endswith("-against-stage2") for name in free), free
+    assert "independent-stage3-against-stage2" in free
 
 
 def test_an_experiment_drawing_from_populations_not_exported_yet_is_planned_from_its_draw(tmp_path):
