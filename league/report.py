@@ -150,7 +150,7 @@ def _experiment_section(engine: sa.Engine, run: Run, out: Path, stem: str, files
     paper: dict[str, str] = config.get("paper", {})
     budgets += [f"{run.name}: {note}" for note in config.get("notes", [])]
     if report["kind"] == "over_runs":
-        return _over_runs(report, paper, headline)
+        return _over_runs(report, headline)
     episodes, seeds = config["episodes"], config["seeds"]
     section = Section(f"{'Head-to-head' if report['kind'] == 'head_to_head' else 'Nash averaging'}: {run.name}")
     if not report["complete"]:
@@ -280,7 +280,7 @@ def _head_to_head(report: dict[str, Any], paper: dict[str, str], section: Sectio
                           f"{_pct(r.get('drone_fault_share'))} |" for b, r in rally]
 
 
-def _over_runs(report: dict[str, Any], paper: dict[str, str], headline: list[dict[str, str]]) -> Section:
+def _over_runs(report: dict[str, Any], headline: list[dict[str, str]]) -> Section:
     """Independent runs' head-to-heads taken together: each run's row and the mean +- spread."""
     config, r = report["config"], report["over_runs"]
     subject, opponent = config["subject_label"], r["opponent"]
