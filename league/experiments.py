@@ -448,6 +448,19 @@ def _stored_run(s: Any, config: ExperimentConfig) -> Run | None:
     return run
 
 
+def refresh_presentation(engine: sa.Engine, config: ExperimentConfig) -> bool:
+    """Brings a stored experiment's keys that change only the report (`PRESENTATION`: its paper
+    figures, conclusions, notes, tables) up to the preset's, playing nothing; whether any changed.
+    An experiment the database lacks is left alone; one stored with other games is refused."""
+    def attempt() -> bool:
+        with write_session(engine) as s:
+            run = s.scalars(sa.select(Run).where(Run.name == config.name)).first()
+            before = None if run is None else run.config.get("experiment")
+            return run is not None and _stored_run(s, config).config["experiment"] != before
+
+    return with_retry(attempt)
+
+
 def _finished(engine: sa.Engine, config: ExperimentConfig) -> bool:
     """Whether the database holds this experiment with every matchup seed of it played (and its
     Nash evaluation solved); its stored presentation keys are brought up to the preset's."""

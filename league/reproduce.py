@@ -298,6 +298,20 @@ def commands(step: Step, name: str, db: str) -> list[list[str]]:
              *(["--config", step.preset] if step.preset else [])]]
 
 
+def _refresh(plan: Plan, k: int, of: int, row: dict[str, Any]) -> None:
+    """A finished experiment's preset may have changed what only the report shows (a conclusion,
+    the paper's figure): the database is brought up to it, so the report the plan writes shows it."""
+    from league.experiments import load_experiment, refresh_presentation
+
+    engine = open_database(plan.db)
+    try:
+        if refresh_presentation(engine, load_experiment(row["step"].preset)):
+            print(f"[{k}/{of}] {row['name']}: done; its report keys (paper, conclusions, notes, tables) brought up "
+                  f"to {row['step'].preset}", flush=True)
+    finally:
+        engine.dispose()
+
+
 def run_plan(plan: Plan, stage1: bool = False, dry_run: bool = False,
              hcsp: list[str] | None = None, every_s: float = SNAPSHOT_EVERY_S) -> int:
     hcsp = hcsp or [sys.executable, "-m", "league.cli"]
@@ -320,6 +334,8 @@ def run_plan(plan: Plan, stage1: bool = False, dry_run: bool = False,
         return 0
     with Snapshots(plan, every_s) as snaps:
         for k, r in enumerate(rows, 1):
+            if r["state"] == "done" and r["step"].kind == "experiment":
+                _refresh(plan, k, len(rows), r)
             if r["state"] == "done" or (r["step"].kind == "skill" and not stage1):
                 continue
             began = time.perf_counter()

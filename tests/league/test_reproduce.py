@@ -54,10 +54,16 @@ def test_a_plan_runs_what_is_missing_once_writes_the_snapshot_and_resumes_from_i
     with read_session(engine) as s:
         assert s.scalars(sa.select(Run.status).where(Run.name == "tiny")).one() == "done"
     engine.dispose()
-    # again: nothing is played
+    # again: nothing is played; a conclusion added to the finished experiment's preset reaches the report
+    preset = tmp_path / "h2h.toml"
+    preset.write_text(preset.read_text().replace("[opponents]", '[conclusions]\nbeta = "Alpha wins."\n[opponents]'))
     assert run_plan(plan, hcsp=HCSP) == 0
     again = capsys.readouterr().out
     assert "hcsp eval experiment" not in again and "CPU h  done" in again
+    assert "tiny: done; its report keys (paper, conclusions, notes, tables) brought up to" in again
+    assert "| Alpha wins. |" in (tmp_path / "results.md").read_text()
+    assert run_plan(plan, hcsp=HCSP) == 0
+    assert "brought up to" not in capsys.readouterr().out  # nothing changed since
     # on another machine: only the snapshot is there, and the plan goes on from it
     for f in (tmp_path / "live").iterdir():
         f.unlink()
