@@ -452,11 +452,16 @@ def refresh_presentation(engine: sa.Engine, config: ExperimentConfig) -> bool:
     """Brings a stored experiment's keys that change only the report (`PRESENTATION`: its paper
     figures, conclusions, notes, tables) up to the preset's, playing nothing; whether any changed.
     An experiment the database lacks is left alone; one stored with other games is refused."""
+    def shown(stored: dict[str, Any]) -> dict[str, Any]:
+        return {k: v for k, v in stored.items() if k in PRESENTATION and v not in (None, {}, [])}
+
     def attempt() -> bool:
         with write_session(engine) as s:
             run = s.scalars(sa.select(Run).where(Run.name == config.name)).first()
-            before = None if run is None else run.config.get("experiment")
-            return run is not None and _stored_run(s, config).config["experiment"] != before
+            if run is None:
+                return False
+            before = shown(run.config.get("experiment", {}))
+            return shown(_stored_run(s, config).config["experiment"]) != before
 
     return with_retry(attempt)
 
@@ -558,9 +563,21 @@ def _record_over_runs(engine: sa.Engine, config: ExperimentConfig) -> dict[str, 
     if problems := [f"{p['experiment']!r} {p['problem']}" for p in parts if "problem" in p]:
         raise UserError(f"{config.name}: {'; '.join(problems)}; run each first (`hcsp eval experiment`, or the "
                         "league run whose [finish] plays it)")
-    reg = register(engine, config, [])
-    with write_session(engine) as s:
-        registry.set_run_status(s, reg.run_id, "done")
+
+    def attempt() -> None:  # it played nothing, so a changed configuration simply replaces the stored one
+        with write_session(engine) as s:
+            run = s.scalars(sa.select(Run).where(Run.name == config.name)).first()
+            stored = config.model_dump(mode="json")
+            if run is None:
+                run = registry.create_run(s, config.name, {"experiment": stored})
+            elif run.config.get("experiment", {}).get("kind") != "over_runs":
+                raise UserError(f"the database already has a run named {config.name!r} that is not an over_runs "
+                                "experiment; name the experiment differently or use another --db")
+            else:
+                run.config = {**run.config, "experiment": stored}
+            registry.set_run_status(s, run.id, "done")
+
+    with_retry(attempt)
     return summary(engine, config.name)
 
 
@@ -709,8 +726,14 @@ def independent_runs(engine: sa.Engine, config: ExperimentConfig) -> list[dict[s
             continue
         found = [m for m in theirs["matchups"] if m["b"] == config.opponent]
         sides = {x["label"]: x for x in theirs["sides"]}
-        if theirs["kind"] != "head_to_head" or not found:
+        if theirs["kind"] != "head_to_head":
+            parts.append({"experiment": name, "problem": f"is a {theirs['kind']} experiment; over_runs takes "
+                                                         "head_to_head ones"})
+        elif not found:
             parts.append({"experiment": name, "problem": f"has no matchup against {config.opponent!r}"})
+        elif found[0]["a"] != config.subject_label:
+            parts.append({"experiment": name, "problem": f"plays {found[0]['a']!r}, not subject_label "
+                                                         f"{config.subject_label!r}"})
         elif not theirs["complete"]:
             parts.append({"experiment": name, "problem": "is not finished"})
         else:

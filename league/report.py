@@ -285,6 +285,9 @@ def _over_runs(report: dict[str, Any], headline: list[dict[str, str]]) -> Sectio
     config, r = report["config"], report["over_runs"]
     subject, opponent = config["subject_label"], r["opponent"]
     section = Section(f"Over independent runs: {report['name']}")
+    if not report["complete"]:
+        section.lines += [f"Incomplete: {r['runs']} of the {len(config['of'])} experiments it names have figures "
+                          "in this database.", ""]
     section.lines += [f"The same comparison made by {len(config['of'])} independent runs: each run's {subject} against "
                       f"its own {opponent}, as its experiment played it; then the mean and spread (the standard "
                       "deviation) over the runs.", "",

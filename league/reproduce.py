@@ -306,8 +306,11 @@ def _refresh(plan: Plan, k: int, of: int, row: dict[str, Any]) -> None:
     engine = open_database(plan.db)
     try:
         if refresh_presentation(engine, load_experiment(row["step"].preset)):
-            print(f"[{k}/{of}] {row['name']}: done; its report keys (paper, conclusions, notes, tables) brought up "
-                  f"to {row['step'].preset}", flush=True)
+            print(f"[{k}/{of}] {row['name']}: done; what only the report shows (paper, conclusions, notes, "
+                  f"tables) brought up to {row['step'].preset}", flush=True)
+    except UserError as exc:  # a done step is not run again: say why its preset was not read, and go on
+        print(f"[{k}/{of}] {row['name']}: done, but {row['step'].preset} was not brought into the database: {exc}",
+              flush=True)
     finally:
         engine.dispose()
 

@@ -189,6 +189,12 @@ def test_independent_runs_head_to_heads_are_taken_together_once_each_is_finished
     wrong = parse_experiment({**together, "name": "wrong", "opponent": "bot"}, "test")
     with pytest.raises(UserError, match="'run1-h2h' has no matchup against 'bot'"):
         run_experiment(wrong, engine)
+    wrong = parse_experiment({**together, "name": "wrong", "subject_label": "gamma"}, "test")
+    with pytest.raises(UserError, match="'run1-h2h' plays 'alpha', not subject_label 'gamma'"):
+        run_experiment(wrong, engine)
+    # it played nothing: another list of runs under the same name replaces the stored one
+    reversed_ = run_experiment(parse_experiment({**together, "of": ["run2-h2h", "run1-h2h"]}, "test"), engine)
+    assert [p["experiment"] for p in reversed_["over_runs"]["parts"]] == ["run2-h2h", "run1-h2h"]
     report = run_experiment(parse_experiment(together, "test"), engine, lambda r: pytest.fail(f"played {r}"))
     r = report["over_runs"]
     assert report["complete"] and report["status"] == "done" and r["runs"] == 2

@@ -60,7 +60,7 @@ def test_a_plan_runs_what_is_missing_once_writes_the_snapshot_and_resumes_from_i
     assert run_plan(plan, hcsp=HCSP) == 0
     again = capsys.readouterr().out
     assert "hcsp eval experiment" not in again and "CPU h  done" in again
-    assert "tiny: done; its report keys (paper, conclusions, notes, tables) brought up to" in again
+    assert "tiny: done; what only the report shows (paper, conclusions, notes, tables) brought up to" in again
     assert "| Alpha wins. |" in (tmp_path / "results.md").read_text()
     assert run_plan(plan, hcsp=HCSP) == 0
     assert "brought up to" not in capsys.readouterr().out  # nothing changed since
