@@ -428,8 +428,16 @@ NOT_PLAYED = (*PRESENTATION, "reuse")
 
 def _played(config: dict[str, Any]) -> dict[str, Any]:
     """What decides the games. A key left empty (None, {} or []) is the same as one absent, so an
-    experiment stored before a key existed resumes."""
+    experiment stored before a key existed resumes. An over_runs experiment plays none, so only its
+    kind: another list of runs under its name simply replaces the stored one."""
+    if config.get("kind") == "over_runs":
+        return {"kind": "over_runs"}
     return {k: v for k, v in config.items() if k not in NOT_PLAYED and v not in (None, {}, [])}
+
+
+def _presented(config: dict[str, Any]) -> dict[str, Any]:
+    """What only the report shows (`PRESENTATION`), a key left empty the same as one absent."""
+    return {k: v for k, v in config.items() if k in PRESENTATION and v not in (None, {}, [])}
 
 
 def _stored_run(s: Any, config: ExperimentConfig) -> Run | None:
@@ -452,16 +460,13 @@ def refresh_presentation(engine: sa.Engine, config: ExperimentConfig) -> bool:
     """Brings a stored experiment's keys that change only the report (`PRESENTATION`: its paper
     figures, conclusions, notes, tables) up to the preset's, playing nothing; whether any changed.
     An experiment the database lacks is left alone; one stored with other games is refused."""
-    def shown(stored: dict[str, Any]) -> dict[str, Any]:
-        return {k: v for k, v in stored.items() if k in PRESENTATION and v not in (None, {}, [])}
-
     def attempt() -> bool:
         with write_session(engine) as s:
             run = s.scalars(sa.select(Run).where(Run.name == config.name)).first()
             if run is None:
                 return False
-            before = shown(run.config.get("experiment", {}))
-            return shown(_stored_run(s, config).config["experiment"]) != before
+            before = _presented(run.config.get("experiment", {}))
+            return _presented(_stored_run(s, config).config["experiment"]) != before
 
     return with_retry(attempt)
 
@@ -563,21 +568,9 @@ def _record_over_runs(engine: sa.Engine, config: ExperimentConfig) -> dict[str, 
     if problems := [f"{p['experiment']!r} {p['problem']}" for p in parts if "problem" in p]:
         raise UserError(f"{config.name}: {'; '.join(problems)}; run each first (`hcsp eval experiment`, or the "
                         "league run whose [finish] plays it)")
-
-    def attempt() -> None:  # it played nothing, so a changed configuration simply replaces the stored one
-        with write_session(engine) as s:
-            run = s.scalars(sa.select(Run).where(Run.name == config.name)).first()
-            stored = config.model_dump(mode="json")
-            if run is None:
-                run = registry.create_run(s, config.name, {"experiment": stored})
-            elif run.config.get("experiment", {}).get("kind") != "over_runs":
-                raise UserError(f"the database already has a run named {config.name!r} that is not an over_runs "
-                                "experiment; name the experiment differently or use another --db")
-            else:
-                run.config = {**run.config, "experiment": stored}
-            registry.set_run_status(s, run.id, "done")
-
-    with_retry(attempt)
+    reg = register(engine, config, [])  # it plays nothing (`_played`): a changed list replaces the stored one
+    with write_session(engine) as s:
+        registry.set_run_status(s, reg.run_id, "done")
     return summary(engine, config.name)
 
 
@@ -750,10 +743,9 @@ def _mean_and_spread(parts: list[dict[str, Any]]) -> dict[str, Any]:
     played = [p for p in parts if "problem" not in p]
     if not played:
         return {"runs": 0}
-    rates = [p["win_rate"] for p in played]
-    decisive = [p["decisive_rate"] for p in played]
-    return {"runs": len(played), "mean": float(np.mean(rates)), "spread": _std(rates),
-            "decisive_mean": float(np.mean(decisive)), "decisive_spread": _std(decisive)}
+    decisive = _mean_spread([p["decisive_rate"] for p in played])
+    return {"runs": len(played), **_mean_spread([p["win_rate"] for p in played]),
+            "decisive_mean": decisive["mean"], "decisive_spread": decisive["spread"]}
 
 
 def _training_in_file(ref: str) -> int | None:
@@ -779,8 +771,13 @@ def over_runs(runs: dict[Label, list[Label]], groups: dict[str, dict[str, Any]])
         present = [x for x in labels if x in groups]
         rates = [float(groups[x]["win_rate"]) for x in present]
         if rates:
-            out[name] = {"runs": present, "win_rates": rates, "mean": float(np.mean(rates)), "spread": _std(rates)}
+            out[name] = {"runs": present, "win_rates": rates, **_mean_spread(rates)}
     return out
+
+
+def _mean_spread(rates: list[float]) -> dict[str, float]:
+    """Win rates of independent runs: their mean and spread (the standard deviation over the runs)."""
+    return {"mean": float(np.mean(rates)), "spread": _std(rates)}
 
 
 def _spread(against: Any, policy_ids: list[int], members: list[int]) -> float:

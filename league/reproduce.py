@@ -298,21 +298,22 @@ def commands(step: Step, name: str, db: str) -> list[list[str]]:
              *(["--config", step.preset] if step.preset else [])]]
 
 
-def _refresh(plan: Plan, k: int, of: int, row: dict[str, Any]) -> None:
+def _refresh(engine: sa.Engine, rows: list[dict[str, Any]]) -> None:
     """A finished experiment's preset may have changed what only the report shows (a conclusion,
     the paper's figure): the database is brought up to it, so the report the plan writes shows it."""
     from league.experiments import load_experiment, refresh_presentation
 
-    engine = open_database(plan.db)
-    try:
-        if refresh_presentation(engine, load_experiment(row["step"].preset)):
-            print(f"[{k}/{of}] {row['name']}: done; what only the report shows (paper, conclusions, notes, "
-                  f"tables) brought up to {row['step'].preset}", flush=True)
-    except UserError as exc:  # a done step is not run again: say why its preset was not read, and go on
-        print(f"[{k}/{of}] {row['name']}: done, but {row['step'].preset} was not brought into the database: {exc}",
-              flush=True)
-    finally:
-        engine.dispose()
+    for k, row in enumerate(rows, 1):
+        if row["state"] != "done" or row["step"].kind != "experiment":
+            continue
+        preset = row["step"].preset
+        try:
+            if refresh_presentation(engine, load_experiment(preset)):
+                print(f"[{k}/{len(rows)}] {row['name']}: done; what only the report shows (paper, conclusions, "
+                      f"notes, tables) brought up to {preset}", flush=True)
+        except UserError as exc:  # a done step is not run again: say why its preset was not read, and go on
+            print(f"[{k}/{len(rows)}] {row['name']}: done, but {preset} was not brought into the database: {exc}",
+                  flush=True)
 
 
 def run_plan(plan: Plan, stage1: bool = False, dry_run: bool = False,
@@ -329,16 +330,16 @@ def run_plan(plan: Plan, stage1: bool = False, dry_run: bool = False,
         engine = open_database(plan.db)
     try:
         rows = describe(plan, engine)
+        print_plan(rows, stage1)
+        if not dry_run:
+            _refresh(engine, rows)
     finally:
         if engine is not None:
             engine.dispose()
-    print_plan(rows, stage1)
     if dry_run:
         return 0
     with Snapshots(plan, every_s) as snaps:
         for k, r in enumerate(rows, 1):
-            if r["state"] == "done" and r["step"].kind == "experiment":
-                _refresh(plan, k, len(rows), r)
             if r["state"] == "done" or (r["step"].kind == "skill" and not stage1):
                 continue
             began = time.perf_counter()
