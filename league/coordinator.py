@@ -41,10 +41,10 @@ from league.db import database_url, make_engine, read_session, upgrade, with_ret
 from league.models import Job, Run
 from league.planner import plan
 from league.population_files import import_members
-from league.sides import member
 from league.skill_pool import register_skill_pool
 from league.snapshot import apply_decision, read_snapshot
 from sim.errors import UserError
+from workers.population_file import member
 from workers.rollout_worker import remote_worker
 
 NAMESPACE = "hcsp"

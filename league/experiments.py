@@ -190,7 +190,7 @@ class ExperimentConfig(StrictModel):
     def _drawn(self, draw: Draw) -> None:
         """Adds the drawn members to ``policies`` and ``groups`` (the labels' order is the draw's);
         with no groups given, each policy named beside the draw is a group of its own."""
-        from league.population_files import read_population_file
+        from workers.population_file import read_population_file
 
         if not self.groups:
             self.groups = {label: [label] for label in self.policies}
@@ -354,7 +354,7 @@ SIDE_HELP = ("a population.json (FILE#NAME: one member of it), a flat or high-le
 
 
 def _from_population_file(label: Label, path: str, name: str | None, whole: bool) -> Entrant:
-    from league.population_files import load_population_side, read_population_file
+    from workers.population_file import load_population_side, read_population_file
 
     document, members = read_population_file(path)
     _, states, weights = load_population_side(path)

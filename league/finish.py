@@ -57,7 +57,8 @@ def finish_run(config: LeagueConfig, url: str, db_arg: str | None, config_path: 
     from league.heatmap import render_heatmap
     from league.matchup import Contender, play_matchup
     from league.matrix import load_counts
-    from league.population_files import export_population, load_population_side
+    from league.population_files import export_population
+    from workers.population_file import load_population_side
 
     f = config.finish
     began = time.perf_counter()

@@ -25,11 +25,10 @@ import sqlalchemy as sa
 from league import registry
 from league.locations import found
 from league.outcomes import over_seeds, point_ends, side_summary
-from league.population_files import load_population_side
-from league.sides import member
 from sim import cli_args
 from sim.errors import UserError
 from workers import checkpoint
+from workers.population_file import load_population_side, member
 from workers.rollout import Rollouts, rally_summary
 from workers.sides import BUILT_IN, SIDE_HELP
 

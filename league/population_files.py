@@ -19,12 +19,9 @@ import sqlalchemy as sa
 
 from league import registry
 from league.models import Policy
-from league.sides import member
 from sim.errors import UserError
 from workers.checkpoint import checkpoint_file, file_sha256
-
-FORMAT = 1
-FILE = "population.json"
+from workers.population_file import FILE, FORMAT, member_meta, read_population_file
 
 
 def export_population(engine: sa.Engine, name: str, out: str | Path, run: str | None = None) -> dict[str, Any]:
@@ -134,61 +131,22 @@ def copy_skill(path: str, out: Path) -> dict[str, str]:
     return {"checkpoint": f"skills/{target.name}", "sha256": sha}
 
 
-def read_population_file(path: str | Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
-    """A shipped population.json and its members, each checkpoint (and refined network) checked
-    against its sha256 and given its absolute "path"."""
-    path = Path(path)
-    try:
-        document = json.loads(path.read_text())
-        members = document["members"]
-        weights = [float(m["weight"]) for m in members]
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise UserError(f"{path} is not a population file (format {FORMAT}): {type(exc).__name__}: {exc}") from None
-    if document.get("format") != FORMAT or not members or min(weights) < 0 or sum(weights) <= 0:
-        raise UserError(f"{path}: a population file of format {FORMAT} with members and non-negative weights")
-    out = []
-    for m in members:
-        m = dict(m)
-        own = [{**entry, "key": key} for key, entry in m.get("skills", {}).items()]
-        for r in [m, *m.get("refined", []), *own] if "builtin" not in m else []:
-            checkpoint = path.parent / r["checkpoint"]
-            if not checkpoint.is_file() or file_sha256(checkpoint) != r["sha256"]:
-                raise UserError(f"{path}: member {m['name']!r}: {checkpoint} is missing or its sha256 differs")
-            r["path"] = str(checkpoint.resolve())
-        m["skill_paths"] = {r["key"]: r["path"] for r in own}
-        out.append(m)
-    return document, out
-
-
-def load_population_side(path: str | Path) -> tuple[str, list[dict], list[float]]:
-    """(label, members as playable sides, weights) of a shipped population.json."""
-    document, members = read_population_file(path)
-    sides = []
-    for m in members:
-        if "builtin" in m:
-            sides.append(member(m["kind"], None, meta={"builtin": m["builtin"]}))
-            continue
-        refined = [{"skill": r["skill"], "key": r["key"], "path": r["path"]} for r in m.get("refined", [])]
-        sides.append(member(m["kind"], m["path"], m["sha256"], meta={"refined": refined, "skills": m["skill_paths"]}))
-    weights = [float(m["weight"]) for m in members]
-    total = sum(weights)
-    label = f"population file {path} ({document.get('population')}, {len(members)} members)"
-    return label, sides, [w / total for w in weights]
-
-
 def import_members(s: Any, population: Any, path: str, size: int) -> None:
-    """The members of a shipped population.json, registered (kind high_level, stage 2, by their
-    checkpoint and sha256 there) and added to `population` in their order."""
+    """The members of a shipped population.json, registered as they play (their kind and stage,
+    their checkpoint and sha256 there, their grown pool and their own skills) and added to
+    `population` in their order."""
     _, members = read_population_file(path)
     if len(members) > size:
         raise UserError(f"population.start_from {path} has {len(members)} members, more than population.size {size}")
     for m in members:
         meta = {k: m[k] for k in ("steps", "wall_time_s") if k in m}
         meta.update({"env_steps": m.get("steps", 0), "win_rate": m.get("win_rate_when_joining"), "imported_from": path})
+        kind, stage = m.get("kind", "high_level"), m.get("stage", 2)
         if "builtin" in m:
-            row = registry.register_policy(s, population.run_id, m["name"], "high_level", stage=2,
+            row = registry.register_policy(s, population.run_id, m["name"], kind, stage=stage,
                                            meta={**meta, "builtin": m["builtin"]})
         else:
-            row = registry.register_policy(s, population.run_id, m["name"], "high_level", stage=2,
-                                           checkpoint_path=m["path"], checkpoint_sha256=m["sha256"], meta=meta)
+            row = registry.register_policy(s, population.run_id, m["name"], kind, stage=stage,
+                                           checkpoint_path=m["path"], checkpoint_sha256=m["sha256"],
+                                           meta={**meta, **member_meta(m)})
         registry.add_member(s, population.id, row.id)

@@ -97,7 +97,7 @@ def run_command(args: argparse.Namespace) -> int:
     config = load_config(args.config)  # a bad config or database URL is an error before Ray starts
     config.run.artifacts = str(Path(args.artifacts or config.artifact_dir()).resolve())
     if config.population.start_from:  # actors may run elsewhere: the file by its absolute path, checked now
-        from league.population_files import read_population_file
+        from workers.population_file import read_population_file
 
         config.population.start_from = str(Path(config.population.start_from).resolve())
         read_population_file(config.population.start_from)

@@ -126,14 +126,31 @@ def _bench_hierarchy(args: argparse.Namespace) -> int:
     return 0
 
 
-def _opponent(text: str) -> dict:
-    if text in BUILT_IN:
-        return {"kind": text}
+def opponent_sides(texts: list[str]) -> tuple[list[dict], list[float]]:
+    """The opponents that `--opponent` names, and their weights: each argument an equal share of
+    the mixture, a population.json's share split over its members by their weights."""
     from sim.options import DEFAULT_POOL
     from workers import highlevel
+    from workers.population_file import load_population_side
 
-    highlevel.load(text, head_sizes=DEFAULT_POOL.head_sizes)  # a bad file is an error now, naming it
-    return {"kind": "high_level", "path": str(Path(text).resolve())}
+    specs, weights = [], []
+    for text in texts:
+        if text in BUILT_IN:
+            specs.append({"kind": text})
+            weights.append(1.0)
+        elif text.endswith(".json"):
+            _, sides, shares = load_population_side(text)  # checks every checkpoint's sha256
+            flat_members = [s for s in sides if not isinstance(s, dict)]
+            if flat_members:
+                raise UserError(f"{text}: a flat policy cannot be a high level's opponent; the opponents are "
+                                "high levels (bot, random, a high-level checkpoint or population)")
+            specs += sides
+            weights += shares
+        else:
+            highlevel.load(text, head_sizes=DEFAULT_POOL.head_sizes)  # a bad file is an error now, naming it
+            specs.append({"kind": "high_level", "path": str(Path(text).resolve())})
+            weights.append(1.0)
+    return specs, [w / len(texts) for w in weights]
 
 
 def _train_high_level(args: argparse.Namespace) -> int:
@@ -142,11 +159,11 @@ def _train_high_level(args: argparse.Namespace) -> int:
 
     if not args.lr > 0:
         raise UserError(f"--lr must be a positive number, got {args.lr}")
-    opponents = [_opponent(o) for o in (args.opponent or ["random"])]
+    opponents, weights = opponent_sides(args.opponent or ["random"])
     result = train_high_level(opponents, args.steps, output_folder(args.out, "--out"), games=args.games,
                               rollout_steps=args.rollout_steps, seed=args.seed,
                               reallocation=not args.no_reallocation, ppo=HighLevelPPOConfig(lr=args.lr),
-                              nthread=args.threads)
+                              nthread=args.threads, weights=weights)
     print(json.dumps(result))
     return 0
 
@@ -184,7 +201,8 @@ def register(add) -> None:
     p = add("train", "high-level", "train a high level by MAPPO with sample reallocation against fixed opponents "
                                   "(resumes from OUT/last.pt)")
     p.add_argument("--opponent", action="append", metavar="SIDE",
-                   help="bot, random or a high-level checkpoint; repeat for a uniform mixture (default: random)")
+                   help="bot, paper_bot, random, a high-level checkpoint or a population.json (its members by "
+                        "their weights, each with its own skills); repeat for an even mixture (default: random)")
     p.add_argument("--steps", type=cli_args.positive_int, default=2_000_000, help="environment steps (default 2e6)")
     p.add_argument("--games", type=cli_args.worlds, default=64, help="games stepped together (default 64)")
     p.add_argument("--rollout-steps", type=cli_args.count, default=200, help="control steps per update (default 200)")

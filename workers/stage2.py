@@ -39,31 +39,47 @@ def pool_identity(refined: list[dict] | None = None) -> dict:
 
 def train_high_level(opponents: list[dict], steps: int, out: Path, games: int = 64, rollout_steps: int = 200,
                      seed: int = 0, reallocation: bool = True, ppo: HighLevelPPOConfig | None = None,
-                     nthread: int = 1, checkpoint_every_s: float = 180.0, log=print) -> dict:
+                     nthread: int = 1, checkpoint_every_s: float = 180.0, weights: list[float] | None = None,
+                     own: dict | None = None, log=print) -> dict:
+    """A fresh high level trained for `steps` environment steps against `opponents` (high-level
+    specs) drawn per point by `weights` (uniform by default). `own` ({"refined", "skills"}, as a
+    high-level spec holds them): the skill pool the learner plays in and the networks its drones
+    run instead of the shipped ones (an exploiter over a target's own skills); the shipped pool
+    and skills by default."""
+    from sim.options import grown_pool
+
     torch.set_num_threads(1)
     torch.manual_seed(seed)
     out.mkdir(parents=True, exist_ok=True)
     config = ppo or HighLevelPPOConfig()
-    policy = highlevel.HighLevelPolicy(DEFAULT_POOL.head_sizes)
+    own = {k: v for k, v in (own or {}).items() if k in ("refined", "skills") and v}
+    heads = grown_pool([(r["skill"], r["key"]) for r in own.get("refined", [])]).head_sizes
+    policy = highlevel.HighLevelPolicy(heads)
     learner = HighLevelPPO(policy, config, seed=seed)
     last = out / "last.pt"
     done_steps, wall_before, transitions = 0, 0.0, 0
     if last.exists():
-        loaded, manifest = highlevel.load(last, head_sizes=DEFAULT_POOL.head_sizes)
+        loaded, manifest = highlevel.load(last, head_sizes=heads)
         policy.load_state_dict(loaded.state_dict())
         meta = manifest["meta"]
         done_steps, wall_before, transitions = meta["steps"], meta["wall_time_s"], meta["transitions"]
         log(f"resuming the high level from {last} at {done_steps} steps")
-    pool = pool_identity()
+    pool = pool_identity(own.get("refined"))
+    if own.get("skills"):
+        pool["own_skills"] = {key: checkpoint.file_sha256(path) for key, path in sorted(own["skills"].items())}
     rollouts = Rollouts(games, nthread=nthread)
-    weights = [1.0 / len(opponents)] * len(opponents)
+    weights = list(weights) if weights is not None else [1.0 / len(opponents)] * len(opponents)
+    if len(weights) != len(opponents) or min(weights) < 0 or sum(weights) <= 0:
+        raise ValueError(f"weights {weights} for {len(opponents)} opponents")
+    weights = [w / sum(weights) for w in weights]
     recent: deque[tuple[int, int, int]] = deque(maxlen=WINDOW)
     start, last_save = time.perf_counter(), time.perf_counter()
     first = done_steps
 
     def save() -> dict:
         meta = {"steps": done_steps, "wall_time_s": wall_before + time.perf_counter() - start,
-                "transitions": transitions, "opponents": opponents, "reallocation": reallocation,
+                "transitions": transitions, "opponents": opponents, "weights": weights, "reallocation": reallocation,
+                **({"own": own} if own else {}),
                 "win_rate": win_rate()}
         return highlevel.save(last, policy, pool, meta)
 
@@ -75,7 +91,7 @@ def train_high_level(opponents: list[dict], steps: int, out: Path, games: int = 
     updates = 0
     try:
         while done_steps < steps:
-            state = {"head_sizes": list(policy.head_sizes), "weights": policy.state_dict()}
+            state = {"head_sizes": list(policy.head_sizes), "weights": policy.state_dict(), **own}
             got = rollouts.collect_high_level(state, opponents, weights, rollout_steps, seed=seed + updates,
                                               reset=updates == 0, reallocation=reallocation, gamma=config.gamma)
             losses = learner.update(got["events"])

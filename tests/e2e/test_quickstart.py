@@ -14,8 +14,8 @@ import sqlalchemy as sa
 
 from league.db import open_database, read_session
 from league.models import Policy, SkillPoolVersion
-from league.population_files import load_population_side
 from tests.e2e.test_smoke import HCSP, REPO, clean_env, ray_tmp  # noqa: F401  (ray_tmp is a fixture)
+from workers.population_file import load_population_side
 
 QUICKSTART = REPO / "presets" / "quickstart.toml"
 # the quickstart's own sections and keys, at a test's budget (every other setting as shipped)

@@ -486,7 +486,7 @@ def test_a_stage3_checkpoint_folder_exports_as_a_population_of_its_candidate(tmp
     """`hcsp league export FOLDER --out DIR`: the candidate and every network its drones run are
     copied, the training behind it is stated, and the file plays as the folder does."""
     from league.matchup import candidate_side
-    from league.population_files import load_population_side
+    from workers.population_file import load_population_side
 
     folder = refinement_folder(tmp_path)
     out = tmp_path / "shipped"

@@ -4,8 +4,8 @@ on the shipped skill pool, and it plays as a side."""
 import json
 
 from league.cli import main
-from league.population_files import load_population_side
 from workers import checkpoint
+from workers.population_file import load_population_side
 
 POPULATION = checkpoint.REPO / "checkpoints" / "league" / "stage2" / "population.json"
 

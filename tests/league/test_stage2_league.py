@@ -13,7 +13,7 @@ import sqlalchemy as sa
 from league.config import LeagueConfig
 from league.db import open_database, read_session
 from league.models import Job, MatchResult, NashEvaluation, Policy
-from league.population_files import export_population, load_population_side
+from league.population_files import export_population
 from league.registry import (
     PoolOption,
     add_skill_pool_version,
@@ -22,11 +22,11 @@ from league.registry import (
     latest_skill_pool,
     member_ids,
 )
-from league.sides import member
 from league.skill_pool import head_sizes
 from sim.errors import UserError
 from tests.league.test_coordinator import kill_while, start, stop
 from workers import checkpoint, highlevel
+from workers.population_file import load_population_side, member
 from workers.rollout import Rollouts
 
 pytestmark = pytest.mark.usefixtures("ray_cluster")

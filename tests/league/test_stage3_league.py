@@ -130,9 +130,10 @@ def test_refinements_against_the_league_build_on_what_was_kept_before(tmp_path, 
 
 
 def test_a_kept_serve_replaces_the_teams_network_and_ships_with_the_stage3_high_level(tmp_path, sqlite_url):
-    from league.population_files import export_population, load_population_side
+    from league.population_files import export_population
     from sim.options import DEFAULT_POOL
     from workers import checkpoint
+    from workers.population_file import load_population_side
 
     engine = open_database(sqlite_url)
     config = stage3_config(tmp_path, "serve", skills=["serve"])
@@ -167,8 +168,9 @@ def test_a_kept_serve_replaces_the_teams_network_and_ships_with_the_stage3_high_
 def test_a_kept_serve_that_grows_no_head_is_adopted_as_the_stage3_member_when_asked(tmp_path, sqlite_url):
     """`adopt_when_ungrown`: no new high level is trained; the Stage III member is the refinement's
     own candidate, its high level copy and refined Serve, exported and played as it is."""
-    from league.population_files import export_population, load_population_side
+    from league.population_files import export_population
     from workers import checkpoint
+    from workers.population_file import load_population_side
 
     engine = open_database(sqlite_url)
     config = stage3_config(tmp_path, "adopt", skills=["serve"], adopt_when_ungrown=True)
@@ -204,8 +206,9 @@ def test_a_kept_set_that_grows_the_pool_is_adopted_when_asked_and_plays_in_the_g
     """`adopt_when_grown`: the pool grew, yet no high level is trained over it; the member is the
     candidate (its high level copy of the shipped pool's heads, its drones running the refined Set),
     and it plays the Stage II population in the grown pool."""
-    from league.population_files import export_population, load_population_side
+    from league.population_files import export_population
     from workers import checkpoint
+    from workers.population_file import load_population_side
     from workers.rollout import Rollouts
 
     engine = open_database(sqlite_url)
@@ -278,10 +281,11 @@ def test_a_refinement_needs_a_game_for_each_process_it_collects_in():
 
 def test_a_run_starts_from_a_shipped_population(sqlite_url, tmp_path):
     from league.db import write_session
-    from league.population_files import import_members, read_population_file
+    from league.population_files import import_members
     from league.registry import create_population, create_run
     from sim.errors import UserError
     from workers import checkpoint
+    from workers.population_file import read_population_file
 
     shipped = checkpoint.REPO / "checkpoints" / "league" / "stage2" / "population.json"
     engine = open_database(sqlite_url)
@@ -303,3 +307,36 @@ def test_a_run_starts_from_a_shipped_population(sqlite_url, tmp_path):
     bad.write_text(shipped.read_text().replace(document[1]["sha256"], "0" * 64))
     with pytest.raises(UserError, match="missing or its sha256 differs"):
         read_population_file(bad)
+
+
+def test_a_headline_imported_by_start_from_plays_what_its_population_file_plays(sqlite_url):
+    """A member with its own skills keeps them through `start_from`: the population's side in the
+    database is the population file's side, and the two play the same points."""
+    from league.db import write_session
+    from league.matchup import resolve
+    from league.population_files import import_members
+    from league.registry import create_population, create_run
+    from workers import checkpoint
+    from workers.population_file import load_population_side
+    from workers.rollout import Rollouts
+
+    headline = checkpoint.REPO / "checkpoints" / "league" / "hcsp" / "population.json"
+    engine = open_database(sqlite_url)
+    with write_session(engine) as s:
+        run = create_run(s, "imported-headline")
+        population = create_population(s, run.id, "headline", "fsp")
+        import_members(s, population, str(headline), size=2)
+        [row] = [s.get(Policy, pid) for pid in member_ids(s, population.id)]
+        assert row.stage == 3 and set(row.meta["skills"]) == {"attack", "pass", "serve", "set"}
+    imported = resolve("headline", lambda: engine)
+    _, shipped, weights = load_population_side(headline)
+    assert imported.states == shipped and imported.weights == weights
+    rollouts = Rollouts(8)
+    played = [rollouts.play(side, [1.0], [{"kind": "bot"}], [1.0], episodes=8, seed=5) for side in
+              (imported.states, shipped)]
+    assert [(p["wins"], p["draws"], p["losses"], p["fault_counts"]) for p in played] == \
+        [(p["wins"], p["draws"], p["losses"], p["fault_counts"]) for p in reversed(played)]
+    over_shipped = rollouts.play([{"kind": "high_level", "path": shipped[0]["path"]}], [1.0], [{"kind": "bot"}], [1.0],
+                                 episodes=8, seed=5)
+    assert over_shipped["fault_counts"] != played[0]["fault_counts"]  # its own skills matter to what it plays
+    engine.dispose()

@@ -136,3 +136,24 @@ def test_bad_opponents_and_rates_are_refused(tmp_path, capsys):
     assert "checkpoint not found" in capsys.readouterr().err
     assert main(["train", "high-level", "--lr", "-1", "--out", str(tmp_path)]) == 2
     assert "--lr must be a positive number, got -1.0" in capsys.readouterr().err
+
+
+def test_a_population_file_is_an_opponent_as_it_plays(tmp_path, capsys):
+    """`--opponent population.json` trains against its members by their weights, each with its own
+    skills: the headline as it plays, not its high level over the shipped skills."""
+    from workers import checkpoint
+
+    headline = checkpoint.REPO / "checkpoints" / "league" / "hcsp" / "population.json"
+    stage2 = checkpoint.REPO / "checkpoints" / "league" / "stage2" / "population.json"
+    out = tmp_path / "hl"
+    assert main(["train", "high-level", "--opponent", str(headline), "--opponent", str(stage2), "--steps", "400",
+                 "--games", "4", "--rollout-steps", "100", "--out", str(out)]) == 0
+    _, manifest = highlevel.load(out / "last.pt")
+    opponents, weights = manifest["meta"]["opponents"], manifest["meta"]["weights"]
+    document = json.loads(stage2.read_text())
+    assert len(opponents) == 1 + len(document["members"]) and abs(sum(weights) - 1) < 1e-9
+    assert weights[0] == 0.5  # each argument an equal share, a population's split by its members' weights
+    assert set(opponents[0]["skills"]) == {"attack", "pass", "serve", "set"}
+    assert all(checkpoint.file_sha256(p) for p in opponents[0]["skills"].values())
+    assert main(["train", "high-level", "--opponent", str(tmp_path / "none.json"), "--out", str(tmp_path)]) == 2
+    assert "is not a population file" in capsys.readouterr().err

@@ -158,7 +158,7 @@ def test_a_refinement_killed_after_its_first_update_resumes_and_evaluates_its_ch
 
 
 def test_the_shipped_stage3_candidate_plays_its_refined_set():
-    from league.population_files import load_population_side
+    from workers.population_file import load_population_side
 
     label, [side], weights = load_population_side(checkpoint.REPO / "checkpoints" / "league" / "stage3"
                                                   / "population.json")
@@ -174,7 +174,7 @@ def test_the_shipped_stage3_candidate_plays_its_refined_set():
 
 
 def test_the_learners_drones_run_the_frozen_skills_an_earlier_refinement_kept():
-    from league.population_files import load_population_side
+    from workers.population_file import load_population_side
 
     policy, _ = highlevel.load(checkpoint.shipped_stage2_leader())
     learner = {"head_sizes": list(policy.head_sizes), "weights": policy.state_dict()}
