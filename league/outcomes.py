@@ -109,3 +109,16 @@ def point_ends_text(ends: Mapping[str, Mapping[str, int]], a: str = "a", b: str 
             sides = [f"{label} {counts[k]}" for k, label in (("a", a), ("b", b), ("draw", "draw")) if counts.get(k)]
             parts.append(f"{name}: {', '.join(sides)}")
     return "; ".join(parts) or "no points"
+
+
+def serve_receive_text(rally: Mapping[str, Any], a: str = "A", b: str = "B") -> str:
+    """The serve and receive figures of a matchup's rally summary, in words ('' before they existed)."""
+    if rally.get("side_out_rate") is None:
+        return ""
+
+    def pct(x: float | None) -> str:
+        return "-" if x is None else f"{100 * x:.1f}%"
+
+    return (f"{a} won {pct(rally['a_serve_won_share'])} of its serves and {pct(rally['a_receive_won_share'])} of its "
+            f"receives, {b} {pct(rally['b_serve_won_share'])} and {pct(rally['b_receive_won_share'])}; "
+            f"side-out rate {pct(rally['side_out_rate'])} (points the receiving team won)")

@@ -68,7 +68,9 @@ class RallyCounter:
     def __init__(self, batch: int) -> None:
         self.crossings = np.zeros(batch, dtype=np.int64)
         self.attacked = np.zeros((batch, 2), dtype=bool)  # the team's attacker sent the ball over the net
-        self.totals = {"points": 0, "hits": 0, "net_crossings": 0, "drone_faults": 0, "second_attacks": 0}
+        self.totals = {"points": 0, "hits": 0, "net_crossings": 0, "drone_faults": 0, "second_attacks": 0,
+                       "a_serves": 0, "a_serves_won": 0, "a_serves_lost": 0, "a_receives": 0, "a_receives_won": 0,
+                       "a_receives_lost": 0, "side_outs": 0}
 
     def reset(self, games: np.ndarray) -> None:
         self.crossings[games] = 0
@@ -84,8 +86,16 @@ class RallyCounter:
         by_attacker = game.referee.last_drone[live] == sender * TEAM + 2  # Att is the third of a team
         self.attacked[live[by_attacker], sender[by_attacker]] = True
 
-    def count(self, game: int, record: EpisodeRecord) -> None:
+    def count(self, game: int, record: EpisodeRecord, a_team: int, a_served: bool) -> None:
+        """One point ended: side A (in seat `a_team`) served it when `a_served`. A side-out is a
+        point the receiving team won."""
         t = self.totals
+        played = "a_serves" if a_served else "a_receives"
+        t[played] += 1
+        if record.winner is not None:
+            a_won = record.winner == a_team
+            t[f"{played}_{'won' if a_won else 'lost'}"] += 1
+            t["side_outs"] += a_won != a_served
         t["points"] += 1
         t["hits"] += sum(record.touches)
         t["net_crossings"] += int(self.crossings[game])
@@ -93,12 +103,25 @@ class RallyCounter:
         t["second_attacks"] += bool(self.attacked[game].all())
 
 
-def rally_summary(totals: dict[str, int]) -> dict[str, float | int]:
-    """Per-point rates of `RallyCounter.totals` (summed over seeds)."""
+def rally_summary(totals: dict[str, int]) -> dict[str, float | int | None]:
+    """Per-point rates of `RallyCounter.totals` (summed over seeds): hits, net crossings, drone
+    faults and second attacks per point; the share of its serves and of its receives each side won
+    (draws count as not won), and the side-out rate (the share of points the receiving team won)."""
     n = max(totals["points"], 1)
-    return {"points": totals["points"], "hits_per_point": totals["hits"] / n,
-            "net_crossings_per_point": totals["net_crossings"] / n, "drone_fault_share": totals["drone_faults"] / n,
-            "second_attack_share": totals["second_attacks"] / n}
+
+    def share(won: str, played: str) -> float | None:
+        return totals[won] / totals[played] if totals.get(played) else None
+
+    out = {"points": totals["points"], "hits_per_point": totals["hits"] / n,
+           "net_crossings_per_point": totals["net_crossings"] / n, "drone_fault_share": totals["drone_faults"] / n,
+           "second_attack_share": totals["second_attacks"] / n}
+    if "a_serves" in totals:  # (counted since the serve and receive figures exist)
+        out.update({"a_serve_won_share": share("a_serves_won", "a_serves"),
+                    "a_receive_won_share": share("a_receives_won", "a_receives"),
+                    "b_serve_won_share": share("a_receives_lost", "a_receives"),
+                    "b_receive_won_share": share("a_serves_lost", "a_serves"),
+                    "side_out_rate": totals["side_outs"] / n})
+    return out
 
 
 class Rollouts:
@@ -228,7 +251,7 @@ class Rollouts:
                 seat_serve = f"seat{a_team[g]}_{'serve' if a_serves[episode[g]] else 'receive'}"
                 by_schedule[f"{seat_serve}_{outcome}"] += 1
                 picks[pick[g]] += 1
-                rally.count(g, record)
+                rally.count(g, record, int(a_team[g]), bool(a_serves[episode[g]]))
                 finished += 1
                 episode[g] = -1
                 replay.append(g)
