@@ -10,6 +10,7 @@ from pathlib import Path
 
 from api.auth import TOKEN_ENV, check_token
 from api.body_limit import DEFAULT_MAX_BODY_BYTES
+from league.cli import cli_args
 from league.errors import UserError
 
 DEFAULT_HOST = "127.0.0.1"
@@ -28,7 +29,8 @@ def register(add) -> None:
         "without a token it is opened read-only)",
     )
     serve.add_argument("--host", default=DEFAULT_HOST, help=f"address to bind (default {DEFAULT_HOST}, loopback only)")
-    serve.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"TCP port (default {DEFAULT_PORT}; 0 picks one)")
+    serve.add_argument("--port", type=cli_args.integer, default=DEFAULT_PORT,
+                       help=f"TCP port (default {DEFAULT_PORT}; 0 picks one)")
     serve.add_argument(
         "--artifacts",
         metavar="DIR",
@@ -41,7 +43,7 @@ def register(add) -> None:
     )
     serve.add_argument(
         "--max-body-bytes",
-        type=int,
+        type=cli_args.integer,
         default=DEFAULT_MAX_BODY_BYTES,
         metavar="N",
         help=f"largest request body accepted, in bytes (default {DEFAULT_MAX_BODY_BYTES}; more is a 413)",
@@ -56,12 +58,13 @@ def register(add) -> None:
         "bench", "api", "load the API (one uvicorn worker) from a second process: requests/s and p50/p99 latency"
     )
     bench.add_argument("--json", action="store_true", help="print one JSON object (the default output too)")
-    bench.add_argument("--policies", type=int, default=100,
+    bench.add_argument("--policies", type=cli_args.integer, default=100,
                        help="policies in the seeded population, 2..200 (default 100)")
-    bench.add_argument("--results", type=int, default=100_000,
+    bench.add_argument("--results", type=cli_args.integer, default=100_000,
                        help="match results seeded, at most 10,000,000 (default 100000)")
-    bench.add_argument("--clients", type=int, default=8, help="concurrent client connections, at most 64 (default 8)")
-    bench.add_argument("--seconds", type=float, default=5.0, help="load duration per route (default 5)")
+    bench.add_argument("--clients", type=cli_args.integer, default=8,
+                       help="concurrent client connections, at most 64 (default 8)")
+    bench.add_argument("--seconds", type=cli_args.seconds, default=5.0, help="load duration per route (default 5)")
     bench.set_defaults(func=run_bench)
 
 
@@ -142,8 +145,6 @@ def run_bench(args: argparse.Namespace) -> int:
     if not 2 <= args.policies <= MAX_MATRIX_POLICIES:
         raise UserError(f"--policies must be in 2..{MAX_MATRIX_POLICIES} (a matrix needs pairs, and shows at most "
                         f"{MAX_MATRIX_POLICIES}), got {args.policies}")
-    if not 0 < args.seconds <= 600:
-        raise UserError(f"--seconds must be in (0, 600], got {args.seconds}")
     report = bench_api(policies=args.policies, results=args.results, clients=args.clients, seconds=args.seconds)
     print(json.dumps(report, indent=2))
     return 0

@@ -11,11 +11,16 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
+import signal
 import sys
 from collections.abc import Callable
 from importlib.metadata import PackageNotFoundError, version
 
+from sim import cli_args  # the argument types of every room's commands (api takes them from here)
 from sim.errors import UserError
+
+__all__ = ["build_parser", "cli_args", "damaged", "main", "package_version"]
 
 COMMAND_MODULES = ("sim.commands", "workers.commands", "league.commands", "api.commands")
 
@@ -92,6 +97,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         status = func(args)
+        sys.stdout.flush()  # a reader that went away is seen here, not at the interpreter's exit
+    except BrokenPipeError:  # `hcsp ... | head -1`: stop quietly, as Unix tools do
+        _quiet_stdout()
+        return 128 + signal.SIGPIPE
     except UserError as exc:
         print(f"hcsp: error: {exc}", file=sys.stderr)
         return 2
@@ -105,6 +114,18 @@ def main(argv: list[str] | None = None) -> int:
         print("hcsp: interrupted", file=sys.stderr)
         return 130
     return int(status or 0)
+
+
+def _quiet_stdout() -> None:
+    """Point stdout at /dev/null, so that the interpreter's last flush of what is still buffered
+    for a closed pipe fails no more (it would print an "Exception ignored" line)."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):  # no file descriptor (a test's captured stdout): nothing to silence
+        pass
+    finally:
+        os.close(devnull)
 
 
 if __name__ == "__main__":

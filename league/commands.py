@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 from sqlalchemy.orm import Session
 
+from league.run_commands import run_name
 from sim import cli_args
 from sim.errors import UserError
 
@@ -32,7 +33,7 @@ def register(add: AddCommand) -> None:
     export.add_argument("--candidate", action="store_true", help="instead of a population: the candidate of the "
                         "last refinement the run (--run) kept, its best checkpoint, as a population of one")
     export.add_argument("--out", required=True, help="folder to write population.json and the checkpoints into")
-    export.add_argument("--run", help="run name")
+    export.add_argument("--run", type=run_name, help="run name")
     export.add_argument("--db", help="database URL (default: $HCSP_DATABASE_URL, else runs/league.db)")
     export.set_defaults(func=export_command)
 
@@ -52,7 +53,8 @@ def register(add: AddCommand) -> None:
 
     bench = add("bench", "solvers", "seconds per solve and exploitability of psro_nash and maxent_nash")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
-    bench.add_argument("--sizes", default="10,50,100,200,500",
+    bench.add_argument("--sizes", type=cli_args.comma_separated(cli_args.bounded_int(1, 2000, "a matrix size")),
+                       default=[10, 50, 100, 200, 500],
                        help="comma-separated matrix sizes (default 10,50,100,200,500)")
     bench.add_argument("--repeats", type=cli_args.count, default=5, help="random matrices per size (default 5)")
     bench.add_argument("--seed", type=cli_args.seed, default=0, help="seed of the random matrices (default 0)")
@@ -172,13 +174,7 @@ def relocate_command(args: argparse.Namespace) -> int:
 def bench_command(args: argparse.Namespace) -> int:
     from league.bench_solvers import bench_solvers
 
-    try:
-        sizes = [int(s) for s in args.sizes.split(",")]
-    except ValueError:
-        raise UserError(f"--sizes must be comma-separated integers, got {args.sizes!r}") from None
-    if min(sizes) < 1 or args.repeats < 1:
-        raise UserError(f"sizes and repeats must be positive, got {sizes} and {args.repeats}")
-    report = bench_solvers(sizes, args.repeats, args.seed)
+    report = bench_solvers(args.sizes, args.repeats, args.seed)
     if args.json:
         print(json.dumps(report))
         return 0

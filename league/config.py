@@ -9,8 +9,10 @@ average of the population.
 
 from __future__ import annotations
 
+import argparse
+import re
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import Field, ValidationError, model_validator
 
@@ -31,6 +33,21 @@ def _length(column) -> int:
 
 
 RUN_NAME_MAX = min(_length(Run.name), _length(Job.worker) - len(COORDINATOR_PREFIX))
+# A run's name, everywhere one is given (a config's [run] name, an experiment's, a command's
+# argument): a folder name too (runs/<name>/artifacts), so letters, digits, '.', '_' and '-', not
+# starting with '.'.
+RUN_NAME_PATTERN = r"^[A-Za-z0-9_-][A-Za-z0-9._-]*$"
+RunName = Annotated[str, Field(min_length=1, max_length=RUN_NAME_MAX, pattern=RUN_NAME_PATTERN)]
+RUN_NAME_RULE = f"1 to {RUN_NAME_MAX} letters, digits, '.', '_' and '-', not starting with '.'"
+
+
+def run_name(text: str) -> str:
+    """A run's name as a command's argument (argparse ``type=``), by the one rule ``RunName`` keeps."""
+    if not (len(text) <= RUN_NAME_MAX and re.fullmatch(RUN_NAME_PATTERN, text)):
+        raise argparse.ArgumentTypeError(f"must be a run name ({RUN_NAME_RULE}), got {text!r}")
+    return text
+
+
 POPULATION_NAME_MAX = min(_length(Population.name), _length(Policy.name) - MEMBER_SUFFIX_CHARS)
 
 
@@ -39,8 +56,7 @@ class _Strict(StrictModel):
 
 
 class RunSection(_Strict):
-    # a folder name too (runs/<name>/artifacts): letters, digits, '.', '_' and '-', not starting with '.'
-    name: str = Field(min_length=1, max_length=RUN_NAME_MAX, pattern=r"^[A-Za-z0-9_-][A-Za-z0-9._-]*$")
+    name: RunName
     artifacts: str | None = None  # checkpoints, replays, TensorBoard logs; default runs/<name>/artifacts
     seed: Seed = 0
 

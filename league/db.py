@@ -74,6 +74,12 @@ def database_url(url: str | None = None, run_dir: str | Path = "runs", create: b
             f"unsupported database backend {parsed.get_backend_name()!r} in database URL {shown!r}; "
             f"use one of {', '.join(SUPPORTED_BACKENDS)}"
         )
+    if parsed.get_backend_name() == "sqlite" and (parsed.host or parsed.username or parsed.port):
+        raise UserError(
+            f"database URL {shown!r} names a host ({parsed.host!r}), which a SQLite file has none of (its part "
+            "before the path would be dropped); name the file after three slashes: sqlite:///relative.db (from "
+            "the current folder) or sqlite:////absolute.db"
+        )
     try:
         dialect = parsed.get_dialect()
     except NoSuchModuleError as exc:

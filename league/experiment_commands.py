@@ -6,7 +6,7 @@ import argparse
 import json
 from typing import Any
 
-from league.run_commands import Progress
+from league.run_commands import Progress, run_name
 from sim import cli_args
 from sim.errors import UserError
 from workers.sides import BUILT_IN_HELP
@@ -43,16 +43,17 @@ def register(add) -> None:
     nash.add_argument("--seeds", type=cli_args.count, default=3, help="seeds (default 3)")
     nash.add_argument("--seed", type=cli_args.seed, default=0, help="first seed (default 0)")
     nash.add_argument("--games", type=cli_args.worlds, default=64, help="games stepped together (default 64)")
-    nash.add_argument("--threads", type=cli_args.positive_int, default=1, help="MuJoCo threads (default 1)")
-    nash.add_argument("--name", default="nash-averaging", help="the experiment's run name (default nash-averaging)")
+    nash.add_argument("--threads", type=cli_args.threads, default=1, help="MuJoCo threads (default 1)")
+    nash.add_argument("--name", type=run_name, default="nash-averaging",
+                      help="the experiment's run name (default nash-averaging)")
     nash.add_argument("--db", help=DB_HELP)
     nash.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     nash.set_defaults(func=nash_command)
 
     report = add(None, "report", "write the results report (Markdown, heatmap and learning-curve PNGs next to it) "
                                  "from the runs and experiments the database holds")
-    report.add_argument("runs", nargs="+", metavar="RUN", help="run names: experiments and league runs, in the "
-                                                               "order their sections appear")
+    report.add_argument("runs", nargs="+", metavar="RUN", type=run_name,
+                        help="run names: experiments and league runs, in the order their sections appear")
     report.add_argument("--out", required=True, help="the Markdown file to write (e.g. docs/results.md)")
     report.add_argument("--db", help=DB_HELP)
     report.add_argument("--record", action="store_true",

@@ -46,6 +46,7 @@ import sqlalchemy as sa
 from pydantic import ConfigDict, Field, ValidationError, ValidationInfo, model_validator
 
 from league import jobs, registry
+from league.config import RunName
 from league.db import read_session, with_retry, write_session
 from league.matchup import (
     BUILT_IN,
@@ -90,7 +91,7 @@ class Draw(StrictModel):
 class ExperimentConfig(StrictModel):
     """One experiment preset (the module's docstring). Labels name the sides in every table."""
 
-    name: str = Field(min_length=1, max_length=200)
+    name: RunName
     kind: Literal["head_to_head", "nash_averaging", "over_runs"]
     episodes: int = Field(500, ge=4)  # per matchup and seed
     seeds: int = Field(3, ge=1)
@@ -792,5 +793,7 @@ def _std(rates: list[float]) -> float:
 
 
 def _mean_rally(rows: list[dict[str, Any]]) -> dict[str, float]:
+    """Each figure's mean over the rows that hold it (a share of no points is None, and left out)."""
     keys = sorted({k for r in rows for k, v in r.items() if isinstance(v, int | float)})
-    return {k: round(sum(r[k] for r in rows) / len(rows), 4) for k in keys} if rows else {}
+    held = {k: [r[k] for r in rows if isinstance(r.get(k), int | float)] for k in keys}
+    return {k: round(sum(v) / len(v), 4) for k, v in held.items()}

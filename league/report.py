@@ -25,6 +25,7 @@ from league.db import read_session, with_retry, write_session
 from league.models import Job, Population, Report, Run
 from league.outcomes import point_ends_text
 from sim.errors import UserError
+from sim.paths import writing
 
 # The paper's budgets (docs/numbers.md), for the sentences that compare ours with them.
 PAPER_EPISODES, PAPER_SEEDS = 500, 3
@@ -68,7 +69,8 @@ def write_report(engine: sa.Engine, runs: list[str], out: str | Path, record: bo
     """Writes the report to ``out`` (and its PNGs beside it); with ``record``, also keeps it in the
     database (the API's /reports/latest and the dashboard show the newest kept)."""
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    with writing(out, "report"):
+        out.parent.mkdir(parents=True, exist_ok=True)
     stem = out.stem
     files: list[Path] = []
     headline: list[dict[str, str]] = []
@@ -87,7 +89,8 @@ def write_report(engine: sa.Engine, runs: list[str], out: str | Path, record: bo
                 sections.append(_league_section(engine, s, run, out, stem, files, budgets))
     headline = _named_by_run(headline)
     text = _markdown(runs, headline, sections, budgets)
-    out.write_text(text)
+    with writing(out, "report"):
+        out.write_text(text)
     if not record:
         return Written(out, files, headline, None)
 

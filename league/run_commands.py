@@ -22,6 +22,14 @@ AddCommand = Callable[[str | None, str, str], argparse.ArgumentParser]
 PROGRESS_EVERY_S = 2.0  # structured progress lines when not a terminal
 
 
+def run_name(text: str) -> str:
+    """A run's name as a command's argument (argparse ``type=``): ``league.config.run_name``, the
+    one rule, imported only when a name is given (the config's imports are slow for `hcsp --help`)."""
+    from league.config import run_name as rule
+
+    return rule(text)
+
+
 def register(add: AddCommand) -> None:
     run = add("league", "run", "start or resume the league run a TOML config names (local Ray, or a cluster)")
     run.add_argument("config", help="TOML file (see presets/smoke.toml)")
@@ -29,7 +37,7 @@ def register(add: AddCommand) -> None:
                                   "it must be reachable from the head node")
     run.add_argument("--address", help="Ray address (auto: the cluster this machine belongs to); default: "
                                        "$RAY_ADDRESS inside `ray job submit`, else a local Ray on 127.0.0.1")
-    run.add_argument("--cpus", type=cli_args.positive_int, help="CPUs of a local Ray (default: the machine's)")
+    run.add_argument("--cpus", type=cli_args.cpus, help="CPUs of a local Ray (default: the machine's)")
     run.add_argument("--artifacts", metavar="DIR",
                      help="the run's output folder: checkpoints, MCAP replays and TensorBoard logs (default: the "
                           "config's run.artifacts, else runs/NAME/artifacts); shared storage on a multi-node cluster")
@@ -44,7 +52,7 @@ def register(add: AddCommand) -> None:
     matchup.add_argument("--games", type=cli_args.worlds, default=32, help="games stepped together (default 32)")
     matchup.add_argument("--db", help="database URL for policy ids and population names")
     matchup.add_argument("--replays", metavar="DIR", help="write an MCAP replay of every point played into DIR")
-    matchup.add_argument("--threads", type=cli_args.positive_int, default=1, help="MuJoCo threads (default 1)")
+    matchup.add_argument("--threads", type=cli_args.threads, default=1, help="MuJoCo threads (default 1)")
     matchup.add_argument("--json", action="store_true",
                          help="print one JSON object (with `rally`: hits and net crossings per point, the "
                               "share of points lost by a drone fault, the share with an attack over the net by both "
@@ -165,7 +173,7 @@ def _shown(url: str) -> str:
 def matchup_command(args: argparse.Namespace) -> int:
     from league.db import open_database
     from league.matchup import play_matchup, resolve
-    from league.outcomes import point_ends_text
+    from league.outcomes import point_ends_text, serve_receive_text
     from sim.paths import output_folder
 
     if args.replays:
@@ -206,6 +214,8 @@ def matchup_command(args: argparse.Namespace) -> int:
     print(f"rallies: {r['hits_per_point']:.2f} hits and {r['net_crossings_per_point']:.2f} net crossings per point, "
           f"{r['drone_fault_share']:.3f} of points lost by a drone fault, {r['second_attack_share']:.3f} with an "
           f"attack over the net by both teams")
+    if serve_receive_text(r):
+        print(f"serves: {serve_receive_text(r)}")
     if args.replays:
         print(f"replays: {report['replays']['files']} MCAP files in {args.replays}")
     print(f"how points ended (A or B lost them so): {point_ends_text(report['point_ends'], 'A', 'B')}")

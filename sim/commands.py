@@ -13,7 +13,7 @@ def _export(args: argparse.Namespace) -> int:
     from sim.paths import output_file
     from sim.world import export_mjcf
 
-    export_mjcf(output_file(args.path, "path"))
+    export_mjcf(output_file(args.path, "path", suffixes=[".xml"], bare=True), what="path")
     print(f"wrote {args.path}")
     return 0
 
@@ -82,16 +82,16 @@ def _demo(args: argparse.Namespace) -> int:
 
 def _bench_arguments(p: argparse.ArgumentParser, what: str, seconds: float) -> None:
     p.add_argument("--batch", type=cli_args.worlds, default=256, help=f"{what} stepped together (default 256)")
-    p.add_argument("--threads", type=cli_args.positive_int, default=os.cpu_count() or 1,
+    p.add_argument("--threads", type=cli_args.threads, default=min(os.cpu_count() or 1, cli_args.THREADS_MAX),
                    help="rollout threads (default: CPU count)")
-    p.add_argument("--seconds", type=cli_args.positive_float, default=seconds,
+    p.add_argument("--seconds", type=cli_args.seconds, default=seconds,
                    help=f"measuring time (default {seconds:g})")
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
 def register(add) -> None:
     p = add("sim", "export-mjcf", "write the world as MJCF XML that mujoco.MjModel.from_xml_path loads")
-    p.add_argument("path", help="output file, e.g. world.xml")
+    p.add_argument("path", help="output file ending in .xml, e.g. world.xml (or a device such as /dev/stdout)")
     p.set_defaults(func=_export)
 
     p = add("sim", "calibrate", "measure restitution (ball on racket and on ground), tunnelling and hover")
@@ -112,6 +112,7 @@ def register(add) -> None:
     p.set_defaults(func=_bench_game)
 
     p = add(None, "demo", "six drones hold their posts while the ball is served; prints a summary")
-    p.add_argument("--seconds", type=cli_args.positive_float, default=4.0, help="simulated seconds (default 4)")
+    p.add_argument("--seconds", type=cli_args.simulated_seconds, default=4.0,
+                   help=f"simulated seconds (default 4, at most {cli_args.SIMULATED_MAX_S:g})")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_demo)

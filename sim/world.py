@@ -12,10 +12,12 @@ from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
+from pathlib import Path
 
 import mujoco
 import numpy as np
 
+from sim.paths import writing
 from sim.spec import ROTORS, WorldSpec
 
 TEAM_RGBA = ("0.85 0.25 0.2 1", "0.2 0.4 0.85 1")
@@ -190,7 +192,10 @@ def build_model(spec: WorldSpec | None = None) -> mujoco.MjModel:
     return mujoco.MjModel.from_xml_string(build_mjcf(spec))
 
 
-def export_mjcf(path: str, spec: WorldSpec | None = None) -> None:
-    """Writes the world as MJCF that `mujoco.MjModel.from_xml_path` loads."""
-    with open(path, "w") as f:
-        f.write(build_mjcf(spec))
+def export_mjcf(path: str | Path, spec: WorldSpec | None = None, what: str = "MJCF file") -> None:
+    """Writes the world as MJCF that `mujoco.MjModel.from_xml_path` loads (its folder made if
+    missing); a path the system refuses is a `UserError` naming ``what`` and the path."""
+    text = build_mjcf(spec)
+    with writing(path, what):
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(text)

@@ -193,7 +193,7 @@ def register(add) -> None:
     p = add("train", "skill", "train one Stage I skill with PPO (resumes from OUT/last.pt)")
     p.add_argument("name", metavar="NAME", choices=SkillNames(), help="the skill: %(choices)s")
     p.add_argument("--config", help="TOML overriding PPO values and reward weights")
-    p.add_argument("--steps", type=cli_args.positive_int, default=20_000_000, help="environment steps (default 2e7)")
+    p.add_argument("--steps", type=cli_args.steps, default=20_000_000, help="environment steps (default 2e7)")
     p.add_argument("--envs", type=cli_args.worlds, help="parallel worlds (default from the config: 512)")
     p.add_argument("--out", help="output folder (default runs/skills/NAME)")
     p.set_defaults(func=_train)
@@ -203,13 +203,13 @@ def register(add) -> None:
     p.add_argument("--opponent", action="append", metavar="SIDE",
                    help="bot, paper_bot, random, a high-level checkpoint or a population.json (its members by "
                         "their weights, each with its own skills); repeat for an even mixture (default: random)")
-    p.add_argument("--steps", type=cli_args.positive_int, default=2_000_000, help="environment steps (default 2e6)")
+    p.add_argument("--steps", type=cli_args.steps, default=2_000_000, help="environment steps (default 2e6)")
     p.add_argument("--games", type=cli_args.worlds, default=64, help="games stepped together (default 64)")
     p.add_argument("--rollout-steps", type=cli_args.count, default=200, help="control steps per update (default 200)")
     p.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (default 1e-4)")
     p.add_argument("--no-reallocation", action="store_true",
                    help="the ablation: every control step is a transition repeating the last choice")
-    p.add_argument("--threads", type=cli_args.positive_int, default=1, help="MuJoCo threads (default 1)")
+    p.add_argument("--threads", type=cli_args.threads, default=1, help="MuJoCo threads (default 1)")
     p.add_argument("--seed", type=cli_args.seed, default=0,
                    help="seed of the network's start, the sampled choices and the games (default 0)")
     p.add_argument("--out", default="runs/high_level", help="output folder (default runs/high_level)")
@@ -248,13 +248,13 @@ def register(add) -> None:
                    help="the skill whose training loop runs (default serve): %(choices)s")
     p.add_argument("--envs", type=cli_args.worlds, default=512, help="worlds stepped together (default 512)")
     p.add_argument("--updates", type=cli_args.count, default=16, help="PPO updates per measured loop (default 16)")
-    p.add_argument("--threads", type=cli_args.positive_int, help="MuJoCo threads (default: the CPU count)")
+    p.add_argument("--threads", type=cli_args.threads, help="MuJoCo threads (default: the CPU count)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_bench)
 
     p = add("bench", "rollout", "env steps/s with 1 and 2 RolloutWorkers (one MuJoCo thread each), speedup, waiting")
     p.add_argument("--games", type=cli_args.worlds, default=16, help="games per worker (default 16)")
-    p.add_argument("--steps", type=cli_args.positive_int, default=64, help="control steps per call (default 64)")
+    p.add_argument("--steps", type=cli_args.count, default=64, help="control steps per call (default 64)")
     p.add_argument("--rounds", type=cli_args.count, default=8,
                    help="interleaved measured rounds (one call per worker; default 8)")
     p.add_argument("--high-level", action="store_true",
@@ -265,8 +265,8 @@ def register(add) -> None:
     p = add("bench", "hierarchy", "the live game, Bot against Bot (both teams' controllers and skill inference), "
                                   "against bare mujoco.rollout of the same world and batch")
     p.add_argument("--batch", type=cli_args.worlds, default=256, help="games stepped together (default 256)")
-    p.add_argument("--threads", type=cli_args.positive_int, help="MuJoCo threads (default: the CPU count)")
-    p.add_argument("--seconds", type=float, default=6.0,
+    p.add_argument("--threads", type=cli_args.threads, help="MuJoCo threads (default: the CPU count)")
+    p.add_argument("--seconds", type=cli_args.seconds, default=6.0,
                    help="measuring time in seconds, split over interleaved rounds (default 6)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_bench_hierarchy)
@@ -274,7 +274,7 @@ def register(add) -> None:
     def loop_bench(stage: str, help_text: str, func):
         p = add("bench", stage, help_text)
         p.add_argument("--batch", type=cli_args.worlds, default=256, help="games stepped together (default 256)")
-        p.add_argument("--threads", type=cli_args.positive_int, help="MuJoCo threads (default: the CPU count)")
+        p.add_argument("--threads", type=cli_args.threads, help="MuJoCo threads (default: the CPU count)")
         p.add_argument("--rollout-steps", type=cli_args.count, default=100,
                        help="control steps per update (default 100)")
         p.add_argument("--updates", type=cli_args.count, default=3,

@@ -43,7 +43,7 @@ def _plot(args: argparse.Namespace) -> int:
     from workers.replay_read import plot_replay
 
     formats = [f".{suffix}" for suffix in FigureCanvasBase.get_supported_filetypes()]
-    print(f"wrote {plot_replay(args.file, output_file(args.out, '--out', formats))}")
+    print(f"wrote {plot_replay(args.file, output_file(args.out, '--out', formats), what='--out')}")
     return 0
 
 
@@ -92,7 +92,7 @@ def register(add) -> None:
     p = add("bench", "replay", "cost of MCAP logging at a sampling rate, and file size per simulated minute")
     p.add_argument("--batch", type=cli_args.worlds, default=256, help="games stepped together (default 256)")
     p.add_argument("--rate", type=float, default=None, help="episodes logged (default: the rollout default)")
-    p.add_argument("--seconds", type=float, default=6.0,
+    p.add_argument("--seconds", type=cli_args.seconds, default=6.0,
                    help="measuring time in seconds, split over interleaved rounds (default 6)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_bench)

@@ -19,6 +19,7 @@ from mcap.reader import make_reader
 from zstandard import ZstdError
 
 from sim.errors import UserError
+from sim.paths import writing
 from sim.spec import WorldSpec
 from workers.replay import METADATA_NAME
 
@@ -59,7 +60,11 @@ def unreadable(path: Path, exc: BaseException) -> UserError:
 
 def read_replay(path: str | Path) -> Replay:
     path = Path(path)
-    if not path.is_file():
+    try:
+        found = path.is_file()
+    except OSError as exc:  # a name too long, a folder above it that is a file
+        raise UserError(f"replay file {str(path)!r} cannot be read: {exc.strerror}") from None
+    if not found:
         raise UserError(f"replay file not found: {path}")
     try:
         return _read(path)
@@ -120,7 +125,7 @@ TEAM_COLORS = ("#d9402f", "#3366d9")  # team 0 (x > 0), team 1 (x < 0)
 MARGIN_M = 0.5  # around the court and the paths, so that nothing runs off a view
 
 
-def plot_replay(path: str | Path, out: str | Path) -> Path:
+def plot_replay(path: str | Path, out: str | Path, what: str = "plot file") -> Path:
     """Top and side views of ball and drone paths over the court and net, hits and the end marked."""
     import matplotlib
 
@@ -129,9 +134,12 @@ def plot_replay(path: str | Path, out: str | Path) -> Path:
 
     fig = draw_replay(read_replay(path))
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=90, bbox_inches="tight")  # the legend sits beside the top view
-    plt.close(fig)
+    try:
+        with writing(out, what):
+            out.parent.mkdir(parents=True, exist_ok=True)
+            fig.savefig(out, dpi=90, bbox_inches="tight")  # the legend sits beside the top view
+    finally:
+        plt.close(fig)
     return out
 
 
