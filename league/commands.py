@@ -60,10 +60,11 @@ def register(add: AddCommand) -> None:
     bench.add_argument("--seed", type=cli_args.seed, default=0, help="seed of the random matrices (default 0)")
     bench.set_defaults(func=bench_command)
 
-    from league import experiment_commands, run_commands
+    from league import experiment_commands, exploitability_commands, run_commands
 
     run_commands.register(add)
     experiment_commands.register(add)
+    exploitability_commands.register(add)
 
 
 def solve_command(args: argparse.Namespace) -> int:

@@ -27,6 +27,9 @@ from league.locations import PortableJSON, PortablePath
 
 POLICY_KINDS = ("skill", "high_level", "flat")
 JOB_STATES = ("queued", "running", "done", "failed")
+# A policy's role in a league (AlphaStar's): a main agent, a main exploiter (plays the current main
+# agents), a league exploiter (plays the whole league), or an exploiter of one fixed target.
+LEAGUE_ROLES = ("main", "main_exploiter", "league_exploiter", "exploiter")
 RUN_STATES = ("created", "running", "done", "failed")
 FINISHED_RUN_STATES = ("done", "failed")
 
@@ -81,6 +84,7 @@ class Policy(Base):
     # role (FirstPass, SecPass, Att) names it; a team-level policy leaves both empty.
     skill: Mapped[str | None] = mapped_column(String(64))
     role: Mapped[str | None] = mapped_column(String(32))
+    league_role: Mapped[str | None] = mapped_column(String(32))  # one of LEAGUE_ROLES, or none
     stage: Mapped[int | None]
     parent_id: Mapped[int | None] = mapped_column(ForeignKey("policies.id"))
     checkpoint_path: Mapped[str | None] = mapped_column(PortablePath)  # relative to the repository (league.locations)
@@ -295,3 +299,20 @@ class Report(Base):
     headline: Mapped[list[Any]] = mapped_column(JSON)
     markdown: Mapped[str] = mapped_column(Text)
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
+class ExploitabilityEvaluation(Base):
+    """Exploiters trained against one fixed target (`league.exploitability`): the target's label,
+    the evaluation's configuration (kinds, seeds, budgets) and its results (per kind, each seed's
+    head-to-head against the target and the mean and spread over seeds; the target's mirror match)."""
+
+    __tablename__ = "exploitability_evaluations"
+    __table_args__ = (UniqueConstraint("run_id", name="uq_exploitability_run"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"))
+    target: Mapped[str] = mapped_column(String(500))
+    config: Mapped[dict[str, Any]] = mapped_column(PortableJSON, default=dict)
+    results: Mapped[dict[str, Any]] = mapped_column(PortableJSON, default=dict)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    finished_at: Mapped[datetime | None]

@@ -16,6 +16,7 @@ from sqlalchemy.orm import Session
 from league.errors import UnknownId
 from league.models import (
     FINISHED_RUN_STATES,
+    LEAGUE_ROLES,
     POLICY_KINDS,
     RUN_STATES,
     MetaStrategy,
@@ -79,6 +80,7 @@ def register_policy(
     *,
     skill: str | None = None,
     role: str | None = None,
+    league_role: str | None = None,
     stage: int | None = None,
     parent_id: int | None = None,
     checkpoint_path: str | None = None,
@@ -90,6 +92,8 @@ def register_policy(
     get_run(session, run_id)
     if kind not in POLICY_KINDS:
         raise UserError(f"unknown policy kind {kind!r}; choose one of {', '.join(POLICY_KINDS)}")
+    if league_role is not None and league_role not in LEAGUE_ROLES:
+        raise UserError(f"unknown league role {league_role!r}; choose one of {', '.join(LEAGUE_ROLES)}")
     if checkpoint_sha256 is not None and not SHA256.fullmatch(checkpoint_sha256):
         raise UserError(f"checkpoint sha256 {checkpoint_sha256!r} is not 64 lowercase hex digits")
     if parent_id is not None:
@@ -100,6 +104,7 @@ def register_policy(
         kind=kind,
         skill=skill,
         role=role,
+        league_role=league_role,
         stage=stage,
         parent_id=parent_id,
         checkpoint_path=checkpoint_path,

@@ -9,6 +9,7 @@ counted over the points of the last updates (draws as half).
 
 from __future__ import annotations
 
+import json
 import time
 from collections import deque
 from pathlib import Path
@@ -64,6 +65,10 @@ def train_high_level(opponents: list[dict], steps: int, out: Path, games: int = 
         meta = manifest["meta"]
         done_steps, wall_before, transitions = meta["steps"], meta["wall_time_s"], meta["transitions"]
         log(f"resuming the high level from {last} at {done_steps} steps")
+        history = out / "progress.jsonl"  # updates logged but killed before their save are played again
+        if history.is_file():
+            lines = history.read_text().splitlines()
+            history.write_text("".join(f"{x}\n" for x in lines if json.loads(x).get("steps", 0) <= done_steps))
     pool = pool_identity(own.get("refined"))
     if own.get("skills"):
         pool["own_skills"] = {key: checkpoint.file_sha256(path) for key, path in sorted(own["skills"].items())}
