@@ -8,7 +8,7 @@ from typing import Annotated, Any, Generic, Literal, TypeVar
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
 from league.locations import shown, shown_json
-from league.models import JOB_STATES, POLICY_KINDS, RUN_STATES
+from league.models import JOB_STATES, LEAGUE_ROLES, POLICY_KINDS, RUN_STATES
 
 ID_MAX = 2**31 - 1  # ids are 32-bit integers on PostgreSQL
 MAX_MATRIX_POLICIES = 200
@@ -16,6 +16,7 @@ MAX_MATRIX_POLICIES = 200
 PolicyKind = Literal[POLICY_KINDS]  # type: ignore[valid-type]
 JobState = Literal[JOB_STATES]  # type: ignore[valid-type]
 RunStatus = Literal[RUN_STATES]  # type: ignore[valid-type]
+LeagueRole = Literal[LEAGUE_ROLES]  # type: ignore[valid-type]
 IdInt = Annotated[int, Field(ge=1, le=ID_MAX)]
 
 
@@ -69,6 +70,8 @@ class PolicyOut(Row):
     kind: PolicyKind
     skill: str | None
     role: str | None
+    league_role: LeagueRole | None = Field(description="main, main_exploiter, league_exploiter, or exploiter (of "
+                                                       "one fixed target, in an exploitability evaluation)")
     stage: int | None
     parent_id: int | None
     checkpoint_path: Location | None
@@ -208,6 +211,22 @@ class NashEvaluationOut(Row):
     weights: list[float]
     results: dict[str, Any] = Field(description="population id -> its result against the equilibrium mixture")
     created_at: Timestamp
+
+
+class ExploitabilityEvaluationOut(Row):
+    """Exploiters trained against one fixed target (``hcsp eval exploitability``) and each one's
+    result against it. ``results``: the target, the configuration, per exploiter kind its budget in
+    environment steps, each seed's head-to-head (wins, draws, losses, the win rate with draws as
+    half and the decisive rate W / (W + L), each with its 95% interval, the rally figures and the
+    learning curve) and the mean and spread over seeds; the target's mirror match; ``complete``."""
+
+    id: int
+    run_id: int
+    target: str
+    config: Record
+    results: Record
+    created_at: Timestamp
+    finished_at: Timestamp | None
 
 
 class MatrixOut(BaseModel):

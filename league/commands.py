@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import sqlalchemy as sa
 from sqlalchemy.orm import Session
 
 from league.run_commands import run_name
@@ -207,6 +208,7 @@ def _read_json(path: Path) -> Any:
 
 def _league_state(session: Session, run_id: int | None) -> dict[str, Any]:
     from league.matrix import load_counts
+    from league.models import ExploitabilityEvaluation
     from league.registry import get_run, latest_meta_strategy, latest_run
 
     run = get_run(session, run_id) if run_id is not None else latest_run(session)
@@ -223,7 +225,8 @@ def _league_state(session: Session, run_id: int | None) -> dict[str, Any]:
                 "name": population.name,
                 "solver": population.solver,
                 "members": [
-                    {"id": p.id, "name": p.name, "kind": p.kind, "stage": p.stage, "role": p.role, "skill": p.skill}
+                    {"id": p.id, "name": p.name, "kind": p.kind, "stage": p.stage, "role": p.role, "skill": p.skill,
+                     "league_role": p.league_role}
                     for p in members
                 ],
                 "win_rates": _nan_to_none(counts.win_rates()),
@@ -242,9 +245,12 @@ def _league_state(session: Session, run_id: int | None) -> dict[str, Any]:
                 },
             }
         )
+    evaluation = session.scalars(sa.select(ExploitabilityEvaluation).where(
+        ExploitabilityEvaluation.run_id == run.id)).first()
     return {
         "run": {"id": run.id, "name": run.name, "status": run.status, "created_at": run.created_at.isoformat()},
         "populations": populations,
+        "exploitability": None if evaluation is None else evaluation.results or None,
     }
 
 
@@ -276,3 +282,8 @@ def _print_state(report: dict[str, Any]) -> None:
                 cells = "".join(f"{'-' if r is None else f'{r:.3f}':>8}" for r in rates)
                 print(f"  {member['id']:>6} {member['name']:<{width}} {member['kind']:<10} {weight:>7} | "
                       f"{' ' * 17}{cells}")
+    if report.get("exploitability"):
+        from league.exploitability_commands import print_summary
+
+        print()
+        print_summary(report["exploitability"])

@@ -130,6 +130,8 @@ CATALOGUE = [
     ("huge-steps", ["train", "skill", "serve", "--steps", "1e30"],
      "must be a number of environment steps from 1 to 100,000,000,000, got 1e30"),
     ("huge-solver-size", ["bench", "solvers", "--sizes", "10,1000000"], "must be a matrix size from 1 to 2,000"),
+    ("api-bench-no-seconds", ["bench", "api", "--seconds", "0"],
+     "must be a duration in seconds above 0 and at most 3,600, got 0"),
     ("huge-api-clients", ["bench", "api", "--clients", "1e5"], "--clients must be in 1..64, got 100000"),
     # a number that is not an integer, where the help writes integers as 2e6
     ("steps-not-an-integer", ["train", "high-level", "--steps", "4.5"],

@@ -1,5 +1,5 @@
 """Jobs (matchups and other work) by state with progress, recorded match results, Nash-averaging
-evaluations, and the token-guarded requests that queue new evaluations."""
+and exploitability evaluations, and the token-guarded requests that queue new evaluations."""
 
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ from api.pagination import Cursor, Limit, each, fetch_page
 from api.params import IdPath, NameFilter, RunFilter
 from api.schemas import (
     ID_MAX,
+    ExploitabilityEvaluationOut,
     JobAccepted,
     JobOut,
     JobState,
@@ -30,7 +31,7 @@ from api.schemas import (
 from league.db import read_session, with_retry, write_session
 from league.errors import UserError
 from league.matrix import MatchCounts
-from league.models import Job, MatchResult, NashEvaluation, Policy, Population
+from league.models import ExploitabilityEvaluation, Job, MatchResult, NashEvaluation, Policy, Population
 from league.outcomes import flip, point_ends, side_summary
 from league.registry import get_row
 from league.requests import request_matchup, request_nash_average
@@ -177,6 +178,28 @@ def list_nash_evaluations(
 def show_nash_evaluation(engine: EngineDep, evaluation_id: IdPath) -> NashEvaluationOut:
     with read_session(engine) as session:
         return NashEvaluationOut.model_validate(get_row(session, NashEvaluation, evaluation_id, "Nash evaluation"))
+
+
+@router.get("/exploitability-evaluations", response_model=Page[ExploitabilityEvaluationOut], tags=["exploitability"])
+def list_exploitability_evaluations(
+    engine: EngineDep, limit: Limit = 20, cursor: Cursor = None, run_id: RunFilter = None
+) -> Page[ExploitabilityEvaluationOut]:
+    """Exploitability evaluations: exploiters of each kind trained against a fixed target, their
+    results against it by seed and over seeds, and the target's mirror match (rally figures)."""
+    statement = sa.select(ExploitabilityEvaluation)
+    if run_id is not None:
+        statement = statement.where(ExploitabilityEvaluation.run_id == run_id)
+    with read_session(engine) as session:
+        return fetch_page(session, statement, ExploitabilityEvaluation.id, limit, cursor,
+                          each(ExploitabilityEvaluationOut))
+
+
+@router.get("/exploitability-evaluations/{evaluation_id}", response_model=ExploitabilityEvaluationOut,
+            tags=["exploitability"])
+def show_exploitability_evaluation(engine: EngineDep, evaluation_id: IdPath) -> ExploitabilityEvaluationOut:
+    with read_session(engine) as session:
+        return ExploitabilityEvaluationOut.model_validate(
+            get_row(session, ExploitabilityEvaluation, evaluation_id, "exploitability evaluation"))
 
 
 def _accepted(job: Job, response: Response) -> JobAccepted:

@@ -42,7 +42,6 @@ def test_the_default_bind_is_loopback_port_8000():
         (["api", "--host", "example.com"], "--host 'example.com' is not an IP address"),
         (["api", "--max-body-bytes", "0"], "--max-body-bytes must be at least 1, got 0"),
         (["api", "--db", "mysql://localhost/league"], "unsupported database backend 'mysql'"),
-        (["bench", "api", "--seconds", "0"], "--seconds must be in (0, 600], got 0.0"),
         (["bench", "api", "--policies", "1"], "--policies must be in 2..200"),
         (["bench", "api", "--policies", "100000"], "--policies must be in 2..200"),
         (["bench", "api", "--clients", "0"], "--clients must be in 1..64, got 0"),

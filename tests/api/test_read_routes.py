@@ -7,6 +7,7 @@ import pytest
 
 from api.pagination import MAX_LIMIT
 from league.db import write_session
+from league.models import ExploitabilityEvaluation
 from league.registry import register_policy
 from tests.api.seed import STAGE2_WEIGHTS
 
@@ -117,6 +118,22 @@ def test_nash_evaluations(client, league):
     assert client.get(f"/nash-evaluations/{league.nash_evaluation}").json()["id"] == league.nash_evaluation
 
 
+def test_exploitability_evaluations(client, engine, league):
+    results = {"target": "population.json", "kinds": {"shipped": {"decisive_rate_mean": 0.085, "seeds": []}},
+               "mirror": {"rally": {"a_serve_won_share": 0.95}}, "complete": False}
+    with write_session(engine) as session:
+        row = ExploitabilityEvaluation(run_id=league.run_id, target="population.json", config={"seeds": 3},
+                                       results=results)
+        session.add(row)
+        session.flush()
+        evaluation_id = row.id
+    (listed,) = client.get("/exploitability-evaluations", params={"run_id": league.run_id}).json()["items"]
+    assert listed["id"] == evaluation_id and listed["results"] == results and listed["finished_at"] is None
+    assert client.get(f"/exploitability-evaluations/{evaluation_id}").json()["config"] == {"seeds": 3}
+    assert client.get("/exploitability-evaluations", params={"run_id": league.run_id + 1}).json()["items"] == []
+    assert {p["league_role"] for p in client.get("/policies").json()["items"]} == {None}
+
+
 def test_cursor_walks_every_policy_once(client, engine, league):
     with write_session(engine) as session:
         for k in range(12):
@@ -144,6 +161,7 @@ def test_cursor_walks_every_policy_once(client, engine, league):
         "/populations/999/matrix",
         "/jobs/999",
         "/nash-evaluations/999",
+        "/exploitability-evaluations/999",
         "/runs/999/skill-pool",
     ],
 )
