@@ -222,6 +222,14 @@ class Stage3Section(_Strict):
         return [list(self.skills)] if self.all_at_once else [[s] for s in self.skills]
 
 
+class MatchmakingSection(_Strict):
+    """Whom a new member trains against (`league.matchmaking`): the population's meta-strategy as
+    solved (PSRO), every member alike, or prioritised fictitious self-play over the members by the
+    newest member's win rates against them: ``pfsp_hard`` (1 - p)^2, ``pfsp_variance`` p (1 - p)."""
+
+    opponents: Literal["meta_strategy", "uniform", "pfsp_hard", "pfsp_variance"] = "meta_strategy"
+
+
 class FinishSection(_Strict):
     """What `hcsp league run` does once the run is done (`league.finish`): export the populations,
     draw their heatmaps, play Stage III against Stage II (`episodes` x `seeds`, `games` at once)
@@ -276,6 +284,7 @@ class LeagueConfig(_Strict):
     train: TrainSection = TrainSection()
     high_level: HighLevelSection = HighLevelSection()
     stage3: Stage3Section = Stage3Section()
+    matchmaking: MatchmakingSection = MatchmakingSection()
     finish: FinishSection = FinishSection()
     evaluation: EvaluationSection = EvaluationSection()
     replays: ReplaysSection = ReplaysSection()

@@ -18,11 +18,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import ray
 import sqlalchemy as sa
 
 from league import jobs, registry
 from league.db import read_session, with_retry, write_session
+from league.matchmaking import opponent_weights
+from league.matrix import load_counts
 from league.models import Job, Policy
 from league.refinement import replaced_skills, stage2_leader
 from league.skill_pool import head_sizes, refined_networks
@@ -73,12 +76,22 @@ class Training:
         return round(time.monotonic() - self.started, 1)
 
 
+def training_weights(c: Any, s: Any, members: list[int], strategy: Any) -> list[float]:
+    """The mixture a new member trains against over ``members`` (`[matchmaking] opponents`): the
+    meta-strategy, or PFSP by the newest member's win rates against each (draws as half)."""
+    weighting = c.config.matchmaking.opponents
+    if weighting == "meta_strategy":
+        return list(strategy.weights)
+    rates = load_counts(s, members).win_rates()[-1]
+    return opponent_weights(weighting, strategy.weights, [None if np.isnan(r) else float(r) for r in rates])
+
+
 def start_flat(c: Any, job: Job) -> None:
     generation = int(job.payload["generation"])
     with read_session(c.engine) as s:
         members = registry.member_ids(s, c.population_id)
         strategy = registry.latest_meta_strategy(s, c.population_id)
-    weights = list(strategy.weights) if strategy and strategy.policy_ids == members else []
+        weights = training_weights(c, s, members, strategy) if strategy and strategy.policy_ids == members else []
     sides = [ray.get(c.side(pid))[0] for pid in members]
     opponents = ray.put(sides if weights else [])
     if c.learner is None:  # one learner process for every training job: starting one costs seconds
@@ -231,7 +244,8 @@ def training_done(c: Any, t: Training, result: dict[str, Any]) -> None:
 
 
 def start_high_level(c: Any, job: Job) -> None:
-    """A best response against the population's current meta-strategy (opponents drawn per point)."""
+    """A best response against the population's members (opponents drawn per point by the mixture
+    `training_weights` gives: the current meta-strategy by default)."""
     generation = int(job.payload["generation"])
     stage = int(job.payload.get("stage", 2))
     with read_session(c.engine) as s:
@@ -239,7 +253,9 @@ def start_high_level(c: Any, job: Job) -> None:
         strategy = registry.latest_meta_strategy(s, c.population_id)
         pool = registry.latest_skill_pool(s, c.run_id)
         heads, refined = head_sizes(pool), refined_networks(s, pool)
-    if not members or strategy is None or strategy.policy_ids != members:
+        ready = bool(members) and strategy is not None and strategy.policy_ids == members
+        weights = training_weights(c, s, members, strategy) if ready else []
+    if not ready:
         jobs.fail(c.engine, job.id, c.name, "a best response needs the population's meta-strategy")
         return
     opponents = [ray.get(c.side(pid))[0] for pid in members]
@@ -255,7 +271,7 @@ def start_high_level(c: Any, job: Job) -> None:
     c.learner.reset.remote(list(heads), {"lr": h.lr, "epochs": h.epochs, "minibatches": h.minibatches,
                                          "gamma": h.gamma}, seed=c.config.run.seed + generation + 100 * stage,
                            refined=refined, init=init, skills=skills)
-    c.training = Training(job.id, generation, c.learner, opponents, list(strategy.weights),
+    c.training = Training(job.id, generation, c.learner, opponents, weights,
                           kind="train_high_level", stage=stage, parent=parent)
     resume(c, c.training)
     collect(c, reset=True)
@@ -352,8 +368,10 @@ def adopt_candidate(c: Any, job: Job) -> None:
 
 def register_member(c: Any, name: str, population_id: int | None = None, **policy: Any) -> int:
     """Registers a policy (once: a redone job finds the policy its first attempt registered) and
-    makes it a member of the population (the run's main one by default)."""
+    makes it a member of the population (the run's main one by default), in the league role of
+    a main agent."""
     population_id = population_id or c.population_id
+    policy.setdefault("league_role", "main")
 
     def attempt() -> int:
         with write_session(c.engine) as s:
