@@ -130,8 +130,9 @@ def opponent_sides(texts: list[str]) -> tuple[list[dict], list[float]]:
     """The opponents that `--opponent` names, and their weights: each argument an equal share of
     the mixture, a population.json's share split over its members by their weights."""
     from sim.options import DEFAULT_POOL
-    from workers import highlevel
-    from workers.population_file import load_population_side
+    from workers import checkpoint, highlevel
+    from workers.hierarchy import is_high_level
+    from workers.population_file import flat_spec, load_population_side, member
 
     specs, weights = [], []
     for text in texts:
@@ -140,14 +141,13 @@ def opponent_sides(texts: list[str]) -> tuple[list[dict], list[float]]:
             weights.append(1.0)
         elif text.endswith(".json"):
             _, sides, shares = load_population_side(text)  # checks every checkpoint's sha256
-            flat_members = [s for s in sides if not isinstance(s, dict)]
-            if flat_members:
-                raise UserError(f"{text}: a flat policy cannot be a high level's opponent; the opponents are "
-                                "high levels (bot, random, a high-level checkpoint or population)")
-            specs += sides
+            specs += [s if is_high_level(s) else flat_spec(s) for s in sides]
             weights += shares
+        elif checkpoint.checkpoint_kind(checkpoint.read_manifest(text)[0]) == "flat":
+            specs.append(flat_spec(member("flat", text)))  # a bad file is an error now, naming it
+            weights.append(1.0)
         else:
-            highlevel.load(text, head_sizes=DEFAULT_POOL.head_sizes)  # a bad file is an error now, naming it
+            highlevel.load(text, head_sizes=DEFAULT_POOL.head_sizes)
             specs.append({"kind": "high_level", "path": str(Path(text).resolve())})
             weights.append(1.0)
     return specs, [w / len(texts) for w in weights]
@@ -201,8 +201,8 @@ def register(add) -> None:
     p = add("train", "high-level", "train a high level by MAPPO with sample reallocation against fixed opponents "
                                   "(resumes from OUT/last.pt)")
     p.add_argument("--opponent", action="append", metavar="SIDE",
-                   help="bot, paper_bot, random, a high-level checkpoint or a population.json (its members by "
-                        "their weights, each with its own skills); repeat for an even mixture (default: random)")
+                   help="bot, paper_bot, random, a high-level or flat checkpoint or a population.json (its members "
+                        "by their weights, each with its own skills); repeat for an even mixture (default: random)")
     p.add_argument("--steps", type=cli_args.steps, default=2_000_000, help="environment steps (default 2e6)")
     p.add_argument("--games", type=cli_args.worlds, default=64, help="games stepped together (default 64)")
     p.add_argument("--rollout-steps", type=cli_args.count, default=200, help="control steps per update (default 200)")

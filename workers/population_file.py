@@ -33,8 +33,8 @@ def member(kind: str, path: str | None, sha256: str | None = None, meta: dict | 
         return {"kind": builtin}
     if path is None:
         raise UserError(f"a {kind} policy without a checkpoint cannot play a matchup")
-    if kind == "flat":
-        return flat.load(path, sha256)
+    if kind == "flat":  # its location beside it: what an exploiter's trainer names it by (`flat_spec`)
+        return {**flat.load(path, sha256), "path": str(Path(path).resolve()), "sha256": sha256}
     if kind == "high_level":
         policy, _ = highlevel.load(path)  # refuses a bad file now, not on a worker
         # every location absolute: a database keeps them relative to the directory the league runs in
@@ -48,6 +48,14 @@ def member(kind: str, path: str | None, sha256: str | None = None, meta: dict | 
         return {"kind": "high_level", "path": str(Path(path).resolve()), **({"refined": refined} if refined else {}),
                 **({"skills": skills} if skills else {})}
     raise UserError(f"{path}: a {kind} policy cannot play a matchup; sides are flat or high-level policies")
+
+
+def flat_spec(state: dict) -> dict:
+    """A flat member (`member`'s PolicyState with its location) as a trainer's opponent spec:
+    {"kind": "flat", "path", "sha256"}, which `workers.rollout` loads where it plays."""
+    if "path" not in state:
+        raise UserError("a flat policy without its checkpoint's location cannot be a trainer's opponent")
+    return {"kind": "flat", "path": state["path"], "sha256": state.get("sha256") or file_sha256(state["path"])}
 
 
 def member_meta(m: dict[str, Any]) -> dict[str, Any]:

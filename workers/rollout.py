@@ -26,6 +26,7 @@ from sim.observations import high_level_obs
 from sim.referee import EpisodeRecord, Reason
 from sim.spec import HOVER_ACTION
 from workers.flat import ACT_DIM, OBS_DIM, TEAM, PolicyState, drone_obs, from_state
+from workers.flat import load as load_flat
 from workers.hierarchy import (
     HighLevel,
     LearningHighLevel,
@@ -46,6 +47,14 @@ from workers.trainee import SkillTrainee
 # Points that a drone lost (docs/rules.md), for the rally statistics of a matchup
 DRONE_FAULTS = frozenset({Reason.DRONE_LOW, Reason.DRONE_CROSSED_NET, Reason.WRONG_HIT, Reason.OUT_OF_TURN})
 Player = SkillPolicy | HighLevel
+
+
+def flat_player(side: PolicyState | dict[str, Any]) -> SkillPolicy:
+    """A flat side's network: from its PolicyState, or loaded from a spec {"kind": "flat", "path",
+    "sha256"} (how a trainer's opponents name a flat policy)."""
+    if side.get("kind") == "flat":
+        return from_state(load_flat(side["path"], side.get("sha256")))
+    return from_state(side)
 
 
 def schedule(episodes: int) -> tuple[np.ndarray, np.ndarray]:
@@ -178,7 +187,7 @@ class Rollouts:
         specs = [s for s in (*side_a, *side_b) if is_high_level(s)]
         controller = self.controller(specs) if specs else None
         pool = controller.pool if controller is not None else None
-        players: list[Player] = [high_level_from_spec(s, pool, seed=seed + i) if is_high_level(s) else from_state(s)
+        players: list[Player] = [high_level_from_spec(s, pool, seed=seed + i) if is_high_level(s) else flat_player(s)
                                  for i, s in enumerate((*side_a, *side_b))]
         hierarchical = [p for p in players if isinstance(p, HighLevel)]
         pa, pb = np.asarray(weights_a, float), np.asarray(weights_b, float)
@@ -274,7 +283,8 @@ class Rollouts:
                            hit_reward: float = 2.0, gamma: float = 0.995, refine: dict[str, Any] | None = None,
                            off_choices: str = "held") -> dict[str, Any]:
         """``steps`` control steps of the live game with the learning high level in seat g % 2 of
-        game g, against opponents (high-level specs) drawn per point with ``weights``. Reward:
+        game g, against opponents (high-level specs, or {"kind": "flat", "path", "sha256"} for a flat
+        policy) drawn per point with ``weights``. Reward:
         ``win_reward`` x (+1 for a won point, -1 for a lost one) + ``hit_reward`` per legal hit of
         the learner's team. Returns the event transitions (`workers.mappo.EventBatch`, one per
         decision; with ``reallocation`` off one per control step, carrying the choice in force, or
@@ -310,10 +320,11 @@ class Rollouts:
         rng, view, opponent, pending = state["rng"], state["view"], state["opponent"], state["pending"]
         pending.gamma = gamma
         if state["specs"] != opponents:  # the opponents live as long as their games: the Bot keeps per-seat state
-            state["others"] = [high_level_from_spec(spec, controller.pool, seed=seed + 1 + k)
-                               for k, spec in enumerate(opponents)]
+            state["others"] = [high_level_from_spec(spec, controller.pool, seed=seed + 1 + k) if is_high_level(spec)
+                               else flat_player(spec) for k, spec in enumerate(opponents)]
             state["specs"] = copy.deepcopy(opponents)
         others = state["others"]
+        any_flat = not all(isinstance(p, HighLevel) for p in others)
         learner_hl = LearningHighLevel(policy, pending, seed=seed, record=reallocation)
         trainees = {key: SkillTrainee(t, batch, gamma, refine["kl_coef"], seed=seed + 31 + k)
                     for k, (key, t) in enumerate((refine or {}).get("trainees", {}).items())}
@@ -325,7 +336,8 @@ class Rollouts:
         for _ in range(steps):
             seats = np.zeros((batch, 2), dtype=np.int64)
             seats[rows, 1 - seat] = 1 + opponent
-            actions = controller.act(view, seats, players)
+            # a flat opponent acts for its drones, the high levels through the team controller
+            actions = self._act(players, seats, view) if any_flat else controller.act(view, seats, players)
             if not reallocation:  # every control step is a transition: the seat's choice, or a fresh draw
                 obs = high_level_obs(view)[rows, seat]
                 choice = controller.choice[rows, seat].copy()
@@ -354,7 +366,8 @@ class Rollouts:
                                  "draws": int(ended.size - won.sum() - lost.sum())})
                 opponent[ended] = rng.choice(len(opponents), size=ended.size, p=weights)
                 for player in players:
-                    player.new_points(np.concatenate([ended * 2, ended * 2 + 1]))
+                    if isinstance(player, HighLevel):
+                        player.new_points(np.concatenate([ended * 2, ended * 2 + 1]))
             view = step.view
         state["view"] = view
         events = pending.cut(policy.values(high_level_obs(view)[rows, seat]))

@@ -157,3 +157,20 @@ def test_a_population_file_is_an_opponent_as_it_plays(tmp_path, capsys):
     assert all(checkpoint.file_sha256(p) for p in opponents[0]["skills"].values())
     assert main(["train", "high-level", "--opponent", str(tmp_path / "none.json"), "--out", str(tmp_path)]) == 2
     assert "is not a population file" in capsys.readouterr().err
+
+
+def test_a_flat_population_is_an_opponent(tmp_path):
+    """A flat baseline's population.json (and a flat checkpoint) trains a high level against it:
+    its drones act by the flat network, the learner's through the team controller."""
+    from workers import checkpoint
+
+    sp = checkpoint.REPO / "checkpoints" / "league" / "sp_equal" / "population.json"
+    out = tmp_path / "hl"
+    assert main(["train", "high-level", "--opponent", str(sp), "--steps", "400", "--games", "4",
+                 "--rollout-steps", "100", "--out", str(out)]) == 0
+    _, manifest = highlevel.load(out / "last.pt")
+    opponents = manifest["meta"]["opponents"]
+    assert {o["kind"] for o in opponents} == {"flat"} and all(checkpoint.file_sha256(o["path"]) == o["sha256"]
+                                                             for o in opponents)
+    progress = [json.loads(x) for x in (out / "progress.jsonl").read_text().splitlines()]
+    assert progress[-1]["steps"] == 400 and progress[-1]["win_rate"] is not None
