@@ -76,6 +76,7 @@ def write_report(engine: sa.Engine, runs: list[str], out: str | Path, record: bo
     headline: list[dict[str, str]] = []
     sections: list[Section] = []
     budgets: list[str] = []
+    exploited: list[dict[str, Any]] = []
     with read_session(engine) as s:
         found = {r.name: r for r in s.scalars(sa.select(Run).where(Run.name.in_(runs)))}
         if missing := [r for r in runs if r not in found]:
@@ -85,10 +86,12 @@ def write_report(engine: sa.Engine, runs: list[str], out: str | Path, record: bo
             run = found[name]
             if "experiment" in run.config:
                 sections.append(_experiment_section(engine, run, out, stem, files, headline, budgets))
+            elif "exploitability" in run.config:
+                exploited.append(_exploitability_section(s, run, sections))
             else:
                 sections.append(_league_section(engine, s, run, out, stem, files, budgets))
     headline = _named_by_run(headline)
-    text = _markdown(runs, headline, sections, budgets)
+    text = _markdown(runs, headline, sections, budgets, [r for r in exploited if r])
     with writing(out, "report"):
         out.write_text(text)
     if not record:
@@ -110,7 +113,8 @@ def _named_by_run(headline: list[dict[str, str]]) -> list[dict[str, str]]:
             for row in headline]
 
 
-def _markdown(runs: list[str], headline: list[dict[str, str]], sections: list[Section], budgets: list[str]) -> str:
+def _markdown(runs: list[str], headline: list[dict[str, str]], sections: list[Section], budgets: list[str],
+              exploited: list[dict[str, Any]] | None = None) -> str:
     lines = ["# Results", "",
              f"Written by `hcsp report {' '.join(runs)} --out ...` from the league database "
              f"({datetime.now().date().isoformat()}); every figure is one the league recorded on this "
@@ -128,11 +132,27 @@ def _markdown(runs: list[str], headline: list[dict[str, str]], sections: list[Se
         lines += [f"| {h['what']} | {h['opponent']} | {h['budget']} | {h['ours']} | {h['decisive']} | {h['paper']} | "
                   f"{h['conclusion']} |" for h in rows]
         lines.append("")
+    if exploited:
+        from league.exploitability_report import summary_table
+
+        lines += ["## Exploitability", "", *summary_table(exploited), ""]
     for section in sections:
         lines += [f"## {section.title}", "", *section.lines, ""]
     if budgets:
         lines += ["## Budgets against the paper's", "", *[f"- {b}" for b in budgets], ""]
     return "\n".join(lines).rstrip() + "\n"
+
+
+def _exploitability_section(s: Any, run: Run, sections: list[Section]) -> dict[str, Any] | None:
+    """An exploitability evaluation's detail as a section; its summary for the table over targets."""
+    from league.exploitability_report import section_lines
+    from league.models import ExploitabilityEvaluation
+
+    evaluation = s.scalars(sa.select(ExploitabilityEvaluation).where(ExploitabilityEvaluation.run_id == run.id)).first()
+    result = evaluation.results if evaluation is not None else None
+    sections.append(Section(f"Exploitability: {run.name}",
+                            section_lines(result) if result else ["Nothing finished yet."]))
+    return result or None
 
 
 def _pct(rate: float | None) -> str:
