@@ -17,7 +17,8 @@ PolicyKind = Literal[POLICY_KINDS]  # type: ignore[valid-type]
 JobState = Literal[JOB_STATES]  # type: ignore[valid-type]
 RunStatus = Literal[RUN_STATES]  # type: ignore[valid-type]
 LeagueRole = Literal[LEAGUE_ROLES]  # type: ignore[valid-type]
-IdInt = Annotated[int, Field(ge=1, le=ID_MAX)]
+# A request body's id and counts are JSON integers: true, 1.0 or "1" is refused (422), not read as 1
+IdInt = Annotated[int, Field(ge=1, le=ID_MAX, strict=True)]
 
 
 def _as_utc(moment: datetime) -> datetime:
@@ -307,8 +308,8 @@ class MatchupRequest(BaseModel):
 
     a: IdInt
     b: IdInt
-    episodes: int = Field(ge=1, le=100_000)
-    seed: int = Field(default=0, ge=0, le=ID_MAX)
+    episodes: int = Field(ge=1, le=100_000, strict=True)
+    seed: int = Field(default=0, ge=0, le=ID_MAX, strict=True)
 
 
 class NashEvaluationRequest(BaseModel):

@@ -168,6 +168,22 @@ def head_version() -> str:
     return script.get_current_head()
 
 
+def checkpoint_wal(url: str | None = None, run_dir: str | Path = "runs") -> None:
+    """Moves everything a SQLite database's WAL holds into the file itself and empties the WAL, so
+    the file alone holds every row (a finished run's file copied without its -wal shows the run).
+    Other databases have nothing to do. Run it once the processes that wrote are gone."""
+    import sqlite3
+
+    path = sqlite_file(database_url(url, run_dir, create=False))
+    if path is None or not Path(path).is_file():
+        return
+    connection = sqlite3.connect(path, timeout=SQLITE_BUSY_TIMEOUT_MS / 1000)
+    try:
+        connection.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+    finally:
+        connection.close()
+
+
 def open_database(
     url: str | None = None,
     run_dir: str | Path = "runs",

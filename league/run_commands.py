@@ -98,7 +98,7 @@ def _training(t: dict[str, Any] | None) -> str:
 
 def run_command(args: argparse.Namespace) -> int:
     from league.config import load_config
-    from league.db import open_database
+    from league.db import checkpoint_wal, open_database
     from league.errors import DatabaseUnavailable
     from workers.raylocal import connect
 
@@ -137,6 +137,7 @@ def run_command(args: argparse.Namespace) -> int:
     finally:
         progress.close()
         ray.kill(coordinator)
+        checkpoint_wal(url)  # the Coordinator's connections died with it: the file alone holds the run
     if report["error"]:
         raise UserError(f"run {config.run.name!r} stopped: {report['error']}")
     print(json.dumps({k: report[k] for k in ("run", "run_id", "stage", "members", "jobs", "episodes", "env_steps",
@@ -171,7 +172,7 @@ def _shown(url: str) -> str:
 
 
 def matchup_command(args: argparse.Namespace) -> int:
-    from league.db import open_database
+    from league.db import READ_HINT, open_database
     from league.matchup import play_matchup, resolve
     from league.outcomes import point_ends_text, serve_receive_text
     from sim.paths import output_folder
@@ -181,12 +182,14 @@ def matchup_command(args: argparse.Namespace) -> int:
 
     engines = []
 
-    def engine():
+    def engine():  # the database only names the sides: opened read-only, the file left as it is
         if not engines:
-            engines.append(open_database(args.db, create=False))
+            engines.append(open_database(args.db, read_only=True, create_hint=READ_HINT))
         return engines[0]
 
     a, b = resolve(args.a, engine), resolve(args.b, engine)
+    for opened in engines:
+        opened.dispose()
     progress = Progress()
 
     def on_seed(row: dict[str, Any]) -> None:

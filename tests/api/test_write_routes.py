@@ -79,6 +79,10 @@ def test_a_nash_evaluation_request_is_queued_as_a_nash_average_job(guarded_clien
         ("/matchups", {"a": 777}, 404, "777"),
         ("/matchups", {"b": 778}, 404, "778"),
         ("/matchups", {"b": "hl-2"}, 422, "b"),
+        ("/matchups", {"a": True}, 422, "a"),  # a JSON integer only: not true, "1" or 1.0
+        ("/matchups", {"a": "1"}, 422, "a"),
+        ("/matchups", {"episodes": 4.0}, 422, "episodes"),
+        ("/nash-evaluations", {"population_id": True}, 422, "population_id"),
         ("/matchups", {"episodes": 0}, 422, "episodes"),
         ("/matchups", {"seed": -1}, 422, "seed"),
         ("/matchups", {"surprise": 1}, 422, "surprise"),

@@ -66,6 +66,10 @@ def test_smoke_preset_through_hcsp_league_run(tmp_path, ray_tmp):
     assert out.returncode == 0, out.stderr[-3000:]
     started = next(line for line in out.stderr.splitlines() if line.startswith('{"run"'))
     assert json.loads(started)["ray"].startswith("local ray on 127.0.0.1")
+    # the finished run's file alone holds it: copied without its -wal, it shows the run
+    (tmp_path / "copy").mkdir()
+    shutil.copyfile(tmp_path / "league.db", tmp_path / "copy" / "league.db")
+    check_smoke_run(f"sqlite:///{tmp_path / 'copy' / 'league.db'}", out.stdout, out.stderr)
     check_smoke_run(db, out.stdout, out.stderr)
     assert len(list((tmp_path / "art" / "flat").glob("*.pt"))) == 3
     # the run leaves MCAP replays of sampled matchup episodes, registered for the API, that the
