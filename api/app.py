@@ -37,17 +37,21 @@ def create_app(
     artifact_roots: Sequence[Path] | None = None,
     max_body_bytes: int = DEFAULT_MAX_BODY_BYTES,
     allowed_hosts: Sequence[str] | None = None,
+    database_dir: Path | None = None,
 ) -> FastAPI:
     """The app serving ``engine``'s database. ``token`` guards the write routes (default:
     ``$HCSP_API_TOKEN``; empty or unset disables them). Replay files lie in their run's artifact
     directory, relative to ``workdir`` (where the league ran; default the current directory), and
-    are served only from inside ``artifact_roots`` (default: the runs folder in ``workdir``).
+    are served only from inside ``artifact_roots`` (default: the runs folder in ``workdir``); a
+    run's artifact folder named relative is looked for from ``workdir``, then from ``database_dir``
+    (a SQLite file's folder), and served from inside either.
     Request bodies over
     ``max_body_bytes`` are refused; with ``allowed_hosts``, so is a Host header naming another."""
     app = FastAPI(title="hcsp league API", version="1", description=DESCRIPTION, docs_url=None, redoc_url=None)
     app.state.engine = engine
     app.state.token = token if token is not None else os.environ.get(TOKEN_ENV) or None
     app.state.workdir = (workdir or Path.cwd()).resolve()
+    app.state.database_dir = database_dir
     app.state.artifact_roots = [
         (app.state.workdir / root).resolve() for root in (artifact_roots or [Path(RUNS_FOLDER)])
     ]

@@ -36,10 +36,11 @@ def register(add) -> None:
         metavar="DIR",
         type=Path,
         action="append",
-        help="a directory replay files are served from, repeatable; a replay lies in its run's artifact "
-        "directory (relative to the current directory) and is served only inside one of these "
-        "(default: the runs folder, and the folder of a SQLite database file with the folders in it, so "
-        "the replays shipped beside checkpoints/league/results.db play)",
+        help="a directory replay files are served from, repeatable (default: the runs folder, and the folder "
+        "of a SQLite database file). A replay lies in its run's artifact folder: one the league recorded "
+        "relative (the usual) is looked for from the current directory, then from the database file's "
+        "folder (a copied database beside its copied folders plays without this flag), and served from "
+        "there; one recorded absolute is served only inside a directory named here",
     )
     serve.add_argument(
         "--max-body-bytes",
@@ -106,10 +107,11 @@ def run_serve(args: argparse.Namespace) -> int:
     import uvicorn
     from sqlalchemy.engine import make_url
 
+    from api import access_log
     from api.app import create_app
     from api.browser_safety import allowed_hosts_for
     from api.timeouts import TimedH11Protocol
-    from league.db import database_url
+    from league.db import database_url, sqlite_file
 
     check_bind(args.host, args.port)
     if args.max_body_bytes < 1:
@@ -126,12 +128,15 @@ def run_serve(args: argparse.Namespace) -> int:
         artifact_roots=args.artifacts or default_roots(database_url(args.db, create=False)),
         max_body_bytes=args.max_body_bytes,
         allowed_hosts=allowed_hosts_for(args.host),
+        database_dir=None if (database := sqlite_file(database_url(args.db, create=False))) is None
+        else database.resolve().parent,
     )
     writes = "enabled" if app.state.token else "disabled (set HCSP_API_TOKEN to enable them)"
     shown = make_url(database_url(args.db, create=False)).render_as_string(hide_password=True)
     opened = " read-only" if not writable else ""
     print(f"hcsp api: serving {shown}{opened}; write routes {writes}", flush=True)
-    uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level, http=TimedH11Protocol)
+    uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level, http=TimedH11Protocol,
+                log_config=access_log.log_config())
     return 0
 
 

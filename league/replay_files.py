@@ -27,34 +27,54 @@ def run_artifact_dir(run: Run, workdir: Path) -> Path:
     return directory if directory.is_absolute() else workdir / directory
 
 
-def replay_file(session: Session, replay_id: int, workdir: Path, roots: Sequence[Path]) -> tuple[Replay, Path]:
+def replay_file(session: Session, replay_id: int, workdir: Path, roots: Sequence[Path],
+                database_dir: Path | None = None) -> tuple[Replay, Path]:
     """The replay and its file: under its run's artifact directory (a replay of no run: under one
-    of ``roots``), and only if that lies inside one of ``roots``, the directories the reader
-    serves; a stored config names any directory it likes. A file that is missing, or that would
-    leave its directory or the roots, or a name the system cannot hold, is a
-    ``FileNotFoundError`` saying which."""
+    of ``roots``). A run's artifact directory named relative (as the league records it, from the
+    folder it ran in) is looked for from ``workdir`` and then from ``database_dir`` (the folder of
+    a SQLite database file, where the folder or its tail is looked for: ``checkpoints/league/x``
+    as ``x`` beside the database, so a copied database beside its copied folders plays), and is
+    served when it stays inside that folder; one named absolute only inside one of ``roots``, the
+    directories the reader serves (a stored config names any directory it likes). A file that is
+    missing, or that would leave its directory or the roots, or a name the system cannot hold, is
+    a ``FileNotFoundError`` saying which."""
     replay = session.get(Replay, replay_id)
     if replay is None:
         raise UnknownId("replay", [replay_id])
     resolved_roots = [root.resolve() for root in roots]
+    outside = False
     try:
         if replay.run_id is None:
-            directories = resolved_roots
+            places = [(root, resolved_roots) for root in resolved_roots]
         else:
-            directories = [run_artifact_dir(session.get(Run, replay.run_id), workdir).resolve()]
-        for directory in directories:
+            run = session.get(Run, replay.run_id)
+            recorded = run_artifact_dir(run, Path())
+            if recorded.is_absolute():
+                places = [(recorded.resolve(), resolved_roots)]
+            else:  # the league's own folder, served inside the folder it is found from
+                places = [((workdir / recorded).resolve(), [*resolved_roots, workdir.resolve()])]
+                if database_dir is not None:  # the recorded folder, or its tail, beside the database file
+                    base = database_dir.resolve()
+                    places += [(base.joinpath(*recorded.parts[k:]).resolve(), [base])
+                               for k in range(len(recorded.parts))]
+        for directory, allowed in places:
             path = (directory / replay.path).resolve()
             if not path.is_relative_to(directory):
                 raise FileNotFoundError(f"replay {replay_id}'s recorded path leaves its artifact directory")
-            if not any(path.is_relative_to(root) for root in resolved_roots):
-                raise FileNotFoundError(f"replay {replay_id}'s file lies outside the directories this API serves")
+            if not any(path.is_relative_to(root) for root in allowed):
+                outside = True
+                continue
             if path.is_file():
                 return replay, path
     except (ValueError, OSError) as exc:  # a NUL byte, a name too long for the system, a config not a name
         if isinstance(exc, FileNotFoundError):
             raise
         raise FileNotFoundError(f"replay {replay_id}'s recorded location is not a file name ({exc})") from None
-    raise FileNotFoundError(f"replay {replay_id}'s file is missing from its artifact directory")
+    if outside:
+        raise FileNotFoundError(f"replay {replay_id}'s file lies outside the directories this API serves; serve "
+                                "its run's artifact folder with hcsp api --artifacts DIR")
+    raise FileNotFoundError(f"replay {replay_id}'s file is missing from its artifact directory (looked for from "
+                            "the folder hcsp api runs in and from the database's folder)")
 
 
 def replay_frames(path: Path, every: int = 1) -> dict:

@@ -10,6 +10,7 @@ from sqlalchemy import Engine, select
 
 from league.config import LeagueConfig
 from league.db import with_retry, write_session
+from league.locations import shown_json, stored_json
 from league.models import Replay
 from sim.tomlfiles import to_toml
 
@@ -22,7 +23,8 @@ def matchup_replay(config: LeagueConfig, artifacts: str | Path, job_id: int, a: 
     return {"dir": str(Path(artifacts) / "replays" / f"job{job_id}"),
             "rate": 1.0 if replays.all_evaluation_episodes else replays.rate,
             "metadata": {"run": config.run.name, "job": job_id, "policies": f"{a} vs {b}"},
-            "config": to_toml(config.model_dump(mode="json", exclude_none=True))}
+            # locations as the database keeps them, and no absolute one: the file is served to clients
+            "config": to_toml(shown_json(stored_json(config.model_dump(mode="json", exclude_none=True))))}
 
 
 def register_replay(engine: Engine, path: str | Path, artifact_dir: str | Path, *, metadata: dict[str, str],

@@ -87,7 +87,8 @@ def show_replay(engine: EngineDep, replay_id: IdPath) -> ReplayOut:
 def download_replay(engine: EngineDep, request: Request, replay_id: IdPath) -> FileResponse:
     """The file by the replay's id; its sha256 (as recorded) is the ETag."""
     with read_session(engine) as session:
-        replay, path = replay_file(session, replay_id, request.app.state.workdir, request.app.state.artifact_roots)
+        replay, path = replay_file(session, replay_id, request.app.state.workdir, request.app.state.artifact_roots,
+                                   request.app.state.database_dir)
         return FileResponse(
             path,
             media_type="application/octet-stream",
@@ -138,5 +139,6 @@ def show_replay_frames(
     MCAP file for the dashboard's viewer. A file that changed since the league recorded it (its
     sha256), or that does not decode, is a 422 naming it."""
     with read_session(engine) as session:
-        replay, path = replay_file(session, replay_id, request.app.state.workdir, request.app.state.artifact_roots)
+        replay, path = replay_file(session, replay_id, request.app.state.workdir, request.app.state.artifact_roots,
+                                   request.app.state.database_dir)
     return ReplayFrames(id=replay_id, **_decoded(replay, path, every))

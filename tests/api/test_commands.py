@@ -117,9 +117,12 @@ def test_hcsp_api_serves_the_database(tmp_path):
         with pytest.raises(urllib.error.HTTPError) as refused:
             urllib.request.urlopen(rebound, timeout=10)
         assert refused.value.code == 400
+        with pytest.raises(urllib.error.HTTPError):  # a token in the URL is never read, nor logged
+            urllib.request.urlopen(f"{url}/runs/1?token=s3cret-in-the-url&x=1", timeout=10)
         server.terminate()
         output, _ = server.communicate(timeout=30)
     assert "write routes disabled (set HCSP_API_TOKEN to enable them)" in output
+    assert "GET /runs/1?token=***&x=1 HTTP/1.1" in output and "s3cret" not in output, output
 
 
 @pytest.mark.parametrize("present", ["missing", "empty"])

@@ -257,8 +257,28 @@ def test_a_bit_flipped_recording_is_a_422_or_decodes_never_a_500(replay_client, 
 def test_frames_say_which_replay_is_missing_or_outside(replay_client, replay_ids, engine, league):
     missing = replay_client.get(f"/replays/{replay_ids['missing']}/frames")
     assert missing.status_code == 404
-    assert missing.json()["message"] == f"replay {replay_ids['missing']}'s file is missing from its artifact directory"
+    assert missing.json()["message"] == (f"replay {replay_ids['missing']}'s file is missing from its artifact "
+                                         "directory (looked for from the folder hcsp api runs in and from the "
+                                         "database's folder)")
     outside = _replay_of_a_run(engine, {"run": {"artifacts": "/etc"}}, "passwd")
     refused = replay_client.get(f"/replays/{outside}/frames")
     assert refused.status_code == 404
-    assert refused.json()["message"] == f"replay {outside}'s file lies outside the directories this API serves"
+    assert refused.json()["message"] == (f"replay {outside}'s file lies outside the directories this API serves; "
+                                         "serve its run's artifact folder with hcsp api --artifacts DIR")
+    climbing = _replay_of_a_run(engine, {"run": {"artifacts": "../../../etc"}}, "group")  # relative, leaving
+    assert "outside the directories" in replay_client.get(f"/replays/{climbing}/frames").json()["message"]
+
+
+def test_a_copied_database_beside_its_copied_folders_plays_its_replays(engine, league, workdir, tmp_path):
+    """A run's artifact folder recorded relative is found from the database file's folder when the
+    API runs elsewhere (a database and its folders copied together), with no --artifacts."""
+    replay_id = _replay_of_a_run(engine, {"run": {"artifacts": "checkpoints/league/training/r"}}, "job1/point.mcap")
+    with TestClient(create_app(engine, token="", workdir=workdir)) as client:  # not found from where it runs
+        assert "missing from its artifact directory" in client.get(f"/replays/{replay_id}/file").json()["message"]
+    # the whole tree copied, and the database's own folder copied (results.db beside training/)
+    for copied, layout in [(tmp_path / "tree", "checkpoints/league/training/r"), (tmp_path / "folder", "training/r")]:
+        (copied / layout / "job1").mkdir(parents=True)
+        (copied / layout / "job1/point.mcap").write_bytes(f"mcap bytes in {layout}".encode())
+        with TestClient(create_app(engine, token="", workdir=workdir, database_dir=copied)) as client:
+            got = client.get(f"/replays/{replay_id}/file")
+            assert got.status_code == 200 and got.content == f"mcap bytes in {layout}".encode()

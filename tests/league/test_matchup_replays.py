@@ -1,5 +1,5 @@
 """A league matchup's replays carry the run's config as an MCAP attachment (config.toml) that
-reads back to the same config."""
+reads back to the same config, with no absolute location in it."""
 
 from __future__ import annotations
 
@@ -24,6 +24,7 @@ def test_a_league_matchup_replay_carries_the_runs_config(tmp_path):
         "evaluation": {"episodes": 4, "seeds": 1, "budget_episodes": 100},
         "replays": {"all_evaluation_episodes": True},
     }, "test")
+    config.run.artifacts = str(tmp_path / "artifacts")  # absolute, outside the repository
     replay = matchup_replay(config, tmp_path / "artifacts", job_id=12, a=1, b=2)
     assert replay["rate"] == 1.0 and replay["metadata"] == {"run": config.run.name, "job": 12, "policies": "1 vs 2"}
     small = PPOConfig(hidden=[8])
@@ -36,5 +37,7 @@ def test_a_league_matchup_replay_carries_the_runs_config(tmp_path):
         with path.open("rb") as f:
             attachments = {a.name: a for a in make_reader(f).iter_attachments()}
         assert list(attachments) == ["config.toml"] and attachments["config.toml"].media_type == "application/toml"
-        again = parse_config(tomllib.loads(attachments["config.toml"].data.decode()), str(path))
-        assert again == config
+        text = attachments["config.toml"].data.decode()
+        assert str(tmp_path) not in text  # a served file tells no client how this machine's disk is laid out
+        again = parse_config(tomllib.loads(text), str(path))
+        assert again.run.artifacts == "artifacts" and again.model_copy(update={"run": config.run}) == config
