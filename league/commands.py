@@ -16,6 +16,7 @@ from sqlalchemy.orm import Session
 from league.run_commands import run_name
 from sim import cli_args
 from sim.errors import UserError
+from workers.sides import SIDE_HELP
 
 AddCommand = Callable[[str | None, str, str], argparse.ArgumentParser]
 
@@ -62,6 +63,25 @@ def register(add: AddCommand) -> None:
     bench.set_defaults(func=bench_command)
 
     from league import experiment_commands, exploitability_commands, run_commands
+
+    loops = add("bench", "exploiters", "each exploiter kind's training loop against the target, alone and one per "
+                                       "core side by side (as an evaluation's seeds train), against its bound on "
+                                       "this machine's cores")
+    loops.add_argument("target", metavar="TARGET", nargs="?", default="checkpoints/league/hcsp/population.json",
+                       help="what the exploiters train against (default: the headline, "
+                            "checkpoints/league/hcsp/population.json); " + SIDE_HELP)
+    loops.add_argument("--kinds", type=exploitability_commands.kinds, default=None,
+                       help="comma-separated exploiter kinds: shipped, own, refine (default: all three)")
+    loops.add_argument("--updates", type=cli_args.count, default=6, help="updates measured per loop (default 6)")
+    loops.add_argument("--warmup", type=cli_args.count, default=2, help="updates first left out (default 2)")
+    loops.add_argument("--games", type=cli_args.worlds, default=64, help="games stepped together (default 64)")
+    loops.add_argument("--rollout-steps", type=cli_args.count, default=200,
+                       help="control steps per update (default 200)")
+    loops.add_argument("--processes", type=cli_args.cpus, default=None,
+                       help="loops side by side (default: one per core)")
+    loops.add_argument("--db", help="database URL, for a TARGET that names a policy or population by id")
+    loops.add_argument("--json", action="store_true", help="print one JSON object")
+    loops.set_defaults(func=bench_exploiters_command)
 
     run_commands.register(add)
     experiment_commands.register(add)
@@ -188,6 +208,38 @@ def bench_command(args: argparse.Namespace) -> int:
             f"{row['highs_lp_seconds']:>11.4f} {worst:>19.2e}"
         )
     print("targets met" if report["targets_met"] else f"targets missed: {report['targets']}")
+    return 0
+
+
+def bench_exploiters_command(args: argparse.Namespace) -> int:
+    from league.bench_exploiters import bench_exploiters
+    from league.exploitability import KINDS, job_target
+    from league.matchup import resolve
+
+    engines = []
+
+    def engine():
+        from league.db import READ_HINT, open_database
+
+        engines.append(open_database(args.db, read_only=True, create_hint=READ_HINT))
+        return engines[-1]
+
+    try:
+        target = job_target(resolve(args.target, engine))
+    finally:
+        for opened in engines:
+            opened.dispose()
+    report = bench_exploiters(target, args.kinds or list(KINDS), args.updates, args.warmup, args.games,
+                              args.rollout_steps, processes=args.processes,
+                              log=None if args.json else lambda line: print(line, flush=True))
+    if args.json:
+        print(json.dumps(report))
+        return 0
+    print(f"{'kind':>8} {'alone steps/s':>14} {'side by side':>13} {'bound':>8} {'ratio':>6}")
+    for kind, row in report["kinds"].items():
+        print(f"{kind:>8} {row['alone_steps_per_s']:>14.0f} {row['side_by_side_steps_per_s']:>13.0f} "
+              f"{row['bound_steps_per_s']:>8.0f} {row['side_by_side_to_bound']:>6.3f}")
+    print("targets met" if report["targets_met"] else f"targets missed: each ratio at least {report['target_ratio']}")
     return 0
 
 

@@ -58,12 +58,13 @@ def train_high_level(opponents: list[dict], steps: int, out: Path, games: int = 
     policy = highlevel.HighLevelPolicy(heads)
     learner = HighLevelPPO(policy, config, seed=seed)
     last = out / "last.pt"
-    done_steps, wall_before, transitions = 0, 0.0, 0
+    done_steps, wall_before, cpu_before, transitions = 0, 0.0, 0.0, 0
     if last.exists():
         loaded, manifest = highlevel.load(last, head_sizes=heads)
         policy.load_state_dict(loaded.state_dict())
         meta = manifest["meta"]
         done_steps, wall_before, transitions = meta["steps"], meta["wall_time_s"], meta["transitions"]
+        cpu_before = meta.get("cpu_time_s", 0.0)
         log(f"resuming the high level from {last} at {done_steps} steps")
         history = out / "progress.jsonl"  # updates logged but killed before their save are played again
         if history.is_file():
@@ -78,12 +79,12 @@ def train_high_level(opponents: list[dict], steps: int, out: Path, games: int = 
         raise ValueError(f"weights {weights} for {len(opponents)} opponents")
     weights = [w / sum(weights) for w in weights]
     recent: deque[tuple[int, int, int]] = deque(maxlen=WINDOW)
-    start, last_save = time.perf_counter(), time.perf_counter()
+    start, last_save, cpu_start = time.perf_counter(), time.perf_counter(), time.process_time()
     first = done_steps
 
     def save() -> dict:
         meta = {"steps": done_steps, "wall_time_s": wall_before + time.perf_counter() - start,
-                "transitions": transitions, "opponents": opponents, "weights": weights, "reallocation": reallocation,
+                "cpu_time_s": cpu_before + time.process_time() - cpu_start, "transitions": transitions, "opponents": opponents, "weights": weights, "reallocation": reallocation,
                 **({"own": own} if own else {}),
                 "win_rate": win_rate()}
         return highlevel.save(last, policy, pool, meta)
@@ -107,7 +108,7 @@ def train_high_level(opponents: list[dict], steps: int, out: Path, games: int = 
             elapsed = time.perf_counter() - start
             summary = {"steps": done_steps, "transitions": transitions, "win_rate": win_rate(),
                        "steps_per_s": (done_steps - first) / max(elapsed, 1e-9), **losses,
-                       "wall_time_s": wall_before + elapsed}
+                       "wall_time_s": wall_before + elapsed, "cpu_time_s": cpu_before + time.process_time() - cpu_start}
             eta = (steps - done_steps) / max(summary["steps_per_s"], 1e-9)
             progress.record(summary, done_steps, got["env_steps"], line={
                 "eta_s": round(eta), "win_rate": summary["win_rate"], "transitions": transitions})

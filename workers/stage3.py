@@ -131,7 +131,7 @@ def refine_skill(skills: list[str], high_level: str | Path, opponents: list[dict
     learners = {s: PPO(p, config, seed=seed + 1 + k)
                 for k, (s, (p, _, config)) in enumerate(trainees.items())}
     last = out / "last.pt"
-    done, steps, wall_before, saved = 0, 0, 0.0, []
+    done, steps, wall_before, cpu_before, saved = 0, 0, 0.0, 0.0, []
     best_rate, best_at = -1.0, 0  # the best full-window training win rate, and its update
     stopped = False  # the curve flattened (`flat_after`)
     if last.exists():
@@ -153,6 +153,7 @@ def refine_skill(skills: list[str], high_level: str | Path, opponents: list[dict
                 learners[s].optimizer.load_state_dict(payload["skill_optimizers"][s])
             meta = json.loads(payload["meta_json"])
             done, steps, wall_before, saved = meta["updates"], meta["steps"], meta["wall_time_s"], meta["checkpoints"]
+            cpu_before = meta.get("cpu_time_s", 0.0)
             best_rate, best_at = meta.get("best_rate", -1.0), meta.get("best_at", done)
             stopped = bool(meta.get("stopped_early"))
         except (KeyError, TypeError, ValueError, IndexError, AttributeError, RuntimeError) as exc:
@@ -167,11 +168,12 @@ def refine_skill(skills: list[str], high_level: str | Path, opponents: list[dict
             lines = history.read_text().splitlines()
             history.write_text("".join(f"{x}\n" for x in lines if json.loads(x).get("update", 0) <= done))
     rollouts = rollouts or Rollouts(games, nthread=nthread)
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     recent: deque[tuple[int, int, int]] = deque(maxlen=WINDOW)
 
     def meta() -> dict:
         return {"updates": done, "steps": steps, "wall_time_s": wall_before + time.perf_counter() - start,
+                "cpu_time_s": cpu_before + time.process_time() - cpu_start,
                 "checkpoints": saved, "skills": skills, "high_level": str(high_level), "kl_coef": kl_coef,
                 "frozen": frozen, "best_rate": best_rate, "best_at": best_at, "stopped_early": stopped,
                 "refine_high_level": refine_high_level}
@@ -234,7 +236,8 @@ def refine_skill(skills: list[str], high_level: str | Path, opponents: list[dict
             recent.append((got["wins"], got["draws"], got["losses"]))
             w, d, lo = (sum(r[i] for r in recent) for i in range(3))
             summary = {"update": done, "steps": steps, "win_rate": (w + 0.5 * d) / max(w + d + lo, 1),
-                       "mean_kl": got["mean_kl"], **stats, "wall_time_s": wall_before + time.perf_counter() - start}
+                       "mean_kl": got["mean_kl"], **stats, "wall_time_s": wall_before + time.perf_counter() - start,
+                       "cpu_time_s": cpu_before + time.process_time() - cpu_start}
             progress.record(summary, steps, 1, line={"skills": skills, "update": done, "win_rate": summary["win_rate"],
                                                      "mean_kl": got["mean_kl"]})
             if len(recent) == WINDOW and summary["win_rate"] > best_rate:

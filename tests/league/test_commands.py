@@ -181,3 +181,20 @@ def test_league_show_and_export_leave_the_database_file_as_it_is(tmp_path, capsy
     capsys.readouterr()
     assert hashlib.sha256(db.read_bytes()).hexdigest() == before and db.stat().st_mtime_ns == mtime
     assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith("shipped")) == ["shipped.db"]
+
+
+def test_bench_exploiters_measures_each_kinds_loop_alone_and_side_by_side(capsys):
+    """A tiny budget: each kind's loop runs alone and two side by side, its window of updates counted
+    from its own progress records (games x rollout steps each), and the ratio is against the bound
+    from the loop's own core time."""
+    report = run_json(capsys, ["bench", "exploiters", "--json", "--games", "4", "--rollout-steps", "10",
+                               "--updates", "2", "--warmup", "1", "--processes", "2"])
+    assert list(report["kinds"]) == ["shipped", "own", "refine"] and report["target_ratio"] == 0.85
+    for row in report["kinds"].values():
+        assert row["processes"] == 2 and len(row["per_process_steps_per_s"]) == 2
+        assert 0 < row["alone_cores_used"] <= 1.5  # one MuJoCo thread and one torch thread
+        expected = row["cores"] * row["alone_steps_per_s"] / row["alone_cores_used"]  # cores over core time per step
+        assert row["bound_steps_per_s"] == pytest.approx(expected, rel=0.02)
+        assert row["side_by_side_to_bound"] == pytest.approx(row["side_by_side_steps_per_s"] / row["bound_steps_per_s"],
+                                                             rel=0.01)
+    assert report["targets_met"] == all(r["side_by_side_to_bound"] >= 0.85 for r in report["kinds"].values())
