@@ -20,8 +20,8 @@ from api.health import DatabaseCheck, database_unavailable
 from api.matrices import MatrixCache
 from api.metrics import Metrics, MetricsMiddleware
 from api.routes import docs, league_state, matrices, replays, reports, service, work
-from league.errors import UnknownId, UserError
-from league.replay_files import RUNS_FOLDER
+from league.store.errors import UnknownId, UserError
+from league.store.replay_files import RUNS_FOLDER
 
 DESCRIPTION = """Read the state of a league while it trains: runs, policies, populations and their
 meta-strategies, the win-rate matrix (JSON and PNG), jobs, results and Nash-averaging evaluations.

@@ -15,7 +15,7 @@ from fastapi import Depends, HTTPException, Request, Response
 from fastapi.routing import APIRoute
 from fastapi.security import HTTPBearer
 
-from league.errors import UserError
+from league.store.errors import UserError
 
 TOKEN_ENV = "HCSP_API_TOKEN"
 TOKEN_MIN_CHARS = 16

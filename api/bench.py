@@ -22,10 +22,10 @@ import numpy as np
 import sqlalchemy as sa
 
 from api.auth import TOKEN_ENV
-from league.db import open_database, write_session
-from league.models import MatchResult
-from league.registry import add_member, create_population, create_run, record_meta_strategy, register_policy
-from league.results import Side, record_result
+from league.store.db import open_database, write_session
+from league.store.models import MatchResult
+from league.store.registry import add_member, create_population, create_run, record_meta_strategy, register_policy
+from league.store.results import Side, record_result
 
 TARGET_RPS = 300
 TARGET_P99_MS = 50

@@ -11,7 +11,7 @@ from pathlib import Path
 from api.auth import TOKEN_ENV, check_token
 from api.body_limit import DEFAULT_MAX_BODY_BYTES
 from league.cli import cli_args
-from league.errors import UserError
+from league.store.errors import UserError
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8000
@@ -84,7 +84,7 @@ def check_bind(host: str, port: int) -> None:
 def _open(url: str | None, create: bool, read_only: bool):
     """The database ``hcsp api`` serves: created or upgraded only with ``--create``; read-only
     (a SQLite file opened ``mode=ro``, its journal mode left as it is) when no write route is on."""
-    from league.db import database_url, open_database
+    from league.store.db import database_url, open_database
 
     if create:
         return open_database(url)
@@ -96,8 +96,8 @@ def _open(url: str | None, create: bool, read_only: bool):
 def default_roots(url: str) -> list[Path]:
     """The folders replays are served from when --artifacts names none: the runs folder, and the
     folder of a SQLite database file."""
-    from league.db import sqlite_file
-    from league.replay_files import RUNS_FOLDER
+    from league.store.db import sqlite_file
+    from league.store.replay_files import RUNS_FOLDER
 
     database = sqlite_file(url)
     return [Path(RUNS_FOLDER), *([] if database is None else [database.parent])]
@@ -111,7 +111,7 @@ def run_serve(args: argparse.Namespace) -> int:
     from api.app import create_app
     from api.browser_safety import allowed_hosts_for
     from api.timeouts import TimedH11Protocol
-    from league.db import database_url, sqlite_file
+    from league.store.db import database_url, sqlite_file
 
     check_bind(args.host, args.port)
     if args.max_body_bytes < 1:

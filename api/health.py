@@ -11,7 +11,7 @@ import time
 from sqlalchemy.engine import Engine
 from sqlalchemy.exc import SQLAlchemyError
 
-from league.db import schema_version
+from league.store.db import schema_version
 
 log = logging.getLogger("hcsp.api")
 

@@ -1,5 +1,5 @@
 """Derived win-rate matrices for the API, as JSON bytes and PNG heatmaps, cached until the data
-they derive from changes. The mathematics is ``league.matrix``'s; this module renders and caches."""
+they derive from changes. The mathematics is ``league.evaluation.matrix``'s; this module renders and caches."""
 
 from __future__ import annotations
 
@@ -21,12 +21,12 @@ from sqlalchemy.orm import Session
 
 from api.metrics import Metrics
 from api.schemas import MAX_MATRIX_POLICIES
-from league.db import read_session
-from league.errors import UserError
-from league.heatmap import render_heatmap
-from league.matrix import MatchCounts, load_counts
-from league.models import MatchResult, Policy, PopulationMember
-from league.registry import get_policies, get_population, member_ids
+from league.evaluation.matrix import MatchCounts, load_counts
+from league.meta.heatmap import render_heatmap
+from league.store.db import read_session
+from league.store.errors import UserError
+from league.store.models import MatchResult, Policy, PopulationMember
+from league.store.registry import get_policies, get_population, member_ids
 
 CACHE_ENTRIES = 64
 # A data version read this recently stands for the data now: a request within it is answered from

@@ -7,8 +7,8 @@ from typing import Annotated, Any, Generic, Literal, TypeVar
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
-from league.locations import shown, shown_json
-from league.models import JOB_STATES, LEAGUE_ROLES, POLICY_KINDS, RUN_STATES
+from league.store.locations import shown, shown_json
+from league.store.models import JOB_STATES, LEAGUE_ROLES, POLICY_KINDS, RUN_STATES
 
 ID_MAX = 2**31 - 1  # ids are 32-bit integers on PostgreSQL
 MAX_MATRIX_POLICIES = 200

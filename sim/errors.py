@@ -1,7 +1,7 @@
 """Errors about what a user gave us (a value, a file, a key), shared by every room.
 
 The lowest room owns it so that `sim` needs nothing above it; `api`, which imports only
-`league`, takes it from `league.errors`. The CLI prints these without a traceback.
+`league`, takes it from `league.store.errors`. The CLI prints these without a traceback.
 """
 
 

@@ -36,7 +36,7 @@ if POSTGRES_ENV not in os.environ and (found := local_postgres()) is not None:
 # Under `pytest -n 2` (pytest-xdist, `make test`): the tests that start Ray clusters or whole
 # league runs take one worker in turn (one of them at a time, as they would run alone), and the
 # rest share both workers.
-HEAVY = ("tests/e2e/", "tests/deploy/test_image_env.py", "tests/league/test_reproduce.py")
+HEAVY = ("tests/e2e/", "tests/deploy/test_image_env.py", "tests/league/studies/test_reproduce.py")
 
 
 def pytest_collection_modifyitems(config, items):

@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from league.cli import build_parser, main
-from league.db import open_database
+from league.store.db import open_database
 from tests.api.seed import record_point
 
 BIG = str(2**70)

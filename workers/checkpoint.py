@@ -177,7 +177,7 @@ KIND_NAMES = {"skill": "skill", "flat": "flat policy", "high_level": "high-level
 def checkpoint_file(path: str | Path) -> Path:
     """``path``, which must be a file; a missing path or a directory is a `UserError` naming it (a
     relative one with the working directory it was looked for in: the league database keeps
-    locations relative to the repository's root, league.locations)."""
+    locations relative to the repository's root, league.store.locations)."""
     path = Path(path)
     if path.is_dir():
         raise UserError(f"{path} is a directory, not a checkpoint file")

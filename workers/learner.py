@@ -19,7 +19,7 @@ from workers.ppo import PPO, Rollout
 
 class Resumable:
     """`snapshot` and `restore` of a learner (`self.policy`, `self.ppo.optimizer` and its counts),
-    for a redone training job to go on from (`league.training_jobs`)."""
+    for a redone training job to go on from (`league.running.training_jobs`)."""
 
     COUNTS = ("updates", "env_steps", "transitions")  # the counts a snapshot carries, those it has
 

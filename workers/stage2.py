@@ -84,7 +84,8 @@ def train_high_level(opponents: list[dict], steps: int, out: Path, games: int = 
 
     def save() -> dict:
         meta = {"steps": done_steps, "wall_time_s": wall_before + time.perf_counter() - start,
-                "cpu_time_s": cpu_before + time.process_time() - cpu_start, "transitions": transitions, "opponents": opponents, "weights": weights, "reallocation": reallocation,
+                "cpu_time_s": cpu_before + time.process_time() - cpu_start, "transitions": transitions,
+                "opponents": opponents, "weights": weights, "reallocation": reallocation,
                 **({"own": own} if own else {}),
                 "win_rate": win_rate()}
         return highlevel.save(last, policy, pool, meta)

@@ -28,9 +28,9 @@ from api.schemas import (
     RunStatus,
     SkillPoolVersionOut,
 )
-from league.db import read_session
-from league.models import MetaStrategy, Policy, Population, PopulationMember, Run, SkillPoolVersion
-from league.registry import get_population, get_run, latest_meta_strategy, lineage
+from league.store.db import read_session
+from league.store.models import MetaStrategy, Policy, Population, PopulationMember, Run, SkillPoolVersion
+from league.store.registry import get_population, get_run, latest_meta_strategy, lineage
 
 router = APIRouter()
 

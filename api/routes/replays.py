@@ -20,11 +20,11 @@ from api.deps import EngineDep
 from api.pagination import Cursor, Limit, fetch_page
 from api.params import IdPath, RunFilter
 from api.schemas import ID_MAX, Page, ReplayFrames, ReplayOut
-from league.db import read_session
-from league.errors import UserError
-from league.models import Replay
-from league.registry import get_row
-from league.replay_files import replay_file, replay_frames
+from league.store.db import read_session
+from league.store.errors import UserError
+from league.store.models import Replay
+from league.store.registry import get_row
+from league.store.replay_files import replay_file, replay_frames
 
 router = APIRouter(tags=["replays"])
 

@@ -6,7 +6,7 @@ from fastapi import APIRouter, HTTPException
 
 from api.deps import EngineDep
 from api.schemas import ReportOut
-from league.report import latest_report
+from league.studies.report import latest_report
 
 router = APIRouter(tags=["reports"])
 

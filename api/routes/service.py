@@ -15,8 +15,8 @@ from api.deps import MetricsDep
 from api.health import database_unavailable
 from api.metrics import CONTENT_TYPE, Gauges
 from api.schemas import Health
-from league.db import head_version, read_session
-from league.models import JOB_STATES, Job, MatchResult, Policy, Population, Run
+from league.store.db import head_version, read_session
+from league.store.models import JOB_STATES, Job, MatchResult, Policy, Population, Run
 
 router = APIRouter()
 

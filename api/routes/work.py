@@ -28,13 +28,13 @@ from api.schemas import (
     Page,
     SideOut,
 )
-from league.db import read_session, with_retry, write_session
-from league.errors import UserError
-from league.matrix import MatchCounts
-from league.models import ExploitabilityEvaluation, Job, MatchResult, NashEvaluation, Policy, Population
-from league.outcomes import flip, point_ends, side_summary
-from league.registry import get_row
-from league.requests import request_matchup, request_nash_average
+from league.evaluation.matrix import MatchCounts
+from league.evaluation.outcomes import flip, point_ends, side_summary
+from league.running.requests import request_matchup, request_nash_average
+from league.store.db import read_session, with_retry, write_session
+from league.store.errors import UserError
+from league.store.models import ExploitabilityEvaluation, Job, MatchResult, NashEvaluation, Policy, Population
+from league.store.registry import get_row
 
 router = APIRouter()
 writes = APIRouter(route_class=TokenRoute)  # the token is checked before the body is read

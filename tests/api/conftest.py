@@ -18,7 +18,7 @@ from fastapi import FastAPI
 
 from api.app import create_app
 from api.timeouts import TimedH11Protocol
-from league.db import open_database
+from league.store.db import open_database
 from tests.api.seed import League, seed_league
 from tests.league.conftest import postgres_url  # noqa: F401  (a fixture, used by name)
 

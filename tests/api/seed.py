@@ -7,10 +7,10 @@ from pathlib import Path
 
 import sqlalchemy as sa
 
-from league.db import write_session
-from league.jobs import claim, enqueue, heartbeat
-from league.models import NashEvaluation
-from league.registry import (
+from league.store.db import write_session
+from league.store.jobs import claim, enqueue, heartbeat
+from league.store.models import NashEvaluation
+from league.store.registry import (
     PoolOption,
     add_member,
     add_skill_pool_version,
@@ -19,7 +19,7 @@ from league.registry import (
     record_meta_strategy,
     register_policy,
 )
-from league.results import Side, record_result
+from league.store.results import Side, record_result
 
 # hl-0 against hl-1, from both seatings: (wins, draws, losses) as side A saw them.
 HL0_VS_HL1 = (7, 1, 2)

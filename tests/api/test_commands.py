@@ -24,7 +24,7 @@ from sqlalchemy.exc import OperationalError
 from api.auth import TOKEN_ENV
 from api.browser_safety import LOOPBACK_HOSTS, allowed_hosts_for
 from league.cli import build_parser, main
-from league.db import head_version, make_engine, open_database, schema_version, upgrade
+from league.store.db import head_version, make_engine, open_database, schema_version, upgrade
 from tests.api.seed import seed_league
 
 OLDER_REVISION = "0002"

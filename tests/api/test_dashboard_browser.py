@@ -18,12 +18,12 @@ import pytest
 import sqlalchemy as sa
 
 from api.app import create_app
-from league.db import open_database, write_session
-from league.jobs import enqueue
-from league.models import NashEvaluation, Report
-from league.registry import add_member, create_population, create_run, record_meta_strategy, register_policy
-from league.replays import register_replay
-from league.results import Side, record_result
+from league.running.replays import register_replay
+from league.store.db import open_database, write_session
+from league.store.jobs import enqueue
+from league.store.models import NashEvaluation, Report
+from league.store.registry import add_member, create_population, create_run, record_meta_strategy, register_policy
+from league.store.results import Side, record_result
 from tests.api.conftest import serving
 from tests.api.seed import record_point
 

@@ -11,7 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from schemathesis.checks import not_a_server_error, response_schema_conformance
 
 from api.app import create_app
-from league.db import open_database
+from league.store.db import open_database
 from tests.api.conftest import TOKEN
 from tests.api.seed import seed_league
 

@@ -15,8 +15,8 @@ import httpx
 from api import matrices
 from api.app import create_app
 from api.matrices import RENDER_THREADS, render_limiter
-from league.db import write_session
-from league.registry import register_policy
+from league.store.db import write_session
+from league.store.registry import register_policy
 from tests.api.conftest import serving
 
 REQUESTS = 60  # concurrent matrix requests, each for its own set of policies (so its own render)

@@ -14,9 +14,9 @@ import pytest
 from api.matrices import VERSION_FRESH_S, MatrixCache
 from api.metrics import Metrics
 from api.schemas import MAX_MATRIX_POLICIES
-from league.db import write_session
-from league.registry import add_member, create_population, register_policy
-from league.results import Side, record_result
+from league.store.db import write_session
+from league.store.registry import add_member, create_population, register_policy
+from league.store.results import Side, record_result
 
 Z = 1.959963984540054
 
@@ -225,8 +225,8 @@ def test_an_entry_is_rederived_once_it_is_too_old_where_results_can_commit_out_o
 
 
 def test_kept_counts_add_only_the_results_recorded_since_and_match_a_full_read(engine, league, monkeypatch):
-    from league.db import read_session
-    from league.matrix import load_counts
+    from league.evaluation.matrix import load_counts
+    from league.store.db import read_session
 
     cache = MatrixCache(engine, Metrics())
     ids = list(league.hl)
@@ -284,7 +284,7 @@ def test_the_matrix_json_is_the_documented_model_with_null_for_unplayed_cells():
 
     from api.matrices import matrix_json
     from api.schemas import MatrixOut
-    from league.matrix import MatchCounts
+    from league.evaluation.matrix import MatchCounts
 
     wins = np.array([[0, 3, 0], [1, 0, 2], [0, 1, 0]])
     counts = MatchCounts((4, 5, 6), wins, np.zeros((3, 3), dtype=np.int64), wins.T.copy())

@@ -6,9 +6,9 @@ from __future__ import annotations
 import pytest
 
 from api.pagination import MAX_LIMIT
-from league.db import write_session
-from league.models import ExploitabilityEvaluation
-from league.registry import register_policy
+from league.store.db import write_session
+from league.store.models import ExploitabilityEvaluation
+from league.store.registry import register_policy
 from tests.api.seed import STAGE2_WEIGHTS
 
 

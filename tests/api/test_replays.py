@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 from api.app import create_app
-from league.db import write_session
-from league.models import Replay
-from league.registry import create_run
-from league.replays import register_replay
+from league.running.replays import register_replay
+from league.store.db import write_session
+from league.store.models import Replay
+from league.store.registry import create_run
 from tests.api.conftest import TestClient
 from tests.api.seed import record_point
 

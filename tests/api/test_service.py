@@ -8,7 +8,7 @@ import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
 from api.app import create_app
-from league.db import head_version, make_engine
+from league.store.db import head_version, make_engine
 from tests.api.conftest import TestClient
 
 

@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import pytest
 
-from league.db import read_session, write_session
-from league.models import Job
-from league.registry import create_run, register_policy
-from league.requests import MATCHUP_JOB, NASH_AVERAGE_JOB, REQUEST_PRIORITY
+from league.running.requests import MATCHUP_JOB, NASH_AVERAGE_JOB, REQUEST_PRIORITY
+from league.store.db import read_session, write_session
+from league.store.models import Job
+from league.store.registry import create_run, register_policy
 from tests.api.conftest import TOKEN
 
 AUTH = {"Authorization": f"Bearer {TOKEN}"}

@@ -88,7 +88,7 @@ except MissingExtra as exc:
 
 def test_a_postgresql_url_without_the_driver_names_the_postgres_extra():
     out = run_blocked(["psycopg"], """
-from league.db import database_url
+from league.store.db import database_url
 from sim.errors import UserError
 try:
     database_url("postgresql+psycopg://u:secret@db:5432/hcsp")

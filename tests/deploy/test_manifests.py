@@ -16,7 +16,7 @@ import pytest
 import ray.autoscaler
 
 from league.cli import build_parser
-from league.config import load_config
+from league.running.config import load_config
 from tests.deploy.manifests import (
     LAUNCHER,
     MANIFESTS,

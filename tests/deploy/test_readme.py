@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from league.cli import build_parser
-from league.config import load_config
+from league.running.config import load_config
 from tests.deploy.manifests import ROOT, readme_commands
 
 HCSP = str(Path(sys.executable).parent / "hcsp")

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import sqlalchemy as sa
 
-from league.db import open_database, read_session
-from league.models import Policy, SkillPoolVersion
+from league.store.db import open_database, read_session
+from league.store.models import Policy, SkillPoolVersion
 from tests.e2e.test_smoke import HCSP, REPO, clean_env, ray_tmp  # noqa: F401  (ray_tmp is a fixture)
 from workers.population_file import load_population_side
 

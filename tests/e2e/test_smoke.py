@@ -18,8 +18,8 @@ from pathlib import Path
 import pytest
 from sqlalchemy import select
 
-from league.db import open_database, read_session
-from league.models import Replay
+from league.store.db import open_database, read_session
+from league.store.models import Replay
 from tests.ray_fixtures import free_port
 from workers.raylocal import LOCAL_ENV
 from workers.replay_read import inspect_replay, plot_replay

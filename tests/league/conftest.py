@@ -12,7 +12,7 @@ from collections.abc import Iterator
 import pytest
 import sqlalchemy as sa
 
-from league.db import open_database
+from league.store.db import open_database
 
 POSTGRES_ENV = "HCSP_TEST_POSTGRES_URL"
 PROCESSES = 8

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import sqlalchemy as sa
 
-from league.db import write_session
-from league.registry import create_run, register_policy
+from league.store.db import write_session
+from league.store.registry import create_run, register_policy
 
 
 def seed_policies(engine: sa.Engine, count: int, run_name: str = "test-run") -> tuple[int, list[int]]:

@@ -31,9 +31,9 @@ from typing import Any
 import pytest
 import sqlalchemy as sa
 
-from league.config import LeagueConfig, load_config
-from league.db import open_database, read_session
-from league.models import Job, MatchResult, MetaStrategy, NashEvaluation, Policy, Population, Run
+from league.running.config import LeagueConfig, load_config
+from league.store.db import open_database, read_session
+from league.store.models import Job, MatchResult, MetaStrategy, NashEvaluation, Policy, Population, Run
 
 REPO = Path(__file__).resolve().parents[2]
 SMOKE = REPO / "presets" / "smoke.toml"
@@ -50,7 +50,7 @@ def run_smoke(config: LeagueConfig, url: str, max_steps: int = 5000) -> None:
     """The smoke run on the connected Ray, driven to its end, its Coordinator stopped afterwards."""
     import ray
 
-    from league.coordinator import start
+    from league.running.coordinator import start
 
     coordinator = start(config, url)
     try:

@@ -401,7 +401,7 @@ def test_matchup_refuses_bad_sides_by_name(side, message, tmp_path, capsys):
     if side == "garbage":
         (tmp_path / "garbage.pt").write_bytes(b"not a checkpoint")
         refs["garbage"] = str(tmp_path / "garbage.pt")
-    from league.db import open_database
+    from league.store.db import open_database
 
     url = f"sqlite:///{tmp_path / 'league.db'}"
     open_database(url).dispose()  # a league to look names up in (a read never creates one)

@@ -12,9 +12,9 @@ from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from mcap.reader import make_reader
 
 from league.cli import main
-from league.db import open_database, read_session
-from league.models import Replay
-from league.replays import register_replay
+from league.running.replays import register_replay
+from league.store.db import open_database, read_session
+from league.store.models import Replay
 from sim.errors import UserError
 from sim.game import VolleyballGame
 from workers.replay import EpisodeRecorder

@@ -1,1 +1,0 @@
-"""Alembic migrations for the league database (run by ``league.db.upgrade``)."""

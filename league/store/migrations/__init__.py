@@ -1,0 +1,1 @@
+"""Alembic migrations for the league database (run by ``league.store.db.upgrade``)."""
