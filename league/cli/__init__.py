@@ -126,7 +126,3 @@ def _quiet_stdout() -> None:
         pass
     finally:
         os.close(devnull)
-
-
-if __name__ == "__main__":
-    sys.exit(main())
