@@ -63,13 +63,13 @@ def register(add) -> None:
 
 
 def experiment_command(args: argparse.Namespace) -> int:
-    from league.studies.experiments import load_experiment
+    from league.studies.experiment_config import load_experiment
 
     return _run(load_experiment(args.preset), args)
 
 
 def nash_command(args: argparse.Namespace) -> int:
-    from league.studies.experiments import parse_experiment
+    from league.studies.experiment_config import parse_experiment
 
     policies: dict[str, str] = {}
     for item in args.policies:

@@ -57,7 +57,8 @@ def finish_run(config: LeagueConfig, url: str, db_arg: str | None, config_path: 
     from league.running.matchup import Contender, play_matchup
     from league.running.population_files import export_population
     from league.store.db import open_database, read_session
-    from league.studies.experiments import parse_experiment, run_experiment
+    from league.studies.experiment_config import parse_experiment
+    from league.studies.experiments import run_experiment
     from workers.population_file import load_population_side
 
     f = config.finish

@@ -166,7 +166,7 @@ def _interval(ci: list[float]) -> str:
 # ------------------------------------------------------------------------------ experiments
 def _experiment_section(engine: sa.Engine, run: Run, out: Path, stem: str, files: list[Path],
                         headline: list[dict[str, str]], budgets: list[str]) -> Section:
-    from league.studies.experiments import summary
+    from league.studies.experiment_summary import summary
 
     report = summary(engine, run.name)
     config = report["config"]
@@ -449,7 +449,7 @@ def _finish_sentence(engine: sa.Engine, s: Any, run: Run) -> str | None:
     """The run's Stage III population against its own Stage II, as its ``[finish]`` played it
     (`league.studies.finish.finish_experiment`), when the database holds that experiment."""
     from league.running.config import parse_config
-    from league.studies.experiments import summary
+    from league.studies.experiment_summary import summary
     from league.studies.finish import finish_experiment
 
     try:

@@ -134,7 +134,7 @@ def planned_matchups(path: str, load: Any) -> tuple[str, list[tuple], dict[str, 
     """(name, a key per matchup: its two sides, episodes and games, and its episodes, seeds and
     reuse). A draw whose populations are not exported yet stands for its policies by the draw and
     their place in it."""
-    from league.studies.experiments import ExperimentConfig, nash_matchups
+    from league.studies.experiment_config import ExperimentConfig, nash_matchups
 
     raw = read_toml(path)
     try:
@@ -190,7 +190,7 @@ def _skill_state(last: Path, steps: int) -> str:
 def describe(plan: Plan, engine: sa.Engine | None) -> list[dict[str, Any]]:
     """Each step with its run name, planned work and state (done, started, to do)."""
     from league.running.config import load_config
-    from league.studies.experiments import load_experiment
+    from league.studies.experiment_config import load_experiment
     from league.studies.finish import finish_experiment
 
     rows = []
@@ -301,7 +301,8 @@ def commands(step: Step, name: str, db: str) -> list[list[str]]:
 def _refresh(engine: sa.Engine, rows: list[dict[str, Any]]) -> None:
     """A finished experiment's preset may have changed what only the report shows (a conclusion,
     the paper's figure): the database is brought up to it, so the report the plan writes shows it."""
-    from league.studies.experiments import load_experiment, refresh_presentation
+    from league.studies.experiment_config import load_experiment
+    from league.studies.experiments import refresh_presentation
 
     for k, row in enumerate(rows, 1):
         if row["state"] != "done" or row["step"].kind != "experiment":

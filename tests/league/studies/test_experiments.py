@@ -17,7 +17,9 @@ from api.app import create_app
 from league.cli import main
 from league.store.db import open_database, read_session
 from league.store.models import Job, MatchResult, NashEvaluation, Report
-from league.studies.experiments import JOB_KIND, parse_experiment, run_experiment, summary
+from league.studies.experiment_config import JOB_KIND, parse_experiment
+from league.studies.experiment_summary import summary
+from league.studies.experiments import run_experiment
 from league.studies.report import sides_series, write_report
 from sim.errors import UserError
 from tests.api.conftest import TestClient
@@ -372,7 +374,7 @@ def test_every_league_preset_loads(path):
 
 @pytest.mark.parametrize("path", sorted(REPO.glob("presets/experiments/*.toml")), ids=lambda p: p.name)
 def test_every_experiment_preset_loads(path, monkeypatch):
-    from league.studies.experiments import load_experiment
+    from league.studies.experiment_config import load_experiment
     from league.studies.reproduce import planned_experiment
 
     monkeypatch.chdir(REPO)

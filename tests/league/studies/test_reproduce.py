@@ -153,7 +153,7 @@ def test_the_shipped_plan_loads_and_every_step_it_names_parses(capsys, monkeypat
 
 
 def test_an_experiment_drawing_from_populations_not_exported_yet_is_planned_from_its_draw(tmp_path):
-    from league.studies.experiments import load_experiment
+    from league.studies.experiment_config import load_experiment
     from league.studies.reproduce import planned_experiment
 
     preset = tmp_path / "drawn.toml"
@@ -171,7 +171,7 @@ def test_an_experiment_drawing_from_populations_not_exported_yet_is_planned_from
 
 
 def test_an_experiment_that_reuses_another_is_planned_without_the_matchups_that_one_plays(tmp_path):
-    from league.studies.experiments import load_experiment
+    from league.studies.experiment_config import load_experiment
     from league.studies.reproduce import planned_experiment
 
     draw = f'[draw]\ncount = 4\nseed = 7\n[draw.from]\na = "{tmp_path}/later/population.json"\n'
