@@ -135,7 +135,7 @@ def export_command(args: argparse.Namespace) -> int:
     from league.running.matchup import export_candidate, is_candidate_folder
     from league.running.population_files import FILE, export_population, kept_candidate
     from league.store.db import READ_HINT, open_database
-    from league.studies.report import run_learning_curves_png
+    from league.studies.report_league import run_learning_curves_png
     from sim.paths import output_folder
 
     output_folder(args.out, "--out")
