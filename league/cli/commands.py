@@ -138,7 +138,6 @@ def export_command(args: argparse.Namespace) -> int:
     from league.studies.report_league import run_learning_curves_png
     from sim.paths import output_folder
 
-    output_folder(args.out, "--out")
     if args.candidate == (args.population is not None):
         raise UserError("hcsp league export takes a population (a name or a refinement's checkpoint folder) or "
                         "--candidate with --run, not both and not neither")
@@ -154,12 +153,14 @@ def export_command(args: argparse.Namespace) -> int:
     else:
         started_from = None
     if is_candidate_folder(args.population):
+        output_folder(args.out, "--out")
         document = export_candidate(args.population, args.out, started_from)
         print(f"wrote {Path(args.out) / FILE}: the Stage III candidate of {args.population} "
               f"({document['training']['env_steps']:,} environment steps of training behind it)")
         return 0
-    engine = open_database(args.db, read_only=True, create_hint=READ_HINT)
+    engine = open_database(args.db, read_only=True, create_hint=READ_HINT)  # a missing one makes no folder
     try:
+        output_folder(args.out, "--out")
         document = export_population(engine, args.population, args.out, run=args.run)
         curves = run_learning_curves_png(engine, document["run"])
     finally:

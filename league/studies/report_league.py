@@ -71,7 +71,7 @@ def league_section(engine: sa.Engine, s: Any, run: Run, out: Path, stem: str, fi
         section.lines += [*_refinement_table(refinements), "", *_pool_table(s, run.id, refinements), ""]
     if finished := _finish_sentence(engine, s, run):
         section.lines += [finished, ""]
-    curves = learningcurves_png(run.name, train_jobs)
+    curves = learning_curves_png(run.name, train_jobs)
     if curves:
         png = out.parent / f"{stem}-{run.name}-curves.png"
         png.write_bytes(curves)
@@ -205,7 +205,7 @@ def _budget_sentences(name: str, config: dict[str, Any], train_jobs: list[Job], 
                        f"{len(train_jobs)} members.")
 
 
-def learningcurves_png(name: str, train_jobs: list[Job]) -> bytes | None:
+def learning_curves_png(name: str, train_jobs: list[Job]) -> bytes | None:
     """The PNG of each finished training job's learning curve (win rate against the mixture it
     trained against, per update), or None when no job recorded one."""
     series = {f"{job.kind} {job.payload.get('generation', '') or ', '.join(job.payload.get('skills', []))} "
@@ -213,7 +213,7 @@ def learningcurves_png(name: str, train_jobs: list[Job]) -> bytes | None:
     return curves_png(f"{name}: learning curves", series) if series else None
 
 
-def run_learningcurves_png(engine: sa.Engine, run_name: str) -> bytes | None:
+def run_learning_curves_png(engine: sa.Engine, run_name: str) -> bytes | None:
     """`learning_curves_png` of the named run's finished training jobs, read from the database."""
     with read_session(engine) as s:
         run = s.scalars(sa.select(Run).where(Run.name == run_name)).first()
@@ -221,7 +221,7 @@ def run_learningcurves_png(engine: sa.Engine, run_name: str) -> bytes | None:
             return None
         jobs = list(s.scalars(sa.select(Job).where(Job.run_id == run.id, Job.kind.in_(TRAIN_KINDS),
                                                    Job.state == "done").order_by(Job.id)))
-        return learningcurves_png(run.name, jobs)
+        return learning_curves_png(run.name, jobs)
 
 
 def curve_points(job: Job) -> list[tuple[float, float]]:
