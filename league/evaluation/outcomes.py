@@ -4,7 +4,7 @@
 - **decisive** (the paper's): W / (W + L), 0.5 when no point was decisive.
 
 Each comes with its 95% Wilson interval. How points ended is read from a result's fault counts
-(`workers.rollout.fault_key`: "a:<reason>" / "b:<reason>" for the side at fault, a bare reason
+(`workers.rallies.fault_key`: "a:<reason>" / "b:<reason>" for the side at fault, a bare reason
 for a draw) and grouped by `sim.referee.Reason`, in the order tables show them.
 """
 

@@ -5,7 +5,7 @@ uniform when it has none), a shipped population.json, a flat or high-level check
 Stage III refinement's checkpoint folder (its candidate: the high level copy, its drones running
 the refined skills and those kept before, frozen), or a built-in high level (`bot`,
 `paper_bot`, `random`). Each seed plays ``episodes`` episodes (half with each side serving
-first, half in each seat; `workers.rollout.schedule`); the report gives wins, draws and losses
+first, half in each seat; `workers.rallies.schedule`); the report gives wins, draws and losses
 per side, both win rates (draws as half, and decisive) with 95% Wilson intervals per seed and
 over all seeds, how the points ended and the rally statistics.
 """
@@ -29,7 +29,8 @@ from sim import cli_args
 from sim.errors import UserError
 from workers import checkpoint
 from workers.population_file import load_population_side, member
-from workers.rollout import Rollouts, rally_summary
+from workers.rallies import rally_summary
+from workers.rollout import Rollouts
 from workers.sides import BUILT_IN, SIDE_HELP
 
 

@@ -12,7 +12,8 @@ from workers import flat
 from workers.config import PPOConfig
 from workers.learner import Learner, point_outcomes
 from workers.ppo import Rollout
-from workers.rollout import Rollouts, schedule
+from workers.rallies import schedule
+from workers.rollout import Rollouts
 
 SMALL = PPOConfig(hidden=[32, 32], minibatches=2, epochs=1)
 
