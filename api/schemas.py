@@ -57,6 +57,10 @@ class RunOut(Row):
     config: Record
     created_at: Timestamp
     finished_at: Timestamp | None
+    # the newest sign of life of its jobs (a heartbeat, a claim, a job made), and a running run
+    # that has given none for its `[jobs] stale_s`: its process is dead, whatever its status says
+    last_heartbeat_at: Timestamp | None = None
+    stale: bool = False
 
 
 class PolicyRef(Row):
@@ -140,6 +144,9 @@ class JobOut(Row):
     state: JobState
     priority: int
     progress: float
+    steps: int | None = None  # environment steps so far, where its kind tells them
+    steps_per_s: float | None = None
+    eta_s: float | None = None  # the seconds it expects still to need
     attempts: int
     max_attempts: int
     worker: str | None
@@ -150,6 +157,8 @@ class JobOut(Row):
     claimed_at: Timestamp | None
     heartbeat_at: Timestamp | None
     finished_at: Timestamp | None
+    heartbeat_age_s: float | None = None  # seconds since its last sign of life, while it runs
+    stale: bool = False  # running, and silent for longer than its run's `[jobs] stale_s`: dead
 
 
 class SideOut(BaseModel):

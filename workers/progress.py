@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import sys
+from collections import deque
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
@@ -60,3 +61,36 @@ class ProgressLog:
         self.bar.close()
         if self.writer is not None:
             self.writer.close()
+
+
+def pace(samples: list[tuple[float, float]], done: float, total: float | None) -> dict[str, float | None]:
+    """From ``samples`` of (seconds, steps) in time order (the last of them now), the steps per
+    second between the first and the last, and with a ``total`` the seconds left at that rate."""
+    rate = None
+    if len(samples) > 1 and samples[-1][0] > samples[0][0]:
+        rate = (samples[-1][1] - samples[0][1]) / (samples[-1][0] - samples[0][0])
+    eta = None if not rate or total is None else max(total - done, 0.0) / rate
+    return {"steps_per_s": rate, "eta_s": eta}
+
+
+def logged_pace(folder: str | Path, total_steps: int | None = None, window: int = 10) -> dict[str, Any] | None:
+    """A training's pace from FOLDER/progress.jsonl (what `ProgressLog` wrote): its environment
+    steps so far, and over its last ``window`` records its steps per second (by their wall time)
+    and, given ``total_steps``, the seconds left. None before its first record."""
+    history = Path(folder) / "progress.jsonl"
+    try:
+        with history.open() as f:
+            lines = deque(f, maxlen=window + 1)
+    except OSError:  # not there yet
+        return None
+    records = []
+    for line in lines:
+        try:
+            records.append(json.loads(line))
+        except ValueError:  # a line being written
+            continue
+    records = [r for r in records if isinstance(r, dict) and "steps" in r and "wall_time_s" in r][-window:]
+    if not records:
+        return None
+    steps = int(records[-1]["steps"])
+    return {"steps": steps, **pace([(r["wall_time_s"], r["steps"]) for r in records], steps, total_steps)}

@@ -10,6 +10,7 @@ import sqlalchemy as sa
 from fastapi import APIRouter, Query
 from sqlalchemy.orm import Session, selectinload
 
+from api.alive import runs_out
 from api.deps import EngineDep
 from api.pagination import Cursor, Limit, each, fetch_page
 from api.params import IdPath, NameFilter, RunFilter
@@ -43,13 +44,13 @@ def list_runs(
     if status is not None:
         statement = statement.where(Run.status == status)
     with read_session(engine) as session:
-        return fetch_page(session, statement, Run.id, limit, cursor, each(RunOut))
+        return fetch_page(session, statement, Run.id, limit, cursor, lambda rows: runs_out(session, rows))
 
 
 @router.get("/runs/{run_id}", response_model=RunOut, tags=["runs"])
 def show_run(engine: EngineDep, run_id: IdPath) -> RunOut:
     with read_session(engine) as session:
-        return RunOut.model_validate(get_run(session, run_id))
+        return runs_out(session, [get_run(session, run_id)])[0]
 
 
 @router.get("/runs/{run_id}/skill-pool", response_model=Page[SkillPoolVersionOut], tags=["runs"])

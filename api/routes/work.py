@@ -10,6 +10,7 @@ from typing import Annotated
 import sqlalchemy as sa
 from fastapi import APIRouter, Query, Response
 
+from api.alive import jobs_out
 from api.auth import TokenRoute
 from api.deps import EngineDep
 from api.pagination import Cursor, Limit, each, fetch_page
@@ -49,7 +50,8 @@ def list_jobs(
     kind: NameFilter = None,
     run_id: RunFilter = None,
 ) -> Page[JobOut]:
-    """Jobs newest first, with their progress (0..1)."""
+    """Jobs newest first, with their progress (0..1), steps, steps per second and seconds left where
+    their kind tells them, and whether a running one is silent for longer than its run allows."""
     statement = sa.select(Job)
     if state:
         statement = statement.where(Job.state.in_(state))
@@ -58,13 +60,13 @@ def list_jobs(
     if run_id is not None:
         statement = statement.where(Job.run_id == run_id)
     with read_session(engine) as session:
-        return fetch_page(session, statement, Job.id, limit, cursor, each(JobOut))
+        return fetch_page(session, statement, Job.id, limit, cursor, lambda rows: jobs_out(session, rows))
 
 
 @router.get("/jobs/{job_id}", response_model=JobOut, tags=["jobs"])
 def show_job(engine: EngineDep, job_id: IdPath) -> JobOut:
     with read_session(engine) as session:
-        return JobOut.model_validate(get_row(session, Job, job_id, "job"))
+        return jobs_out(session, [get_row(session, Job, job_id, "job")])[0]
 
 
 def _results_out(session: sa.orm.Session, rows: Sequence[MatchResult]) -> list[MatchResultOut]:

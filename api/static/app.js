@@ -265,13 +265,39 @@ function drawNash() {
   }));
 }
 
-function progressCell(progress) {
+function progressCell(job) {
   const td = document.createElement("td");
   const bar = document.createElement("progress");
   bar.max = 1;
-  bar.value = progress;
-  td.append(bar, ` ${Math.round(progress * 100)}%`);
+  bar.value = job.progress;
+  td.append(bar, ` ${Math.round(job.progress * 100)}%`);
   return td;
+}
+
+// "3 min", "2.5 h", "4 d": a duration in seconds as a reader takes it in
+function duration(seconds) {
+  if (seconds === null || seconds === undefined) return "–";
+  if (seconds < 90) return `${Math.round(seconds)} s`;
+  if (seconds < 5400) return `${Math.round(seconds / 60)} min`;
+  if (seconds < 172800) return `${(seconds / 3600).toFixed(1)} h`;
+  return `${Math.round(seconds / 86400)} d`;
+}
+
+// A job's or a run's state, and "dead" when it has been silent longer than its run allows
+function stateCell(state, stale, silentFor) {
+  const td = cell(state);
+  if (stale) {
+    const badge = document.createElement("span");
+    badge.className = "dead";
+    badge.textContent = "dead";
+    badge.title = `no heartbeat for ${silentFor}: its process is gone; run its command again to resume it`;
+    td.append(" ", badge);
+  }
+  return td;
+}
+
+function sinceCell(iso) {
+  return iso ? `${duration((Date.now() - new Date(iso).getTime()) / 1000)} ago` : "–";
 }
 
 async function refresh() {
@@ -291,13 +317,20 @@ async function refresh() {
     const counts = new Map(groups.map(([runId, ps]) => [runId, ps.length]));
     await drawReport();
     drawReplayList(replays.items);
-    fillTable("runs", runs.map((r) => [r.id, r.name, r.status, counts.get(r.id) || 0, when(r.created_at)]));
+    fillTable("runs", runs.map((r) => [
+      r.id, r.name, stateCell(r.status, r.stale, sinceCell(r.last_heartbeat_at)), counts.get(r.id) || 0,
+      when(r.created_at), sinceCell(r.last_heartbeat_at),
+    ]));
     drawPopulations(groups);
     drawMatrixChoice(groups);
     drawHeatmap();
     drawNashChoice(evaluations);
     drawNash();
-    fillTable("jobs", jobs.items.map((j) => [j.id, j.kind, j.state, progressCell(j.progress), j.worker || ""]));
+    fillTable("jobs", jobs.items.map((j) => [
+      j.id, j.kind, stateCell(j.state, j.stale, duration(j.heartbeat_age_s)), progressCell(j),
+      j.steps_per_s === null || j.steps_per_s === undefined ? "–" : Math.round(j.steps_per_s).toLocaleString("en"),
+      duration(j.eta_s), j.state === "running" ? `${duration(j.heartbeat_age_s)} ago` : "–", j.worker || "",
+    ]));
     fillTable("results", results.items.map((r) => [
       r.id, nameCell(r.side_a.name), nameCell(r.side_b.name), `${r.wins} / ${r.draws} / ${r.losses}`, rate(r.win_rate, r.ci95),
       rate(r.decisive_rate, r.decisive_ci95), pointEnds(r.point_ends), when(r.created_at),

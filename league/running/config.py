@@ -17,6 +17,7 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, ValidationError, model_validator
 
 from league.meta.solvers import SOLVERS
+from league.store.jobs import DEFAULT_STALE_S
 from league.store.models import Job, Policy, Population, Run
 from sim.errors import UserError
 from sim.tomlfiles import Seed, StrictModel, problems, read_toml, shown
@@ -261,7 +262,7 @@ class JobsSection(_Strict):
     heartbeat_s: float = Field(5.0, gt=0)
     # A running job whose workers answered no liveness check for this long (a dead or hung worker)
     # goes back to the queue, or fails at its last attempt (`league.store.jobs.requeue_stale`).
-    stale_s: float = Field(60.0, gt=0)
+    stale_s: float = Field(DEFAULT_STALE_S, gt=0)
     # A training job saves its learner this often (ARTIFACTS/resume/jobJ.pt); redone, it goes on from there.
     resume_every_s: float = Field(120.0, gt=0)
 

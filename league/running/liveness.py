@@ -15,6 +15,7 @@ from typing import Any
 
 import ray
 
+from league.running import refinement, training_jobs
 from league.store import jobs
 from workers.rollout_worker import LIVENESS
 
@@ -29,11 +30,15 @@ def heartbeat(c: Any) -> None:
     c.last_heartbeat = time.monotonic()
     alive = answered_liveness(c)
     live = {j: {k} for what, k, j in c.pending.values() if what in ("matchup", "refine")}
+    paces = {}  # what each job's heartbeat carries of how far it is (a matchup's is told at its end)
     if c.training is not None:
         live[c.training.job_id] = set(range(len(c.workers)))
+        paces[c.training.job_id] = training_jobs.job_pace(c, c.training)
+    if c.refining is not None:
+        paces[c.refining["job_id"]] = refinement.refine_pace(c)
     for job_id, workers in live.items():
         if workers <= alive:
-            jobs.heartbeat(c.engine, job_id, c.name)
+            jobs.heartbeat(c.engine, job_id, c.name, **paces.get(job_id, {}))
     for job_id in jobs.requeue_stale(c.engine, timedelta(seconds=c.config.jobs.stale_s), run_id=c.run_id):
         take_back(c, job_id, live.get(job_id, set()) - alive)
 

@@ -18,6 +18,7 @@ from league.store.models import Job, Policy
 from sim.errors import UserError
 from sim.options import REFINABLE, REPLACEABLE
 from workers import checkpoint
+from workers.progress import logged_pace
 
 
 def stage2_leader(c: Any, members: list[int], weights: list[float]) -> int:
@@ -145,6 +146,16 @@ def refine_done(c: Any, worker: int, job_id: int, result: dict[str, Any]) -> Non
         "checkpoints": [{"update": r["update"], "win_rate": r["win_rate"]} for r in result["checkpoints"]]})
     c.env_steps += result["env_steps"]
     c.completed += 1
+
+
+def refine_pace(c: Any) -> dict[str, Any]:
+    """What the refinement's heartbeat carries: its updates of `[stage3] updates` done, its steps,
+    their rate and the seconds left (at the steps per update so far)."""
+    updates, of = refine_progress(c)["updates"], c.config.stage3.updates
+    logged = logged_pace(c.refining["out"]) or {}
+    steps, rate = logged.get("steps"), logged.get("steps_per_s")
+    eta = (of - updates) * steps / updates / rate if updates and steps and rate else None
+    return {"progress": min(updates / of, 0.99), "steps": steps, "steps_per_s": rate, "eta_s": eta}
 
 
 def refine_progress(c: Any) -> dict[str, Any]:

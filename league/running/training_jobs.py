@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,7 +36,7 @@ from workers.highlevel import HighLevelPolicy
 from workers.highlevel import save_content_addressed as save_high_level
 from workers.learner import HighLevelLearner, remote_learner
 from workers.ppo import Rollout
-from workers.progress import ProgressLog
+from workers.progress import ProgressLog, pace
 from workers.stage2 import pool_identity
 
 RESUME_FILE = "a training job's resume file"
@@ -68,6 +69,7 @@ class Training:
     updating: bool = False  # an update in flight
     ready: tuple[list[Any], bool] | None = None  # a collection that finished during the update in flight
     stale_updates: int = 0  # updates from collections that acted one update behind
+    paces: deque = field(default_factory=lambda: deque(maxlen=10))  # (seconds, env steps) of the last updates
     resumed_at: list[int] = field(default_factory=list)  # the updates it went on from, when redone
     wall_before_s: float = 0.0  # the wall time its resume file carried from the processes before
 
@@ -146,6 +148,7 @@ def training_step(c: Any, what: str, ref: Any, value: dict[str, Any], job_id: in
     t.state = t.learner.state.remote()
     t.iteration += 1
     t.last = value
+    t.paces.append((time.monotonic(), float(value.get("env_steps", 0))))
     curve(c, t, value)
     if time.monotonic() - t.saved >= c.config.jobs.resume_every_s:
         save_resume(c, t)
@@ -391,6 +394,23 @@ def stage3_population_id(c: Any) -> int:
         if population is None:
             raise UserError(f"run {c.config.run.name!r} has no population {c.config.stage3.population!r}")
         return population.id
+
+
+def job_pace(c: Any, t: Training) -> dict[str, Any]:
+    """What the training's heartbeat carries: its fraction done (a flat training's updates of its
+    iterations; a high level's steps of its most, `max_steps`, which it may stop short of at its
+    threshold), its steps, their rate over the last updates and the seconds left at it."""
+    samples, steps = list(t.paces), int(t.last.get("env_steps", 0))
+    rate = pace(samples, steps, None)["steps_per_s"]
+    if t.kind == "train_high_level":
+        total = c.config.high_level.max_steps
+        fraction, eta = steps / total, pace(samples, steps, total)["eta_s"]
+    else:
+        iterations = c.config.train.iterations
+        fraction = t.iteration / iterations
+        per_update = (samples[-1][0] - samples[0][0]) / (len(samples) - 1) if len(samples) > 1 else None
+        eta = None if per_update is None else per_update * (iterations - t.iteration)
+    return {"progress": min(fraction, 0.99), "steps": steps, "steps_per_s": rate, "eta_s": eta}
 
 
 def progress(t: Training) -> dict[str, Any]:

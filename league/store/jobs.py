@@ -78,11 +78,16 @@ def claim(engine: Engine, worker: str, kinds: Sequence[str] | None = None) -> Jo
     return with_retry(attempt)
 
 
-def heartbeat(engine: Engine, job_id: int, worker: str, progress: float | None = None) -> Job:
-    """Say the job is alive (and how far along, 0..1); the owner only."""
+def heartbeat(engine: Engine, job_id: int, worker: str, progress: float | None = None, steps: int | None = None,
+              steps_per_s: float | None = None, eta_s: float | None = None) -> Job:
+    """Say the job is alive (and how far along, 0..1; its environment steps so far, their recent
+    rate and the seconds it expects still to need, where it knows them); the owner only."""
     values: dict[str, Any] = {"heartbeat_at": utcnow()}
     if progress is not None:
         values["progress"] = min(max(float(progress), 0.0), 1.0)
+    for key, value in (("steps", steps), ("steps_per_s", steps_per_s), ("eta_s", eta_s)):
+        if value is not None:
+            values[key] = int(value) if key == "steps" else round(float(value), 2)
     return _transition(engine, job_id, worker, values)
 
 
@@ -110,6 +115,22 @@ def fail(engine: Engine, job_id: int, worker: str, error: str) -> Job:
             return job
 
     return with_retry(attempt)
+
+
+DEFAULT_STALE_S = 60.0  # a run's `[jobs] stale_s` when its config names none
+
+
+def stale_after(run_config: Any) -> float:
+    """Seconds without a heartbeat after which a run's running job is dead: its `[jobs] stale_s`."""
+    section = run_config.get("jobs") if isinstance(run_config, dict) else None
+    value = section.get("stale_s") if isinstance(section, dict) else None
+    return float(value) if isinstance(value, int | float) and not isinstance(value, bool) and value > 0 \
+        else DEFAULT_STALE_S
+
+
+def last_sign_of_life(job: Job) -> datetime:
+    """When the job last said it was alive: its heartbeat, else its claim, else its creation."""
+    return job.heartbeat_at or job.claimed_at or job.created_at
 
 
 def requeue_stale(engine: Engine, older_than: timedelta, now: datetime | None = None,

@@ -12,6 +12,7 @@ from typing import Any
 
 from sqlalchemy import (
     JSON,
+    BigInteger,
     CheckConstraint,
     DateTime,
     Float,
@@ -181,6 +182,9 @@ class Job(Base):
     max_attempts: Mapped[int] = mapped_column(default=3)
     worker: Mapped[str | None] = mapped_column(String(200))
     progress: Mapped[float] = mapped_column(Float, default=0.0)
+    steps: Mapped[int | None] = mapped_column(BigInteger)  # environment steps so far, where the kind tells
+    steps_per_s: Mapped[float | None] = mapped_column(Float)  # its recent rate
+    eta_s: Mapped[float | None] = mapped_column(Float)  # the seconds it expects still to need
     result: Mapped[dict[str, Any] | None] = mapped_column(PortableJSON)
     error: Mapped[str | None] = mapped_column(Text)
     created_at: Mapped[datetime] = mapped_column(default=utcnow)

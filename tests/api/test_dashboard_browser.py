@@ -267,6 +267,29 @@ def test_dashboard_shows_the_league(page, league, later_run, tmp_path):
     page.screenshot(path=str(tmp_path / "dashboard.png"), full_page=True)
 
 
+def test_a_job_s_pace_shows_and_a_silent_job_and_its_run_show_as_dead(engine, league, later_run, page):
+    """The heartbeat's steps per second and time left reach the jobs table; a running job silent for
+    longer than its run's stale limit, and that run, carry a "dead" badge after the next refresh."""
+    from datetime import timedelta
+
+    from league.store.jobs import heartbeat
+    from league.store.models import Job, utcnow
+
+    heartbeat(engine, league.running_job, "worker-1", progress=0.4, steps=51_200, steps_per_s=3803.2, eta_s=420)
+    with write_session(engine) as session:
+        silent = enqueue(session, "train_flat", {}, run_id=later_run.run_id)
+        silent.state, silent.worker, silent.progress = "running", "gone", 0.3
+        silent.claimed_at = silent.heartbeat_at = utcnow() - timedelta(hours=3)
+        session.get(Job, league.queued_job).created_at = utcnow() - timedelta(hours=3)
+        silent_id = silent.id
+    page.wait_for_function("() => document.querySelector('#jobs tbody').textContent.includes('gone')")  # refreshed
+    rows = {r[0]: r for r in _rows(page, "#jobs tbody")}
+    assert rows[str(league.running_job)][4:6] == ["3,803", "7 min"] and "dead" not in rows[str(league.running_job)][2]
+    assert rows[str(silent_id)][2] == "running dead" and rows[str(silent_id)][6] == "3.0 h ago"
+    runs = {r[1]: r for r in _rows(page, "#runs tbody")}
+    assert runs[LATER_RUN][2] == "running dead" and runs["hcsp-demo"][2] == "running"  # its job is fresh
+
+
 def test_populations_are_grouped_by_run_newest_first_each_named_with_its_run(page, league, later_run):
     groups = page.locator(".run-group")
     assert [groups.nth(k).get_attribute("data-run-id") for k in range(groups.count())] == [

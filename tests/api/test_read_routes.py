@@ -75,6 +75,31 @@ def test_jobs_by_state_with_progress(client, league):
     assert client.get(f"/jobs/{league.queued_job}").json()["state"] == "queued"
 
 
+def test_a_running_job_silent_past_its_run_s_stale_limit_is_shown_dead_and_so_is_its_run(client, engine, league):
+    from datetime import timedelta
+
+    from league.store.db import write_session
+    from league.store.models import Job, Run, utcnow
+
+    fresh = client.get(f"/jobs/{league.running_job}").json()
+    assert fresh["stale"] is False and 0 <= fresh["heartbeat_age_s"] < 60
+    assert client.get(f"/jobs/{league.queued_job}").json()["heartbeat_age_s"] is None  # only a running job ages
+    run = client.get(f"/runs/{league.run_id}").json()
+    assert run["status"] == "running" and run["stale"] is False and run["last_heartbeat_at"] is not None
+    with write_session(engine) as s:  # silent for 100 s: dead under the default 60 s, alive under a run's 300 s
+        s.get(Job, league.running_job).heartbeat_at = utcnow() - timedelta(seconds=100)
+        s.get(Job, league.queued_job).created_at = utcnow() - timedelta(seconds=100)
+    dead = client.get("/jobs", params={"state": "running"}).json()["items"][0]
+    assert dead["stale"] is True and dead["heartbeat_age_s"] == pytest.approx(100, abs=5)
+    assert client.get(f"/runs/{league.run_id}").json()["stale"] is True
+    assert [r["stale"] for r in client.get("/runs").json()["items"] if r["id"] == league.run_id] == [True]
+    with write_session(engine) as s:
+        run_row = s.get(Run, league.run_id)
+        run_row.config = {**run_row.config, "jobs": {"stale_s": 300}}
+    assert client.get(f"/jobs/{league.running_job}").json()["stale"] is False
+    assert client.get(f"/runs/{league.run_id}").json()["stale"] is False
+
+
 def test_results_newest_first_with_side_names(client, league):
     items = client.get("/results").json()["items"]
     assert [(r["side_a"]["name"], r["side_b"]["name"], r["wins"], r["draws"], r["losses"]) for r in items] == [

@@ -410,3 +410,35 @@ def test_dropped_postgres_connections_are_retried_and_nothing_is_lost(tmp_path, 
         admin.dispose()
     check_exact(engine, progress["run_id"], config)
     engine.dispose()
+
+
+def test_a_training_s_heartbeat_carries_its_fraction_steps_rate_and_time_left(tmp_path, sqlite_url):
+    """While a flat training runs, its job's row moves: the fraction of its updates, its
+    environment steps, their rate and the seconds left (the dashboard's progress bar reads them)."""
+    config = league_config(tmp_path, iterations=6)
+    engine = open_database(sqlite_url)
+    coordinator = start(config, sqlite_url)
+    per_update = config.train.rollout_steps * config.workers.rollout_workers * config.workers.games_per_worker
+    seen = []
+
+    def moving(p: dict[str, Any]) -> bool:
+        if (p.get("training") or {}).get("updates", 0) < 3:
+            return False
+        with read_session(engine) as s:
+            job = s.get(Job, p["training"]["job_id"])
+            seen.append((job.state, job.progress, job.steps, job.steps_per_s, job.eta_s, job.id))
+        return job.steps_per_s is not None and job.progress >= 3 / 6
+
+    try:
+        progress = drive(coordinator, until=moving)
+        state, fraction, steps, rate, eta, job_id = seen[-1]
+        assert state == "running" and 3 / 6 <= fraction < 1, seen
+        assert steps >= 3 * per_update and steps % per_update == 0 and rate > 0 and eta > 0, seen
+        progress = drive(coordinator)
+        assert progress["stage"] == "done", progress
+    finally:
+        stop(coordinator)
+    with read_session(engine) as s:
+        job = s.get(Job, job_id)
+        assert (job.state, job.progress) == ("done", 1.0)
+    engine.dispose()

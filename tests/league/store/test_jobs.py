@@ -125,3 +125,22 @@ def test_concurrent_claimants_never_get_the_same_job(engine, db_url, processes):
         assert all(j.state == "running" and j.attempts == 1 for j in jobs)
         by_worker = {j.id: j.worker for j in jobs}
     assert all(by_worker[job_id] == f"w{k}" for k, batch in enumerate(taken) for job_id in batch)
+
+
+def test_a_heartbeat_carries_the_pace_and_keeps_what_it_does_not_name(engine):
+    _enqueue(engine, 1)
+    job = claim(engine, "w1")
+    heartbeat(engine, job.id, "w1", progress=0.25, steps=51_200, steps_per_s=3803.2249, eta_s=40.4)
+    heartbeat(engine, job.id, "w1", progress=1.5)  # a fraction over 1 is held at 1; the pace stays as it was
+    with read_session(engine) as session:
+        row = session.get(Job, job.id)
+        assert (row.progress, row.steps, row.steps_per_s, row.eta_s) == (1.0, 51_200, 3803.22, 40.4)
+
+
+def test_a_run_s_stale_limit_is_its_jobs_stale_s_else_the_default():
+    from league.store.jobs import DEFAULT_STALE_S, stale_after
+
+    assert stale_after({"jobs": {"stale_s": 90}}) == 90.0
+    for config in (None, {}, {"jobs": {}}, {"jobs": {"stale_s": "soon"}}, {"jobs": {"stale_s": True}},
+                   {"jobs": {"stale_s": -1}}, {"experiment": {}}):
+        assert stale_after(config) == DEFAULT_STALE_S
