@@ -26,6 +26,7 @@ ASSETS = {
     "index.html": "text/html; charset=utf-8",
     "app.js": "text/javascript; charset=utf-8",
     "style.css": "text/css; charset=utf-8",
+    "favicon.svg": "image/svg+xml",
 }
 
 
@@ -88,3 +89,9 @@ def dashboard_script() -> Response:
 @router.get("/static/style.css", include_in_schema=False)
 def dashboard_style() -> Response:
     return _asset("style.css")
+
+
+@router.get("/static/favicon.svg", include_in_schema=False)
+@router.get("/favicon.ico", include_in_schema=False)  # what a browser asks for when a page names none
+def dashboard_icon() -> Response:
+    return _asset("favicon.svg")

@@ -55,9 +55,18 @@ function nameCell(text) {
 }
 
 // Cells under a header marked "num" (short figures) are marked so too: they never wrap.
-function fillTable(id, rows) {
+// `empty`: what an empty table says instead (what to run to fill it)
+function fillTable(id, rows, empty) {
   const table = document.getElementById(id);
   const numeric = [...table.tHead.rows[0].cells].map((th) => th.classList.contains("num"));
+  if (!rows.length && empty) {
+    const td = cell(empty, "note");
+    td.colSpan = numeric.length;
+    const tr = document.createElement("tr");
+    tr.append(td);
+    table.tBodies[0].replaceChildren(tr);
+    return;
+  }
   table.tBodies[0].replaceChildren(...rows.map((cells) => {
     const tr = document.createElement("tr");
     tr.append(...cells.map((c, k) => (c instanceof Node ? c : cell(c, numeric[k] ? "num" : ""))));
@@ -133,7 +142,7 @@ function populationCard(p) {
   const strategy = p.meta_strategy ? `${p.meta_strategy.solver}, iteration ${p.meta_strategy.iteration}` : "no meta-strategy yet";
   title.textContent = `${populationLabel(p)} (${strategy})`;
   const table = document.createElement("table");
-  table.innerHTML = "<thead><tr><th>#</th><th>policy</th><th>weight</th></tr></thead><tbody></tbody>";
+  table.innerHTML = "<thead><tr><th>#</th><th>policy</th><th>meta-strategy weight</th></tr></thead><tbody></tbody>";
   table.tBodies[0].append(...p.members.map((m) => {
     const tr = document.createElement("tr");
     tr.append(cell(m.position, "num"), nameCell(m.policy_name), weightCell(m.weight));
@@ -176,17 +185,21 @@ function defaultPopulation(groups) {
   return populations.reduce((best, p) => (p.members.length > best.members.length ? p : best));
 }
 
+// The picker lists, by run, the populations of two members or more: one member's matrix is a
+// single square of itself against itself.
 function drawMatrixChoice(groups) {
   const select = document.getElementById("matrix-population");
   const chosen = select.value;
-  select.replaceChildren(...groups.map(([runId, populations]) => {
+  const matrices = groups.map(([runId, ps]) => [runId, ps.filter((p) => p.members.length > 1)])
+    .filter(([, ps]) => ps.length);
+  select.replaceChildren(...matrices.map(([runId, populations]) => {
     const group = document.createElement("optgroup");
     group.label = `run ${runId}: ${runName(runId)}`;
-    group.append(...populations.map((p) => new Option(`${populationLabel(p)} (${p.members.length})`, p.id)));
+    group.append(...populations.map((p) => new Option(`${p.name} (${p.members.length})`, p.id)));
     return group;
   }));
-  const fallback = defaultPopulation(groups);
-  if (league.populations.has(Number(chosen))) select.value = chosen;
+  const fallback = defaultPopulation(matrices);
+  if ([...select.options].some((o) => o.value === chosen)) select.value = chosen;
   else if (fallback) select.value = String(fallback.id);
 }
 
@@ -196,7 +209,8 @@ function drawHeatmap() {
   const note = document.getElementById("matrix-note");
   if (!id) {
     shown.removeAttribute("src");
-    note.textContent = "no population yet";
+    shown.hidden = true;
+    note.textContent = "no population of two members or more yet: hcsp league run presets/quickstart.toml trains one";
     return;
   }
   const population = league.populations.get(Number(id));
@@ -208,7 +222,7 @@ function drawHeatmap() {
   next.id = shown.id;
   next.alt = shown.alt;
   const url = `/populations/${id}/matrix.png?t=${Date.now()}`;
-  next.onload = () => document.getElementById("heatmap").replaceWith(next);
+  next.onload = () => document.getElementById("heatmap").replaceWith(next);  // (shown: not hidden)
   next.onerror = async () => {
     try {
       const response = await fetch(url);
@@ -244,7 +258,7 @@ function drawNash() {
   const evaluation = nash.evaluations.get(document.getElementById("nash-evaluation").value);
   const title = document.getElementById("nash-title");
   if (!evaluation) {
-    title.textContent = "no evaluation yet";
+    title.textContent = "no evaluation yet: hcsp eval nash-averaging --policies A B C plays every pair and solves one";
     fillTable("nash-weights", []);
     fillTable("nash-results", []);
     return;
@@ -260,7 +274,7 @@ function drawNash() {
     const population = league.populations.get(Number(id));
     return [
       population ? populationLabel(population) : `population ${id}`,
-      typeof result.win_rate === "number" ? result.win_rate.toFixed(3) : "",
+      typeof result.win_rate === "number" ? `${(100 * result.win_rate).toFixed(1)}%` : "–",
     ];
   }));
 }
@@ -320,7 +334,7 @@ async function refresh() {
     fillTable("runs", runs.map((r) => [
       r.id, r.name, stateCell(r.status, r.stale, sinceCell(r.last_heartbeat_at)), counts.get(r.id) || 0,
       when(r.created_at), sinceCell(r.last_heartbeat_at),
-    ]));
+    ]), "no runs yet: hcsp league run presets/quickstart.toml starts one");
     drawPopulations(groups);
     drawMatrixChoice(groups);
     drawHeatmap();
@@ -330,11 +344,11 @@ async function refresh() {
       j.id, j.kind, stateCell(j.state, j.stale, duration(j.heartbeat_age_s)), progressCell(j),
       j.steps_per_s === null || j.steps_per_s === undefined ? "–" : Math.round(j.steps_per_s).toLocaleString("en"),
       duration(j.eta_s), j.state === "running" ? `${duration(j.heartbeat_age_s)} ago` : "–", j.worker || "",
-    ]));
+    ]), "no job running or queued");
     fillTable("results", results.items.map((r) => [
       r.id, nameCell(r.side_a.name), nameCell(r.side_b.name), `${r.wins} / ${r.draws} / ${r.losses}`, rate(r.win_rate, r.ci95),
       rate(r.decisive_rate, r.decisive_ci95), pointEnds(r.point_ends), when(r.created_at),
-    ]));
+    ]), "no results yet: a league run, hcsp eval matchup A B --db URL or an experiment records them");
     status.textContent = `updated ${new Date().toLocaleTimeString()} (every ${REFRESH_MS / 1000} s)`;
   } catch (error) {
     status.textContent = `could not refresh: ${error.message}`;
@@ -343,15 +357,13 @@ async function refresh() {
 
 // ------------------------------------------------------------------------ the results report
 async function drawReport() {
-  const response = await fetch("/reports/latest", { headers: { Accept: "application/json" } });
+  const [report] = (await getJson("/reports?limit=1")).items;
   const title = document.getElementById("report-title");
-  if (response.status === 404) {
-    title.textContent = "no report yet: hcsp report RUN... --out docs/results.md writes one";
+  if (!report) {
+    title.textContent = "no report yet: hcsp report RUN... --out docs/results.md --record writes one";
     fillTable("report", []);
     return;
   }
-  if (!response.ok) throw await refusal("/reports/latest", response);
-  const report = await response.json();
   title.textContent = `report ${report.id} (${report.path}), ${when(report.created_at)}: runs ${report.runs.join(", ")}`;
   fillTable("report", report.headline.map((row) => [row.what, row.ours, row.decisive || "–", row.paper]));
 }
@@ -390,6 +402,9 @@ function showReplayProblem(text) {
 
 function clearViews() {
   document.querySelector(".views").hidden = true;
+  for (const id of ["replay-play", "replay-seek", "replay-download", "replay-legend"]) {
+    document.getElementById(id).hidden = true;
+  }
   for (const id of ["replay-top", "replay-side"]) {
     const canvas = document.getElementById(id);
     canvas.getContext("2d").clearRect(0, 0, canvas.width, canvas.height);
@@ -428,6 +443,14 @@ async function loadReplay(id) {
   if (viewer.loadedId !== id) return; // another was chosen meanwhile
   viewer.replay = replay;
   document.querySelector(".views").hidden = false;
+  const seek = document.getElementById("replay-seek");
+  seek.max = String(Math.max(replay.times_s.length - 1, 0));
+  const download = document.getElementById("replay-download");
+  download.href = `/replays/${id}/file`;
+  download.download = `replay-${id}.mcap`;
+  const legend = document.getElementById("replay-legend");
+  legend.replaceChildren(...teamLegend(replay));
+  for (const shown of [seek, download, legend, document.getElementById("replay-play")]) shown.hidden = false;
   viewer.start = performance.now();
   viewer.pausedAt = 0;
   const events = replay.events.filter((e) => e.type !== "net_crossing").map((e) => {
@@ -494,7 +517,32 @@ function drawView(canvas, replay, step, vertical) {
       ctx.arc(px(p[0]), py(p[v]), 7, 0, 2 * Math.PI);
     }
     ctx.fill();
+    if (name !== "ball") {  // the drone's number, as the events and the legend name it
+      ctx.fillStyle = "#fff";
+      ctx.font = "bold 10px sans-serif";
+      ctx.textAlign = "center";
+      ctx.textBaseline = "middle";
+      ctx.fillText(name.replace("drone", ""), px(p[0]), py(p[v]));
+    }
   });
+}
+
+// "● team 0: drones 0, 1, 2 ● team 1: drones 3, 4, 5 ● the ball, with its last 0.8 s"
+function teamLegend(replay) {
+  const parts = [];
+  const swatch = (color) => {
+    const dot = document.createElement("span");
+    dot.className = "swatch";
+    dot.style.background = color;
+    return dot;
+  };
+  TEAM_COLORS.forEach((color, team) => {
+    const drones = replay.teams.map((t, d) => [t, d]).filter(([t]) => t === team).map(([, d]) => d);
+    if (drones.length) parts.push(swatch(color), ` team ${team}: drones ${drones.join(", ")} `);
+  });
+  const dt = replay.times_s.length > 1 ? replay.times_s[1] - replay.times_s[0] : 0;
+  parts.push(swatch(BALL_COLOR), ` the ball, with its last ${(TRAIL_STEPS * dt).toFixed(1)} s`);
+  return parts;
 }
 
 function animate(now) {
@@ -508,6 +556,8 @@ function animate(now) {
     let step = 0;
     while (step + 1 < times.length && times[step + 1] <= t) step += 1;
     viewer.step = step;
+    const seek = document.getElementById("replay-seek");
+    if (document.activeElement !== seek) seek.value = String(step);
     for (const [id, vertical] of [["replay-top", false], ["replay-side", true]]) {
       const canvas = document.getElementById(id);
       drawView(canvas, replay, step, vertical);
@@ -528,6 +578,14 @@ document.getElementById("replay-play").addEventListener("click", (event) => {
   }
   viewer.playing = !viewer.playing;
   event.target.textContent = viewer.playing ? "pause" : "play";
+});
+document.getElementById("replay-seek").addEventListener("input", (event) => {
+  // a seek holds the point at the chosen step; play goes on from there
+  const replay = viewer.replay;
+  if (!replay) return;
+  viewer.pausedAt = replay.times_s[Number(event.target.value)] - replay.times_s[0];
+  viewer.playing = false;
+  document.getElementById("replay-play").textContent = "play";
 });
 document.getElementById("replay-select").addEventListener("change", (event) => loadReplay(event.target.value));
 document.getElementById("matrix-population").addEventListener("change", drawHeatmap);

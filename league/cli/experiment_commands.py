@@ -136,8 +136,8 @@ def print_summary(report: dict[str, Any]) -> None:
                   f"{p['wins']}/{p['draws']}/{p['losses']} w/d/l  win rate {p['win_rate']:.3f} "
                   f"[{p['ci95'][0]:.3f}, {p['ci95'][1]:.3f}] draws as half, {p['decisive_rate']:.3f} decisive"))
         if r["runs"]:
-            print(f"  over {r['runs']} runs: {r['mean']:.3f} +- {r['spread']:.3f} draws as half, "
-                  f"{r['decisive_mean']:.3f} +- {r['decisive_spread']:.3f} decisive")
+            print(f"  over {r['runs']} runs: {r['mean']:.3f} ± {r['spread']:.3f} draws as half, "
+                  f"{r['decisive_mean']:.3f} ± {r['decisive_spread']:.3f} decisive")
         return
     print(f"experiment {report['name']!r} ({report['kind']}): {c['episodes']} episodes x {c['seeds']} seeds "
           f"per matchup")
@@ -147,7 +147,7 @@ def print_summary(report: dict[str, Any]) -> None:
             print(f"  {m['a']} vs {m['b']:<{width}}  {m['wins']}/{m['draws']}/{m['losses']} w/d/l  win rate "
                   f"{m['win_rate']:.3f} [{m['ci95'][0]:.3f}, {m['ci95'][1]:.3f}] draws as half, "
                   f"{m['decisive_rate']:.3f} [{m['decisive_ci95'][0]:.3f}, {m['decisive_ci95'][1]:.3f}] decisive; "
-                  f"over seeds {m['win_rate_mean']:.3f} +- {m['win_rate_std']:.3f}")
+                  f"over seeds {m['win_rate_mean']:.3f} ± {m['win_rate_std']:.3f}")
             ends = point_ends_text(m["point_ends"], m["a"], m["b"])
             print(f"  {'':<{len(m['a']) + width + 4}}  points ended: {ends}")
         rates = [m["win_rate"] for m in report["matchups"]]
@@ -162,7 +162,7 @@ def print_summary(report: dict[str, Any]) -> None:
     for label, weight, rate in zip(nash["labels"], nash["weights"], nash["against_mixture"], strict=True):
         print(f"  {label:<{width}}  weight {weight:.3f}  against the mixture {rate:.3f}")
     for group, r in nash["groups"].items():
-        print(f"  population {group}: {r['win_rate']:.3f} +- {r['spread']:.3f} against the mixture "
+        print(f"  population {group}: {r['win_rate']:.3f} ± {r['spread']:.3f} against the mixture "
               f"({len(r['member_ids'])} members)")
 
 

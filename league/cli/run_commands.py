@@ -211,8 +211,8 @@ def matchup_command(args: argparse.Namespace) -> int:
         print(f"  seed {row['seed']}:  A {_counts(row['a'])}   B {_counts(row['b'])}")
     avg = report["average"]
     print(f"  all:     A {_counts(avg['a'])}   B {_counts(avg['b'])}")
-    print(f"  A's win rate over seeds {avg['a_win_rate_mean']:.3f} +- {avg['a_win_rate_std']:.3f} (draws as half), "
-          f"{avg['a_decisive_rate_mean']:.3f} +- {avg['a_decisive_rate_std']:.3f} (decisive: W / (W + L))")
+    print(f"  A's win rate over seeds {avg['a_win_rate_mean']:.3f} ± {avg['a_win_rate_std']:.3f} (draws as half), "
+          f"{avg['a_decisive_rate_mean']:.3f} ± {avg['a_decisive_rate_std']:.3f} (decisive: W / (W + L))")
     r = report["rally"]
     print(f"rallies: {r['hits_per_point']:.2f} hits and {r['net_crossings_per_point']:.2f} net crossings per point, "
           f"{r['drone_fault_share']:.3f} of points lost by a drone fault, {r['second_attack_share']:.3f} with an "

@@ -31,6 +31,7 @@ from league.studies.sections import (
     TRAIN_KINDS,
     Section,
     interval,
+    mean_spread,
     percent,
 )
 from sim.errors import UserError
@@ -265,7 +266,7 @@ def _head_to_head(report: dict[str, Any], paper: dict[str, str], section: Sectio
         section.lines.append(f"| {name(m['b'])} | {m['wins']} / {m['draws']} / {m['losses']} | "
                              f"{percent(m['win_rate'])} {interval(m['ci95'])} | "
                              f"{percent(m['decisive_rate'])} {interval(m['decisive_ci95'])} | "
-                             f"{percent(m['win_rate_mean'])} +- {100 * m['win_rate_std']:.1f} | "
+                             f"{mean_spread(m['win_rate_mean'], m['win_rate_std'])} | "
                              f"{paper.get(m['b'], '-')} |")
         opponent = sides[m["b"]]["side"] if m["b"] in sides else m["b"]
         headline.append(_row(report, m["b"], f"{subject} against {name(m['b'])}", f"{percent(m['win_rate'])} "
@@ -294,7 +295,7 @@ def _head_to_head(report: dict[str, Any], paper: dict[str, str], section: Sectio
 
 
 def _over_runs(report: dict[str, Any], headline: list[dict[str, str]]) -> Section:
-    """Independent runs' head-to-heads taken together: each run's row and the mean +- spread."""
+    """Independent runs' head-to-heads taken together: each run's row and the mean ± spread."""
     config, r = report["config"], report["over_runs"]
     subject, opponent = config["subject_label"], r["opponent"]
     section = Section(f"Over independent runs: {report['name']}")
@@ -318,9 +319,9 @@ def _over_runs(report: dict[str, Any], headline: list[dict[str, str]]) -> Sectio
             f"{p['sides']['b']['training_steps']:,} |")
     if not r["runs"]:
         return section
-    ours = f"{percent(r['mean'])} +- {100 * r['spread']:.1f}"
-    decisive = f"{percent(r['decisive_mean'])} +- {100 * r['decisive_spread']:.1f}"
-    section.lines.append(f"| mean +- spread over {r['runs']} runs | | | | {ours} | {decisive} | |")
+    ours = mean_spread(r["mean"], r["spread"])
+    decisive = mean_spread(r["decisive_mean"], r["decisive_spread"])
+    section.lines.append(f"| mean ± spread over {r['runs']} runs | | | | {ours} | {decisive} | |")
     opponents = ", ".join(f"`{p['sides']['b']['side']}`" for p in r["parts"] if "problem" not in p)
     headline.append(_row(report, opponent, f"{subject} against its own {opponent}, over {r['runs']} independent runs",
                          ours, f"each run's own: {opponents}", decisive,
@@ -351,23 +352,23 @@ def _nash(report: dict[str, Any], paper: dict[str, str], out: Path, stem: str, f
     section.lines += [f"| {label} | {weight:.3f} | {percent(rate)} |"
                       for label, weight, rate in zip(nash["labels"], nash["weights"], nash["against_mixture"],
                                                      strict=True)]
-    section.lines += ["", "| population | members | win rate against the mixture (+- over members) | the paper |",
+    section.lines += ["", "| population | members | win rate against the mixture (± over members) | the paper |",
                       "|---|---|---|---|"]
     runs = nash.get("runs", {})
     mixture = f"the max-entropy Nash mixture over {', '.join(nash['labels'])}"
     for group, r in nash["groups"].items():
-        ours = f"{percent(r['win_rate'])} +- {100 * r['spread']:.1f}"
+        ours = mean_spread(r["win_rate"], r["spread"])
         section.lines.append(f"| {group} | {', '.join(r['member_labels'])} | {ours} | {paper.get(group, '-')} |")
         if group in paper and group not in runs:
             headline.append(_row(report, group, f"{group} against the Nash mixture of {len(nash['labels'])}", ours,
                                  mixture))
     if not runs:
         return
-    section.lines += ["", "| independent runs | each run against the mixture | mean +- spread over the runs | "
+    section.lines += ["", "| independent runs | each run against the mixture | mean ± spread over the runs | "
                       "the paper |", "|---|---|---|---|"]
     for name, r in runs.items():
         each = ", ".join(f"{label} {percent(rate)}" for label, rate in zip(r["runs"], r["win_rates"], strict=True))
-        ours = f"{percent(r['mean'])} +- {100 * r['spread']:.1f}"
+        ours = mean_spread(r["mean"], r["spread"])
         section.lines.append(f"| {name} ({len(r['runs'])} runs) | {each} | {ours} | {paper.get(name, '-')} |")
         headline.append(_row(report, name, f"{name} against the Nash mixture of {len(nash['labels'])}, over "
                                            f"{len(r['runs'])} runs", ours, mixture))

@@ -28,3 +28,8 @@ def percent(rate: float | None) -> str:
 def interval(ci: list[float]) -> str:
     """A 95% interval as ``[93.6, 95.8]`` (percent)."""
     return f"[{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]"
+
+
+def mean_spread(mean: float | None, spread: float) -> str:
+    """A mean over seeds or runs with its spread: ``11.0% ± 1.1`` (percent points)."""
+    return f"{percent(mean)} ± {100 * spread:.1f}"

@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import shutil
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -184,10 +185,11 @@ class Visit:
     page: object  # playwright's Page
     offsite: list[str] = field(default_factory=list)  # requests for anywhere but the server, refused
     refused_by_policy: list[str] = field(default_factory=list)  # the console's CSP violations
+    console_errors: list[str] = field(default_factory=list)  # the console's errors, and answers of 400 or more
 
 
-@pytest.fixture
-def visit(server_url) -> Iterator[Callable[..., Visit]]:
+@contextmanager
+def browser_visits(server_url: str) -> Iterator[Callable[..., Visit]]:
     """Opens a path of the server in a fresh page that can reach nothing else (as offline)."""
     from playwright.sync_api import sync_playwright
 
@@ -209,11 +211,30 @@ def visit(server_url) -> Iterator[Callable[..., Visit]]:
 
             page.route("**/*", only_the_server)
             page.on("console", lambda m: "Content Security Policy" in m.text and seen.refused_by_policy.append(m.text))
+            page.on("console", lambda m: m.type == "error" and seen.console_errors.append(m.text))
+            page.on("response", lambda r: r.status >= 400 and seen.console_errors.append(f"{r.status} {r.url}"))
             page.goto(f"{server_url}{path}")
             return seen
 
         yield open_path
         browser.close()
+
+
+@pytest.fixture
+def visit(server_url) -> Iterator[Callable[..., Visit]]:
+    with browser_visits(server_url) as open_path:
+        yield open_path
+
+
+@pytest.fixture
+def visit_empty(tmp_path) -> Iterator[Visit]:
+    """The dashboard of a database with nothing in it yet."""
+    empty = open_database(f"sqlite:///{tmp_path / 'empty.db'}")
+    try:
+        with serving(create_app(empty, token="", workdir=tmp_path)) as url, browser_visits(url) as open_path:
+            yield open_path(f"/?refresh_ms={REFRESH_MS}")
+    finally:
+        empty.dispose()
 
 
 @pytest.fixture
@@ -301,13 +322,13 @@ def test_populations_are_grouped_by_run_newest_first_each_named_with_its_run(pag
     titles = page.locator(f".run-group[data-run-id='{later_run.run_id}'] .population h3").all_inner_texts()
     assert titles == [f"{LATER_RUN} / hcsp_and_psro_uniform (psro_nash, iteration 0)",
                       f"{LATER_RUN} / bot (no meta-strategy yet)"]
-    # the matrix's picker names each population with its run, under one heading per run
+    # the matrix's picker lists each run's populations under its heading, leaving out those of one
+    # member (a 1x1 square): the later run's bot
     options = page.evaluate("""() => [...document.querySelectorAll('#matrix-population optgroup')].map(
         (g) => [g.label, [...g.querySelectorAll('option')].map((o) => o.textContent)])""")
     assert options == [
-        [f"run {later_run.run_id}: {LATER_RUN}", [f"{LATER_RUN} / hcsp_and_psro_uniform (2)",
-                                                   f"{LATER_RUN} / bot (1)"]],
-        [f"run {league.run_id}: hcsp-demo", ["hcsp-demo / Stage II PSRO (3)", "hcsp-demo / FSP baseline (2)"]],
+        [f"run {later_run.run_id}: {LATER_RUN}", ["hcsp_and_psro_uniform (2)"]],
+        [f"run {league.run_id}: hcsp-demo", ["Stage II PSRO (3)", "FSP baseline (2)"]],
     ]
     # a group a person opens stays open through the refreshes
     page.click(f".run-group[data-run-id='{league.run_id}'] > summary")
@@ -350,12 +371,12 @@ def test_nash_shows_the_newest_evaluation_of_the_most_policies_and_picks_any(pag
         f"evaluation {three} (maxent_nash) of run {later_run.run_id}: {LATER_RUN}, 3 policies")
     assert [(n, w.strip()) for n, w in _rows(page, "#nash-weights tbody")] == [
         ("hl-0", "0.333"), ("hl-1", "0.333"), ("hl-2", "0.333")]
-    assert _rows(page, "#nash-results tbody") == [["hcsp-demo / Stage II PSRO", "0.700"]]
+    assert _rows(page, "#nash-results tbody") == [["hcsp-demo / Stage II PSRO", "70.0%"]]
     page.select_option("#nash-evaluation", str(league.nash_evaluation))
     page.wait_for_selector(f"#nash-title >> text=evaluation {league.nash_evaluation} (maxent_nash)")
     assert [(n, w.strip()) for n, w in _rows(page, "#nash-weights tbody")] == [("hl-0", "1.000"), ("hl-1", "0.000")]
     against = page.locator("#nash-results tbody").inner_text()
-    assert "hcsp-demo / Stage II PSRO\t0.610" in against and "hcsp-demo / FSP baseline\t0.520" in against
+    assert "hcsp-demo / Stage II PSRO\t61.0%" in against and "hcsp-demo / FSP baseline\t52.0%" in against
     page.wait_for_timeout(2.5 * REFRESH_MS)
     assert page.locator("#nash-evaluation").input_value() == str(league.nash_evaluation)
 
@@ -456,8 +477,47 @@ def test_the_replay_viewer_animates_a_point_from_its_mcap_file(page, replay_id):
         page.wait_for_function(f"() => document.getElementById('replay-top').dataset.step !== '{held}'")
 
 
-def test_the_dashboard_needs_nothing_its_policy_refuses(dashboard):
-    assert dashboard.offsite == [] and dashboard.refused_by_policy == []
+def test_the_viewer_names_the_teams_seeks_and_offers_the_file(page, replay_id):
+    """A legend of the team colours and drone numbers; the seek bar holds the point at the step
+    chosen (and play goes on from there); the download link is the replay's file."""
+    page.wait_for_function("() => Number(document.getElementById('replay-top').dataset.step) > 2")
+    frames = page.evaluate(f"fetch('/replays/{replay_id}/frames').then((r) => r.json())")
+    teams = frames["teams"]
+    legend = page.locator("#replay-legend").inner_text()
+    for team in (0, 1):
+        drones = ", ".join(str(d) for d, t in enumerate(teams) if t == team)
+        assert f"team {team}: drones {drones}" in legend
+    assert "the ball, with its last" in legend
+    link = page.locator("#replay-download")
+    assert link.get_attribute("href") == f"/replays/{replay_id}/file"
+    downloaded = page.evaluate("(href) => fetch(href).then((r) => r.arrayBuffer()).then((b) => b.byteLength)",
+                               link.get_attribute("href"))
+    assert downloaded > 1000
+    seek = page.locator("#replay-seek")
+    assert int(seek.get_attribute("max")) == len(frames["times_s"]) - 1
+    target = len(frames["times_s"]) // 3
+    seek.evaluate(f"(s) => {{ s.value = '{target}'; s.dispatchEvent(new Event('input')); }}")
+    page.wait_for_function(f"() => document.getElementById('replay-top').dataset.step === '{target}'")
+    page.wait_for_timeout(300)
+    assert page.locator("#replay-top").get_attribute("data-step") == str(target)  # held there
+    assert page.locator("#replay-play").inner_text() == "play"
+    page.click("#replay-play")
+    page.wait_for_function(f"() => Number(document.getElementById('replay-top').dataset.step) > {target}")
+
+
+def test_an_empty_league_says_what_to_run_and_shows_nothing_broken(visit_empty):
+    page = visit_empty.page
+    page.wait_for_selector("text=updated")
+    assert "hcsp league run presets/quickstart.toml" in page.locator("#runs tbody").inner_text()
+    assert "no report yet" in page.locator("#report-title").inner_text()
+    assert page.locator("#heatmap").is_hidden() and page.locator("#replay-play").is_hidden()
+    assert page.locator("#replay-seek").is_hidden() and page.locator("#replay-download").is_hidden()
+    assert visit_empty.offsite == [] and visit_empty.refused_by_policy == [] and visit_empty.console_errors == []
+
+
+def test_the_dashboard_needs_nothing_its_policy_refuses_and_meets_no_error(dashboard):
+    dashboard.page.wait_for_timeout(2.5 * REFRESH_MS)  # a few refreshes
+    assert dashboard.offsite == [] and dashboard.refused_by_policy == [] and dashboard.console_errors == []
 
 
 def test_a_refresh_interval_below_the_floor_is_raised_to_it(visit):

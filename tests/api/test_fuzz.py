@@ -30,7 +30,7 @@ def test_the_fuzzer_sees_every_operation(api_schema):
     labels = {result.ok().label for result in api_schema.get_all_operations()}
     assert {"GET /populations/{population_id}/matrix", "POST /matchups", "POST /nash-evaluations",
             "GET /replays/{replay_id}/frames", "GET /reports/latest", "GET /matchup"} <= labels
-    assert len(labels) == 29
+    assert len(labels) == 30
 
 
 @pytest.mark.parametrize("mode", list(schemathesis.GenerationMode), ids=lambda mode: mode.value)

@@ -223,3 +223,18 @@ def test_a_page_over_the_maximum_is_refused_not_honoured(client, engine, league)
             register_policy(session, league.run_id, f"bulk-{k}", "flat")
     assert client.get("/policies", params={"limit": MAX_LIMIT + 1}).status_code == 422
     assert len(client.get("/policies", params={"limit": MAX_LIMIT}).json()["items"]) == MAX_LIMIT
+
+
+def test_reports_list_newest_first_and_is_empty_before_the_first(client, engine):
+    from league.store.db import write_session
+    from league.store.models import Report
+
+    assert client.get("/reports").json() == {"items": [], "limit": 50, "next_cursor": None}
+    assert client.get("/reports/latest").status_code == 404
+    with write_session(engine) as s:
+        for k in range(3):
+            s.add(Report(runs=[f"run-{k}"], path=f"docs/r{k}.md", markdown="# Results\n",
+                         headline=[{"what": "hcsp against bot", "ours": f"{90 + k}.0%", "paper": "71%"}]))
+    page = client.get("/reports", params={"limit": 2}).json()
+    assert [r["runs"] for r in page["items"]] == [["run-2"], ["run-1"]] and page["next_cursor"] is not None
+    assert page["items"][0] == client.get("/reports/latest").json()

@@ -208,7 +208,7 @@ def test_independent_runs_head_to_heads_are_taken_together_once_each_is_finished
     # the report's headline row is the mean and spread, beside the paper's figure, with the conclusion
     written = write_report(engine, ["over"], tmp_path / "results.md")
     [row] = written.headline
-    assert row["ours"] == f"{100 * r['mean']:.1f}% +- {100 * r['spread']:.1f}" and row["paper"] == "71.5 +- 8.0%"
+    assert row["ours"] == f"{100 * r['mean']:.1f}% ± {100 * r['spread']:.1f}" and row["paper"] == "71.5 +- 8.0%"
     assert row["what"] == "alpha against its own beta, over 2 independent runs (over)" and row["table"] == "headline"
     assert row["conclusion"] == "As the paper." and row["budget"] == "3,000 / 1,000"
     text = written.path.read_text()
@@ -219,7 +219,7 @@ def test_independent_runs_head_to_heads_are_taken_together_once_each_is_finished
                       'conclusions = { beta = "As the paper." }\n')
     assert main(["eval", "experiment", str(preset), "--db", str(engine.url)]) == 0
     out = capsys.readouterr().out
-    assert f"over 2 runs: {r['mean']:.3f} +- {r['spread']:.3f} draws as half" in out
+    assert f"over 2 runs: {r['mean']:.3f} ± {r['spread']:.3f} draws as half" in out
 
 
 @pytest.mark.parametrize("change, message", [
