@@ -25,6 +25,7 @@ STATIC = files("api") / "static"
 ASSETS = {
     "index.html": "text/html; charset=utf-8",
     "app.js": "text/javascript; charset=utf-8",
+    "pages.js": "text/javascript; charset=utf-8",
     "style.css": "text/css; charset=utf-8",
     "favicon.svg": "image/svg+xml",
 }
@@ -84,6 +85,11 @@ def dashboard() -> Response:
 @router.get("/static/app.js", include_in_schema=False)
 def dashboard_script() -> Response:
     return _asset("app.js")
+
+
+@router.get("/static/pages.js", include_in_schema=False)
+def dashboard_pages() -> Response:
+    return _asset("pages.js")
 
 
 @router.get("/static/style.css", include_in_schema=False)

@@ -44,6 +44,16 @@ function cell(text, className) {
 }
 
 // A policy's or side's name, which may break after a ":" or "_" ("psro_uniform:psro-uniform-0-job151").
+// A name that leads to its page
+function linkCell(href, text) {
+  const td = nameCell(text);
+  const a = document.createElement("a");
+  a.href = href;
+  a.append(...td.childNodes);
+  td.replaceChildren(a);
+  return td;
+}
+
 function nameCell(text) {
   const td = document.createElement("td");
   td.className = "name";
@@ -57,7 +67,7 @@ function nameCell(text) {
 // Cells under a header marked "num" (short figures) are marked so too: they never wrap.
 // `empty`: what an empty table says instead (what to run to fill it)
 function fillTable(id, rows, empty) {
-  const table = document.getElementById(id);
+  const table = typeof id === "string" ? document.getElementById(id) : id;  // its id, or the table
   const numeric = [...table.tHead.rows[0].cells].map((th) => th.classList.contains("num"));
   if (!rows.length && empty) {
     const td = cell(empty, "note");
@@ -140,12 +150,15 @@ function populationCard(p) {
   div.dataset.populationId = p.id;
   const title = document.createElement("h3");
   const strategy = p.meta_strategy ? `${p.meta_strategy.solver}, iteration ${p.meta_strategy.iteration}` : "no meta-strategy yet";
-  title.textContent = `${populationLabel(p)} (${strategy})`;
+  const titleLink = document.createElement("a");
+  titleLink.href = `#/populations/${p.id}`;
+  titleLink.textContent = populationLabel(p);
+  title.append(titleLink, ` (${strategy})`);
   const table = document.createElement("table");
   table.innerHTML = "<thead><tr><th>#</th><th>policy</th><th>meta-strategy weight</th></tr></thead><tbody></tbody>";
   table.tBodies[0].append(...p.members.map((m) => {
     const tr = document.createElement("tr");
-    tr.append(cell(m.position, "num"), nameCell(m.policy_name), weightCell(m.weight));
+    tr.append(cell(m.position, "num"), linkCell(`#/policies/${m.policy_id}`, m.policy_name), weightCell(m.weight));
     return tr;
   }));
   div.append(title, table);
@@ -332,7 +345,7 @@ async function refresh() {
     await drawReport();
     drawReplayList(replays.items);
     fillTable("runs", runs.map((r) => [
-      r.id, r.name, stateCell(r.status, r.stale, sinceCell(r.last_heartbeat_at)), counts.get(r.id) || 0,
+      r.id, linkCell(`#/runs/${r.id}`, r.name), stateCell(r.status, r.stale, sinceCell(r.last_heartbeat_at)), counts.get(r.id) || 0,
       when(r.created_at), sinceCell(r.last_heartbeat_at),
     ]), "no runs yet: hcsp league run presets/quickstart.toml starts one");
     drawPopulations(groups);

@@ -515,6 +515,47 @@ def test_an_empty_league_says_what_to_run_and_shows_nothing_broken(visit_empty):
     assert visit_empty.offsite == [] and visit_empty.refused_by_policy == [] and visit_empty.console_errors == []
 
 
+@pytest.mark.parametrize("width", [1280, 1920])
+def test_a_user_walks_from_the_overview_to_a_run_a_population_and_a_policy(visit, league, later_run, width,
+                                                                            tmp_path):
+    """Each page has its own URL, and links lead from one to the next: the runs page, a run (its
+    populations, jobs and replays), a population (its members and matrix), a policy (its lineage
+    and results). No page meets a console error; each is photographed at both widths."""
+    seen = visit(f"/?refresh_ms={REFRESH_MS}", width=width)
+    page = seen.page
+    out = DOCS if os.environ.get(SCREENSHOTS_ENV) else tmp_path
+    page.wait_for_selector("text=updated")
+    page.click("nav >> text=runs")
+    page.wait_for_selector("#page-view h2 >> text=/^Runs$/")
+    assert page.url.endswith("#/runs") and page.locator("#overview").is_hidden()
+    assert LATER_RUN in page.locator("#page-view").inner_text()
+    page.screenshot(path=str(out / f"dashboard-runs-{width}.png"), full_page=True)
+    page.click(f"#page-view >> a[href='#/runs/{league.run_id}']")
+    page.wait_for_selector(f"#page-view >> text=Run {league.run_id}: hcsp-demo")
+    view = page.locator("#page-view").inner_text()
+    assert "Stage II PSRO" in view and "matchup" in view and "40%" in view and "MCAP" in view
+    page.screenshot(path=str(out / f"dashboard-run-{width}.png"), full_page=True)
+    page.click("#page-view >> text=Stage II PSRO")
+    page.wait_for_selector("#page-view h2 >> text=/^Members$/")
+    page.wait_for_function("() => document.getElementById('page-heatmap').naturalWidth > 100")
+    assert [r[1] for r in _rows(page, "#page-view .table-wrap tbody")] == ["hl-0", "hl-1", "hl-2"]
+    page.screenshot(path=str(out / f"dashboard-population-{width}.png"), full_page=True)
+    page.click("#page-view >> a:text-is('hl-2')")
+    page.wait_for_selector("#page-view h2 >> text=/^Policy \\d+: hl-2$/")
+    view = page.locator("#page-view").inner_text()
+    assert "hl-1 ← hl-0" in view and "2 / 2 / 6" in view  # its lineage, and its results
+    page.screenshot(path=str(out / f"dashboard-policy-{width}.png"), full_page=True)
+    assert seen.console_errors == []
+    page.goto(page.url.split("#")[0] + "#/policies/999999")  # a page of nothing says so
+    page.wait_for_selector("#page-view h2 >> text=/^Not found$/")
+    assert "/policies/999999: HTTP 404" in page.locator("#page-view").inner_text()
+    del seen.console_errors[:]  # (the API's 404 for it, which the browser logs)
+    page.go_back()
+    page.click("nav >> text=overview")
+    page.wait_for_selector("#overview >> text=Results report")
+    assert page.locator("#page-view").is_hidden() and seen.console_errors == [] and seen.offsite == []
+
+
 def test_the_dashboard_needs_nothing_its_policy_refuses_and_meets_no_error(dashboard):
     dashboard.page.wait_for_timeout(2.5 * REFRESH_MS)  # a few refreshes
     assert dashboard.offsite == [] and dashboard.refused_by_policy == [] and dashboard.console_errors == []

@@ -93,6 +93,7 @@ def test_metrics_count_requests_by_route_template_and_gauge_the_league(client, l
     [
         ("/", "text/html", "<title>hcsp league</title>"),
         ("/static/app.js", "text/javascript", "REFRESH_MS"),
+        ("/static/pages.js", "text/javascript", "drawRoute"),
         ("/static/style.css", "text/css", "#heatmap"),
         ("/static/favicon.svg", "image/svg+xml", "<svg"),
         ("/favicon.ico", "image/svg+xml", "<svg"),  # a browser's own guess answers too: no 404 in its console
