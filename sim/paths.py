@@ -60,9 +60,10 @@ def output_file(text: str | Path, what: str = "output file", suffixes: Iterable[
     return path
 
 
-def output_folder(text: str | Path, what: str = "output folder") -> Path:
+def output_folder(text: str | Path, what: str = "output folder", make: bool = True) -> Path:
     """A folder to write into: not a file, and writable; made now (with the folders above it) if
-    missing, so that one the system refuses is an error before any work."""
+    missing, so that one the system refuses is an error before any work. With ``make`` false,
+    only checked: a command that may still stop for another reason leaves nothing behind."""
     path = Path(text)
     with writing(path, what):
         if path.exists() and not path.is_dir():
@@ -72,5 +73,6 @@ def output_folder(text: str | Path, what: str = "output folder") -> Path:
                 raise UserError(f"{what} {str(path)!r} is not writable")
             return path
         _writable_parent(path, what)
-        path.mkdir(parents=True, exist_ok=True)
+        if make:
+            path.mkdir(parents=True, exist_ok=True)
     return path

@@ -138,6 +138,7 @@ def export_command(args: argparse.Namespace) -> int:
     from league.studies.report_league import run_learning_curves_png
     from sim.paths import output_folder
 
+    output_folder(args.out, "--out", make=False)  # a bad one is named before the database is opened
     if args.candidate == (args.population is not None):
         raise UserError("hcsp league export takes a population (a name or a refinement's checkpoint folder) or "
                         "--candidate with --run, not both and not neither")
