@@ -377,8 +377,17 @@ async function drawReport() {
     fillTable("report", []);
     return;
   }
-  title.textContent = `report ${report.id} (${report.path}), ${when(report.created_at)}: runs ${report.runs.join(", ")}`;
-  fillTable("report", report.headline.map((row) => [row.what, row.ours, row.decisive || "–", row.paper]));
+  // the summary first: the headline run's rows (the report's first run), then every other row
+  const first = report.runs.length ? ` (${report.runs[0]})` : null;
+  const ours = (row) => first !== null && row.what.endsWith(first);
+  const rows = [...report.headline.filter(ours), ...report.headline.filter((row) => !ours(row))];
+  title.textContent = `report ${report.id} (${report.path}), ${when(report.created_at)}, of ${report.runs.length} runs; `
+    + `first, the headline${first ?? ""} against each opponent`;
+  title.title = report.runs.join(", ");
+  fillTable("report", rows.map((row) => [
+    ours(row) ? row.what.slice(0, -first.length) : row.what, row.decisive || "–", row.ours, row.paper,
+  ]));
+  [...document.querySelectorAll("#report tbody tr")].forEach((tr, k) => tr.classList.toggle("headline", k < report.headline.filter(ours).length));
 }
 
 // ----------------------------------------------------------------------- the replay viewer

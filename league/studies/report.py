@@ -25,6 +25,7 @@ from league.evaluation.outcomes import point_ends_text
 from league.store.db import read_session, with_retry, write_session
 from league.store.models import Job, Report, Run
 from league.studies.report_league import curve_points, curves_png, league_section
+from league.studies.report_summary import summary_lines
 from league.studies.sections import (
     PAPER_EPISODES,
     PAPER_SEEDS,
@@ -119,6 +120,7 @@ def _markdown(runs: list[str], headline: list[dict[str, str]], sections: list[Se
              "machine, and the command writes this file again from the database.", ""]
     if headline:
         lines += [DECISIVE_SENTENCE, ""]
+    lines += summary_lines(runs, headline, exploited)
     for table, (title, sentence) in TABLES.items():
         rows = [h for h in headline if h["table"] == table]
         if not rows:
@@ -130,10 +132,6 @@ def _markdown(runs: list[str], headline: list[dict[str, str]], sections: list[Se
         lines += [f"| {h['what']} | {h['opponent']} | {h['budget']} | {h['ours']} | {h['decisive']} | {h['paper']} | "
                   f"{h['conclusion']} |" for h in rows]
         lines.append("")
-    if exploited:
-        from league.studies.exploitability_report import summary_table
-
-        lines += ["## Exploitability", "", *summary_table(exploited), ""]
     for section in sections:
         lines += [f"## {section.title}", "", *section.lines, ""]
     if budgets:

@@ -167,7 +167,9 @@ def reports(engine) -> list[int]:
                             path=f"docs/results-{k}.md", markdown="# Results\n",
                             headline=[{"what": "hcsp against bot", "ours": rate, "decisive": "95.0%", "paper": "71%"},
                                       {"what": "hcsp's average against 5 opponents", "ours": "88.1%",
-                                       "paper": "82.9%"}])
+                                       "paper": "82.9%"},
+                                      {"what": "hcsp against paper_bot (hcsp-vs-baselines)", "ours": "91.9%",
+                                       "decisive": "91.9%", "paper": "71%"}])
             session.add(report)
             session.flush()
             ids.append(report.id)
@@ -436,9 +438,13 @@ def test_no_table_is_cut_off_and_a_screenshot_shows_it(visit, later_run, width, 
 def test_the_dashboard_shows_the_latest_reports_headline_table(page, reports):
     page.wait_for_selector(f"#report-title >> text=report {reports[-1]}")
     rows = [r.split("\t") for r in page.locator("#report tbody").inner_text().splitlines()]
-    # a row written before the decisive column existed shows a dash there
-    assert rows == [["hcsp against bot", "93.4%", "95.0%", "71%"],
-                    ["hcsp's average against 5 opponents", "88.1%", "–", "82.9%"]]
+    # the report's first run's rows lead, marked; a row written before the decisive column existed
+    # shows a dash there
+    assert rows == [["hcsp against paper_bot", "91.9%", "91.9%", "71%"],
+                    ["hcsp against bot", "95.0%", "93.4%", "71%"],
+                    ["hcsp's average against 5 opponents", "–", "88.1%", "82.9%"]]
+    assert page.locator("#report tbody tr.headline").count() == 1
+    assert "of 6 runs; first, the headline (hcsp-vs-baselines)" in page.locator("#report-title").inner_text()
 
 
 def test_the_replay_viewer_animates_a_point_from_its_mcap_file(page, replay_id):
