@@ -5,22 +5,18 @@ silent that long. The answers carry the age of the last sign of life, so a page 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from datetime import UTC, datetime
+from datetime import datetime
 
 import sqlalchemy as sa
 from sqlalchemy.orm import Session
 
-from api.schemas import JobOut, RunOut
+from api.schemas import JobOut, RunOut, as_utc
 from league.store.jobs import last_sign_of_life, stale_after
 from league.store.models import Job, Run, utcnow
 
 
-def _utc(moment: datetime) -> datetime:
-    return moment.replace(tzinfo=UTC) if moment.tzinfo is None else moment  # SQLite hands it back naive
-
-
 def _age_s(moment: datetime, now: datetime) -> float:
-    return (now - _utc(moment)).total_seconds()
+    return (now - as_utc(moment)).total_seconds()
 
 
 def _limits(session: Session, run_ids: set[int]) -> dict[int, float]:
@@ -50,7 +46,7 @@ def runs_out(session: Session, rows: Sequence[Run]) -> list[RunOut]:
     for run in rows:
         item = RunOut.model_validate(run)
         last = latest.get(run.id)
-        item.last_heartbeat_at = None if last is None else _utc(last)
+        item.last_heartbeat_at = None if last is None else as_utc(last)
         since = last or run.created_at
         item.stale = run.status == "running" and _age_s(since, now) > stale_after(run.config)
         out.append(item)

@@ -21,12 +21,13 @@ LeagueRole = Literal[LEAGUE_ROLES]  # type: ignore[valid-type]
 IdInt = Annotated[int, Field(ge=1, le=ID_MAX, strict=True)]
 
 
-def _as_utc(moment: datetime) -> datetime:
+def as_utc(moment: datetime) -> datetime:
+    """A moment the league wrote in UTC, with its offset (SQLite hands it back without)."""
     return moment.replace(tzinfo=UTC) if moment.tzinfo is None else moment
 
 
 # The league writes UTC; SQLite hands it back without the offset, which RFC 3339 requires.
-Timestamp = Annotated[datetime, AfterValidator(_as_utc)]
+Timestamp = Annotated[datetime, AfterValidator(as_utc)]
 
 
 # Locations in answers: relative to the repository as stored, an absolute one as its last part only

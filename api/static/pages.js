@@ -21,10 +21,6 @@ function runLink(run) {
   return link(`#/runs/${run.id}`, run.name);
 }
 
-function policyLinkCell(id, name) {
-  return linkCell(`#/policies/${id}`, name);
-}
-
 // A table of `headers` (a header starting with "#" is a number column) and rows of cells
 function table(headers, rows, empty) {
   const t = el("table", {}, el("thead", {}, el("tr", {}, ...headers.map((h) => el("th", h.startsWith("#") ? { class: "num" } : {},
@@ -122,7 +118,7 @@ async function populationPage(id) {
     ])),
     section("Members", el("p", { class: "note" }, "meta-strategy weight: the mixture this population's solver gave its members from the league's win-rate matrix"),
       table(["#", "policy", "meta-strategy weight"], population.members.map((m) => [
-        m.position, policyLinkCell(m.policy_id, m.policy_name), m.weight === null ? "–" : weightCell(m.weight),
+        m.position, linkCell(`#/policies/${m.policy_id}`, m.policy_name), m.weight === null ? "–" : weightCell(m.weight),
       ]))),
     section("Win-rate matrix (row against column)", heatmap),
   ];
@@ -147,8 +143,8 @@ async function policyPage(id) {
     ])),
     section("Results", table(["#id", "side A", "side B", "#W / D / L", "#A, draws as half [95%]", "#A, decisive [95%]", "when"],
       results.items.map((r) => [
-        r.id, r.side_a.policy_id ? policyLinkCell(r.side_a.policy_id, r.side_a.name) : nameCell(r.side_a.name),
-        r.side_b.policy_id ? policyLinkCell(r.side_b.policy_id, r.side_b.name) : nameCell(r.side_b.name),
+        r.id, r.side_a.policy_id ? linkCell(`#/policies/${r.side_a.policy_id}`, r.side_a.name) : nameCell(r.side_a.name),
+        r.side_b.policy_id ? linkCell(`#/policies/${r.side_b.policy_id}`, r.side_b.name) : nameCell(r.side_b.name),
         `${r.wins} / ${r.draws} / ${r.losses}`, rate(r.win_rate, r.ci95), rate(r.decisive_rate, r.decisive_ci95), when(r.created_at),
       ]), "no results of this policy yet")),
   ];

@@ -105,13 +105,7 @@ def fail(engine: Engine, job_id: int, worker: str, error: str) -> Job:
     def attempt() -> Job:
         with write_session(engine) as session:
             job = _owned(session, job_id, worker)
-            job.error = error
-            job.worker = None
-            if job.attempts < job.max_attempts:
-                job.state = "queued"
-            else:
-                job.state = "failed"
-                job.finished_at = utcnow()
+            _give_back(job, error)
             return job
 
     return with_retry(attempt)
@@ -149,17 +143,21 @@ def requeue_stale(engine: Engine, older_than: timedelta, now: datetime | None = 
                 query = query.with_for_update(skip_locked=True)
             stale = list(session.scalars(query))
             for job in stale:
-                job.error = (f"no heartbeat from worker {job.worker!r} for {older_than.total_seconds():g} s "
-                             f"(attempt {job.attempts} of {job.max_attempts})")
-                job.worker = None
-                if job.attempts < job.max_attempts:
-                    job.state = "queued"
-                else:
-                    job.state = "failed"
-                    job.finished_at = utcnow()
+                _give_back(job, f"no heartbeat from worker {job.worker!r} for {older_than.total_seconds():g} s "
+                                f"(attempt {job.attempts} of {job.max_attempts})")
             return [job.id for job in stale]
 
     return with_retry(attempt)
+
+
+def _give_back(job: Job, error: str) -> None:
+    """A running job's worker let it go (it failed, or fell silent): back to the queue with the
+    reason, or failed for good at its last attempt."""
+    job.error, job.worker = error, None
+    if job.attempts < job.max_attempts:
+        job.state = "queued"
+    else:
+        job.state, job.finished_at = "failed", utcnow()
 
 
 def _transition(engine: Engine, job_id: int, worker: str, values: dict[str, Any]) -> Job:
