@@ -555,11 +555,15 @@ def test_a_user_walks_from_the_overview_to_a_run_a_population_and_a_policy(visit
     page.goto(page.url.split("#")[0] + "#/policies/999999")  # a page of nothing says so
     page.wait_for_selector("#page-view h2 >> text=/^Not found$/")
     assert "/policies/999999: HTTP 404" in page.locator("#page-view").inner_text()
-    del seen.console_errors[:]  # (the API's 404 for it, which the browser logs)
     page.go_back()
     page.click("nav >> text=overview")
     page.wait_for_selector("#overview >> text=Results report")
-    assert page.locator("#page-view").is_hidden() and seen.console_errors == [] and seen.offsite == []
+    # the only errors: the API's 404s for that page (each refresh of it asks again) as the browser logs them
+    asked = [e for e in seen.console_errors if e.endswith("/policies/999999")]
+    logged = [e for e in seen.console_errors if e.startswith("Failed to load resource") and "404" in e]
+    assert asked and len(logged) <= len(asked) and len(asked) + len(logged) == len(seen.console_errors), \
+        seen.console_errors
+    assert page.locator("#page-view").is_hidden() and seen.offsite == []
 
 
 def test_the_dashboard_needs_nothing_its_policy_refuses_and_meets_no_error(dashboard):
